@@ -1,0 +1,44 @@
+"""quadswitch_jax: switched adaptive robust control of a payload-switching quadrotor in JAX.
+
+Sankaranarayanan & Roy, "Introducing Switched Adaptive Control for Quadrotors for Vertical
+Operations". See the README for the modelling choices.
+"""
+
+from quadswitch_jax.linalg import lyapunov_blocks, lyapunov_bounds, lyapunov_matrix, safe_norm
+from quadswitch_jax.metrics import Metrics, rms_error
+from quadswitch_jax.params import (
+    DisturbanceParams,
+    GainParams,
+    PhysicalPlausibilityWarning,
+    ReferenceParams,
+    Scenario,
+    SimConfig,
+    VehicleParams,
+    as_dtype,
+    validate_config,
+    validate_scenario,
+)
+from quadswitch_jax.rollout import (
+    Record,
+    RolloutResult,
+    batch_in_axes,
+    rollout,
+    rollout_batch,
+    rollout_jit,
+    simulate,
+    step,
+)
+from quadswitch_jax.scenarios import paper_config, paper_scenario
+from quadswitch_jax.state import AdaptiveState, ClosedLoopState, PlantState, init_state
+from quadswitch_jax.switching import (
+    DEFAULT_CHATTER_BOUND,
+    Schedule,
+    adt_threshold,
+    active_mode,
+    make_schedule,
+    random_schedule,
+    satisfies_definition1,
+    schedule_average_dwell_time,
+)
+
+__version__ = "0.1.0"

@@ -1,0 +1,3 @@
+from quadswitch_jax.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,154 @@
+"""Console script ``quadswitch``: thin argparse over library calls.
+
+``quadswitch simulate`` runs the paper scenario (or one overridden by ``--scenario``/``--gains``) and
+writes the paper's figures, a decimated trajectory and ``summary.json`` into ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime as _dt
+import json
+import math
+import platform
+import sys
+import time
+import warnings
+from pathlib import Path
+
+PAPER_ADT_S = 6.57  # vartheta* as printed in Sec. 5 (the formula (10) gives 6.7597 s: see README)
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="quadswitch", description="Switched adaptive control of a payload-switching quadrotor.")
+    sub = ap.add_subparsers(dest="command", required=True)
+    sim = sub.add_parser("simulate", help="run the paper scenario (or an overridden one); figures + summary.json")
+    sim.add_argument("--out", type=Path, default=None, help="output directory (default runs/<timestamp>/)")
+    sim.add_argument("--t-final", type=float, default=None, help="horizon in s (default 60)")
+    sim.add_argument("--dt", type=float, default=None, help="control/integration step in s (default 1e-3)")
+    sim.add_argument("--save-every", type=int, default=None, help="record every this many steps (default 10)")
+    sim.add_argument("--x64", action="store_true", help="run in float64 (default float32)")
+    sim.add_argument("--scenario", type=Path, default=None, help="JSON overriding any scenario/config parameter")
+    sim.add_argument("--gains", type=Path, default=None, help="JSON of controller gains (the tuner's format)")
+    sim.add_argument("--chatter-bound", type=float, default=None, help="N0 of Definition 1 (default 2)")
+    sim.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    return ap
+
+
+def _per_coordinate(values) -> dict:
+    import numpy as np
+
+    v = np.asarray(values, dtype=float)
+    return {"z_m": float(v[0]), "phi_deg": float(np.degrees(v[1])), "theta_deg": float(np.degrees(v[2])),
+            "psi_deg": float(np.degrees(v[3]))}
+
+
+def simulate_main(args, argv) -> dict:
+    import jax
+
+    if args.x64:
+        jax.config.update("jax_enable_x64", True)
+    import numpy as np
+
+    import quadswitch_jax as qs
+    from quadswitch_jax import io, plotting
+
+    scenario, config = qs.paper_scenario(), qs.paper_config()
+    if args.scenario is not None:
+        scenario, config = io.apply_overrides(scenario, config, io.load_json(args.scenario))
+    if args.gains is not None:
+        scenario = dataclasses.replace(scenario, gains=io.load_gains(args.gains, scenario.gains))
+    overrides = {k: v for k, v in (("t_final", args.t_final), ("dt", args.dt), ("save_every", args.save_every)) if v is not None}
+    config = dataclasses.replace(config, **overrides)
+    chatter = qs.DEFAULT_CHATTER_BOUND if args.chatter_bound is None else args.chatter_bound
+
+    qs.validate_config(config)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", qs.PhysicalPlausibilityWarning)
+        qs.validate_scenario(scenario)
+    notes = [str(w.message) for w in caught if issubclass(w.category, qs.PhysicalPlausibilityWarning)]
+    for n in notes:
+        print(f"warning: {n}", file=sys.stderr)
+    sched_adt = qs.schedule_average_dwell_time(qs.switching.finite_switch_times(scenario.plant_schedule, config.t_final), chatter)
+
+    out = args.out or Path("runs") / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"quadswitch simulate: {config.n_steps} steps of {config.dt:g} s ({config.t_final:g} s), "
+          f"{'float64' if args.x64 else 'float32'}, output in {out}", file=sys.stderr)
+
+    t0 = time.perf_counter()
+    compiled = qs.rollout_jit.lower(scenario, config=config).compile()
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    result = jax.block_until_ready(compiled(scenario))
+    wall_s = time.perf_counter() - t0
+
+    adt = qs.adt_threshold(scenario.gains)
+    m = result.metrics
+    final = result.final.adaptive
+    summary = {
+        "adt_threshold_s": float(adt.threshold),
+        "adt_threshold_paper_s": PAPER_ADT_S,
+        "adt_mu": float(adt.mu), "adt_varrho": float(adt.varrho), "adt_kappa": float(adt.kappa),
+        "chatter_bound_N0": chatter,
+        "schedule_adt_s": sched_adt if math.isfinite(sched_adt) else None,  # None: no interval has > N0 switches
+        "adt_satisfied": bool(sched_adt > float(adt.threshold)),
+        "t_final_s": config.t_final,
+        "dt_s": config.dt,
+        "steps": config.n_steps,
+        "transient_window_s": [0.0, config.metrics_start],
+        "rms_error": _per_coordinate(np.sqrt(np.asarray(m.sum_sq_error) / max(int(m.n_samples), 1))),
+        "max_abs_error": _per_coordinate(m.max_abs_error),
+        "diverged": bool(m.diverged),
+        "lateral_drift": {"max_abs_x_m": float(m.max_abs_lateral[0]), "max_abs_y_m": float(m.max_abs_lateral[1]),
+                          "final_x_m": float(result.final.plant.position[0]),
+                          "final_y_m": float(result.final.plant.position[1])},
+        "max_thrust_N": float(m.max_thrust),
+        "final_gains": {f"subsystem_{k + 1}": {"theta_hat": np.asarray(final.theta_hat[k]).tolist(),
+                                              "zeta": float(final.zeta[k]), "gamma": float(final.gamma[k])}
+                        for k in range(final.zeta.shape[0])},
+        "wall_time_s": wall_s,
+        "compile_time_s": compile_s,
+        "warnings": notes,
+        "provenance": {
+            "command": [Path(sys.argv[0]).name] + list(argv),
+            "package_version": qs.__version__,
+            "jax_version": jax.__version__,
+            "numpy_version": np.__version__,
+            "python": platform.python_version(),
+            "platform": platform.platform(),
+            "dtype": "float64" if args.x64 else "float32",
+            "scenario": io.scenario_to_dict(scenario, config),
+        },
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    io.save_trajectory(out / "trajectory.npz", result.trajectory)
+    if not args.no_plots:
+        plotting.save_paper_figures(result.trajectory, scenario.disturbance, out)
+    r, mx = summary["rms_error"], summary["max_abs_error"]
+    print(f"ADT threshold (10): {summary['adt_threshold_s']:.4f} s (paper prints {PAPER_ADT_S}); schedule ADT "
+          f"(N0={chatter:g}): {sched_adt:.3g} s -> {'satisfied' if summary['adt_satisfied'] else 'VIOLATED'}")
+    print(f"after {config.metrics_start:g} s: RMS e_z {r['z_m'] * 100:.2f} cm, max |e_z| {mx['z_m'] * 100:.2f} cm; "
+          f"max |e_att| {max(mx['phi_deg'], mx['theta_deg'], mx['psi_deg']):.3f} deg; diverged: {summary['diverged']}")
+    print(f"lateral drift (uncontrolled): max |x| {summary['lateral_drift']['max_abs_x_m']:.1f} m, "
+          f"max |y| {summary['lateral_drift']['max_abs_y_m']:.1f} m")
+    print(f"compile {compile_s:.2f} s, run {wall_s:.3f} s; wrote {out}/summary.json, trajectory.npz"
+          + ("" if args.no_plots else ", figures"))
+    return summary
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "simulate":
+            simulate_main(args, argv)
+    except ValueError as err:
+        print(f"quadswitch: error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

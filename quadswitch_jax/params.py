@@ -1,0 +1,353 @@
+"""Parameter pytrees (traced), the static simulation config, and their validation.
+
+Three kinds of data are kept apart (see ``STYLE.md``):
+
+* **params** -- frozen dataclasses registered as pytrees; every field is an array leaf that may be
+  vmapped over or differentiated (gains, masses, inertias, disturbance amplitudes, schedules);
+* **state** -- in :mod:`quadswitch_jax.state`;
+* **config** -- :class:`SimConfig`, hashable, no arrays: step, horizon, integrator, timing.
+
+Subsystems (payload phases) sigma = 1..N of the paper are stacked on a leading ``(N, ...)`` axis and
+indexed 0..N-1 inside the code; files, the CLI and plots use the paper's 1-based ids.
+
+Validation (:func:`validate_scenario`, :func:`validate_config`) runs in plain NumPy before anything
+is traced, and raises ``ValueError`` naming the parameter, the constraint and the value. Leaves may
+carry leading batch axes (a batch of variants); the checks apply to every variant.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from quadswitch_jax.linalg import lyapunov_bounds
+from quadswitch_jax.state import AdaptiveState, PlantState
+from quadswitch_jax.switching import Schedule, validate_schedule
+
+
+def _pytree(cls):
+    return jax.tree_util.register_dataclass(dataclasses.dataclass(frozen=True)(cls))
+
+
+@_pytree
+class VehicleParams:
+    """Rigid-body constants of the plant (A1), one row per subsystem sigma.
+
+    Attributes:
+        mass: ``(N,)`` kg, m of each payload phase.
+        inertia: ``(N, 3)`` kg m^2, (Ixx, Iyy, Izz) of each phase.
+        arm: ``()`` m, arm length l of (A1b) (shared by all phases).
+        gravity: ``()`` m/s^2, g (shared).
+    """
+
+    mass: jax.Array
+    inertia: jax.Array
+    arm: jax.Array
+    gravity: jax.Array
+
+
+@_pytree
+class GainParams:
+    """Controller design of (4), (5), (8), (9) for each subsystem; diagonal matrices as vectors.
+
+    The error is ordered as q = (z, phi, theta, psi) and xi = (e, e') in R^8.
+
+    Attributes:
+        k1: ``(N, 4)`` diagonal of K1_sigma (proportional gains), > 0.
+        k2: ``(N, 4)`` diagonal of K2_sigma (derivative gains), > 0.
+        q: ``(N, 8)`` diagonal of Q_sigma in A^T P + P A = -Q, > 0.
+        d: ``(N, 4)`` diagonal of D_sigma (input scaling of (5a)), > 0.
+        alpha: ``(N, 4)`` leakage alpha_{i sigma} of (9a), (9b); (9e) needs alpha > varrho_sigma / 2.
+        eps: ``(N,)`` epsilon_sigma of (9d), > 0.
+        eps_bar: ``(N,)`` epsilon-bar_sigma of (9c), > 0.
+        boundary_layer: ``()`` varpi of (5b), > 0.
+        kappa_fraction: ``()`` kappa of (10) as a fraction of varrho, in (0, 1) (paper: 0.9).
+    """
+
+    k1: jax.Array
+    k2: jax.Array
+    q: jax.Array
+    d: jax.Array
+    alpha: jax.Array
+    eps: jax.Array
+    eps_bar: jax.Array
+    boundary_layer: jax.Array
+    kappa_fraction: jax.Array
+
+
+@_pytree
+class DisturbanceParams:
+    """External disturbance d(t) of (1), in q-coordinates (z along the body z-axis, N; roll and
+    pitch as forces at the arm, N; yaw as a torque, N m).
+
+    d_i(t) = sine_amplitude_i sin(sine_frequency_i t) + pulse_height_i [pulse_start <= t < pulse_start + pulse_width]
+
+    Attributes:
+        sine_amplitude: ``(4,)`` amplitude of the sinusoid per channel.
+        sine_frequency: ``(4,)`` rad/s.
+        pulse_height: ``(4,)`` height of the rectangular pulse per channel (Fig. 4: the yaw channel).
+        pulse_start: ``()`` s.
+        pulse_width: ``()`` s, >= 0.
+    """
+
+    sine_amplitude: jax.Array
+    sine_frequency: jax.Array
+    pulse_height: jax.Array
+    pulse_start: jax.Array
+    pulse_width: jax.Array
+
+
+@_pytree
+class ReferenceParams:
+    """Desired trajectory q_d(t) = offset + amplitude sin(frequency t) per actuated coordinate
+    (z in m; phi, theta, psi in rad). Paper: z_d = 2 + sin(0.1 t), attitudes 0.
+
+    Attributes:
+        offset: ``(4,)``.
+        amplitude: ``(4,)``.
+        frequency: ``(4,)`` rad/s.
+    """
+
+    offset: jax.Array
+    amplitude: jax.Array
+    frequency: jax.Array
+
+
+@_pytree
+class Scenario:
+    """Everything traced that defines one closed-loop run (one *variant*).
+
+    ``adaptive_init`` holds the initial gains (9f) of every subsystem (theta_hat(0) ``(N, 4)`` > 0,
+    zeta(0) > eps_bar, gamma(0) > eps); ``initial`` the plant state at t = 0.
+    ``plant_schedule`` is the payload phase of the plant; ``controller_schedule`` is the subsystem
+    the controller believes active. They are usually equal; they differ for a detection delay or a
+    controller that never switches.
+    """
+
+    vehicle: VehicleParams
+    gains: GainParams
+    adaptive_init: AdaptiveState
+    disturbance: DisturbanceParams
+    reference: ReferenceParams
+    initial: PlantState
+    plant_schedule: Schedule
+    controller_schedule: Schedule
+
+    @property
+    def n_subsystems(self) -> int:
+        return int(np.shape(self.vehicle.mass)[-1])
+
+
+INTEGRATORS = ("rk4", "rk2", "euler")
+TIMINGS = ("zoh", "continuous")
+ACCEL_MODELS = ("previous_step", "none")
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Static (hashable) configuration of a rollout; changing it recompiles.
+
+    Attributes:
+        dt: control period in s: the controller samples, and holds tau, once per dt.
+        substeps: integrator steps per control period for the plant (zero-order hold only); the
+            integration step is dt / substeps.
+        t_final: horizon in s; the number of steps is ``round(t_final / dt)``.
+        save_every: record the state every this many steps (decimated trajectory).
+        integrator: ``"rk4"`` (default), ``"rk2"`` (Heun) or ``"euler"``.
+        timing: ``"zoh"`` -- controller and adaptive-law rates evaluated once per step from the
+            sampled state and held (a digital controller); ``"continuous"`` -- controller and
+            adaptive laws evaluated in every integrator stage (the paper's continuous-time reading).
+        accel: how q'' of (8), (9b), (9c) is measured: ``"previous_step"`` -- the plant's q'' at the
+            end of the previous step (breaks the algebraic loop causally); ``"none"`` -- q'' = 0
+            (the theta_3 term is then inert).
+        metrics_start: s; errors before this time are the transient and are left out of the
+            streaming metrics (RMS, max |e|).
+        divergence_bound: a variant whose ||xi|| exceeds this, or whose state turns non-finite, is
+            flagged diverged and frozen at its last state.
+        checkpoint: rematerialise each saved chunk of steps in reverse mode (``jax.checkpoint``),
+            so gradient memory grows with the number of saves, not of steps.
+        unroll: ``lax.scan`` unroll factor of the inner (per-step) loop.
+    """
+
+    dt: float = 1e-3
+    substeps: int = 1
+    t_final: float = 60.0
+    save_every: int = 10
+    integrator: str = "rk4"
+    timing: str = "zoh"
+    accel: str = "previous_step"
+    metrics_start: float = 5.0
+    divergence_bound: float = 1e3
+    checkpoint: bool = False
+    unroll: int = 1
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.t_final / self.dt))
+
+
+def validate_config(config: SimConfig) -> None:
+    """Raise ``ValueError`` for a config that cannot run."""
+    if not (isinstance(config.dt, (int, float)) and math.isfinite(config.dt) and config.dt > 0):
+        raise ValueError(f"SimConfig.dt must be a finite number > 0 (seconds); got {config.dt!r}")
+    if not (math.isfinite(config.t_final) and config.t_final > 0):
+        raise ValueError(f"SimConfig.t_final must be > 0 (seconds); got {config.t_final!r}")
+    if config.n_steps < 1:
+        raise ValueError(
+            f"SimConfig.t_final / dt must give at least one step; got t_final={config.t_final}, dt={config.dt}"
+        )
+    steps_exact = config.t_final / config.dt
+    if abs(steps_exact - config.n_steps) > 1e-6 * max(1.0, steps_exact):
+        raise ValueError(
+            f"SimConfig.t_final must be a whole number of steps dt; t_final/dt = {steps_exact:.6g} "
+            f"(t_final={config.t_final}, dt={config.dt})"
+        )
+    if not (isinstance(config.substeps, int) and config.substeps >= 1):
+        raise ValueError(f"SimConfig.substeps must be an integer >= 1; got {config.substeps!r}")
+    if config.substeps > 1 and config.timing != "zoh":
+        raise ValueError("SimConfig.substeps > 1 needs timing='zoh' (the continuous timing has no held control)")
+    if not (isinstance(config.save_every, int) and config.save_every >= 1):
+        raise ValueError(f"SimConfig.save_every must be an integer >= 1; got {config.save_every!r}")
+    for name, allowed in (("integrator", INTEGRATORS), ("timing", TIMINGS), ("accel", ACCEL_MODELS)):
+        value = getattr(config, name)
+        if value not in allowed:
+            raise ValueError(f"SimConfig.{name} must be one of {allowed}; got {value!r}")
+    if not (isinstance(config.unroll, int) and config.unroll >= 1):
+        raise ValueError(f"SimConfig.unroll must be an integer >= 1; got {config.unroll!r}")
+    if not config.divergence_bound > 0:
+        raise ValueError(f"SimConfig.divergence_bound must be > 0; got {config.divergence_bound!r}")
+    if not (math.isfinite(config.metrics_start) and config.metrics_start >= 0):
+        raise ValueError(f"SimConfig.metrics_start must be >= 0 (seconds); got {config.metrics_start!r}")
+
+
+class PhysicalPlausibilityWarning(UserWarning):
+    """Parameters that no physical rigid body has (accepted, e.g. the paper's own inertias)."""
+
+
+def _arr(x) -> np.ndarray:
+    return np.asarray(jax.device_get(x), dtype=np.float64)
+
+
+def _check_shape(name: str, value, trailing: tuple[int, ...]) -> np.ndarray:
+    a = _arr(value)
+    if a.ndim < len(trailing) or (trailing and a.shape[a.ndim - len(trailing):] != trailing):
+        raise ValueError(f"{name} must have trailing shape {trailing} (with optional batch axes); got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be finite; got {a}")
+    return a
+
+
+def _check_positive(name: str, a: np.ndarray, what: str = "> 0") -> None:
+    if not np.all(a > 0):
+        raise ValueError(f"{name} must be {what} (every entry); got min {a.min():.6g} in {np.array2string(a, precision=6)}")
+
+
+def validate_scenario(scenario: Scenario) -> None:
+    """Check a scenario (or a batch of them) before tracing; warn on non-physical inertias.
+
+    Raises:
+        ValueError: naming the parameter and the broken constraint: non-positive mass or inertia,
+            non-positive-definite K1, K2, Q, D, alpha violating (9e), initial gains violating (9f),
+            boundary layer <= 0, kappa fraction outside (0, 1), a malformed schedule.
+    """
+    v, g = scenario.vehicle, scenario.gains
+    n = int(np.shape(v.mass)[-1]) if np.ndim(v.mass) >= 1 else 0
+    if n < 1:
+        raise ValueError(f"vehicle.mass must have shape (N,) with N >= 1 subsystems; got shape {np.shape(v.mass)}")
+    mass = _check_shape("vehicle.mass", v.mass, (n,))
+    inertia = _check_shape("vehicle.inertia", v.inertia, (n, 3))
+    _check_positive("vehicle.mass (kg)", mass)
+    _check_positive("vehicle.inertia (Ixx, Iyy, Izz in kg m^2)", inertia)
+    arm = _check_shape("vehicle.arm", v.arm, ())
+    _check_positive("vehicle.arm (m)", arm)
+    gravity = _check_shape("vehicle.gravity", v.gravity, ())
+    if not np.all(gravity >= 0):
+        raise ValueError(f"vehicle.gravity must be >= 0 (m/s^2); got {gravity}")
+    ixx, iyy, izz = inertia[..., 0], inertia[..., 1], inertia[..., 2]
+    slack = 1e-12
+    broken = (ixx > iyy + izz + slack) | (iyy > ixx + izz + slack) | (izz > ixx + iyy + slack)
+    if np.any(broken):
+        ids = sorted({int(i) + 1 for i in np.nonzero(broken)[-1]})
+        warnings.warn(
+            f"vehicle.inertia of subsystem(s) {ids} breaks the rigid-body triangle inequality "
+            "(each principal moment <= sum of the other two): no physical body has it. Accepted "
+            "(the paper's phases 2 and 3 do this); sample physical bodies for robustness studies.",
+            PhysicalPlausibilityWarning,
+            stacklevel=2,
+        )
+
+    k1 = _check_shape("gains.k1", g.k1, (n, 4))
+    k2 = _check_shape("gains.k2", g.k2, (n, 4))
+    qq = _check_shape("gains.q", g.q, (n, 8))
+    dd = _check_shape("gains.d", g.d, (n, 4))
+    _check_positive("gains.k1 (diagonal of K1, positive definite)", k1)
+    _check_positive("gains.k2 (diagonal of K2, positive definite)", k2)
+    _check_positive("gains.q (diagonal of Q, positive definite)", qq)
+    _check_positive("gains.d (diagonal of D, positive definite)", dd)
+    alpha = _check_shape("gains.alpha", g.alpha, (n, 4))
+    eps = _check_shape("gains.eps", g.eps, (n,))
+    eps_bar = _check_shape("gains.eps_bar", g.eps_bar, (n,))
+    _check_positive("gains.eps (epsilon of (9d))", eps)
+    _check_positive("gains.eps_bar (epsilon-bar of (9c))", eps_bar)
+    varpi = _check_shape("gains.boundary_layer", g.boundary_layer, ())
+    _check_positive("gains.boundary_layer (varpi of (5b))", varpi)
+    kf = _check_shape("gains.kappa_fraction", g.kappa_fraction, ())
+    if not np.all((kf > 0) & (kf < 1)):
+        raise ValueError(f"gains.kappa_fraction (kappa / varrho in (10)) must lie in (0, 1); got {kf}")
+
+    bounds = jax.tree.map(np.asarray, lyapunov_bounds(np.asarray(k1), np.asarray(k2), np.asarray(qq)))
+    varrho_sigma = bounds.varrho_sigma  # (..., N)
+    need = varrho_sigma[..., None] / 2.0
+    if not np.all(alpha > need):
+        bad = np.argwhere(~(alpha > need))[0]
+        raise ValueError(
+            "gains.alpha violates (9e) alpha_i > varrho_sigma / 2: "
+            f"alpha{list(bad)} = {alpha[tuple(bad)]:.6g} but varrho_sigma / 2 = {need[tuple(bad[:-1]) + (0,)]:.6g} "
+            "(varrho_sigma = lambda_min(Q) / lambda_max(P))"
+        )
+
+    a0 = scenario.adaptive_init
+    th0 = _check_shape("adaptive_init.theta_hat", a0.theta_hat, (n, 4))
+    z0 = _check_shape("adaptive_init.zeta", a0.zeta, (n,))
+    g0 = _check_shape("adaptive_init.gamma", a0.gamma, (n,))
+    _check_positive("adaptive_init.theta_hat (9f: theta_hat(0) > 0)", th0)
+    if not np.all(z0 > eps_bar):
+        raise ValueError(f"adaptive_init.zeta violates (9f) zeta(0) > eps_bar: zeta(0) = {z0}, eps_bar = {eps_bar}")
+    if not np.all(g0 > eps):
+        raise ValueError(f"adaptive_init.gamma violates (9f) gamma(0) > eps: gamma(0) = {g0}, eps = {eps}")
+
+    dist = scenario.disturbance
+    for name in ("sine_amplitude", "sine_frequency", "pulse_height"):
+        _check_shape(f"disturbance.{name}", getattr(dist, name), (4,))
+    _check_shape("disturbance.pulse_start", dist.pulse_start, ())
+    width = _check_shape("disturbance.pulse_width", dist.pulse_width, ())
+    if not np.all(width >= 0):
+        raise ValueError(f"disturbance.pulse_width must be >= 0 (s); got {width}")
+    ref = scenario.reference
+    for name in ("offset", "amplitude", "frequency"):
+        _check_shape(f"reference.{name}", getattr(ref, name), (4,))
+    init = scenario.initial
+    for name in ("position", "euler", "velocity", "euler_rates"):
+        _check_shape(f"initial.{name}", getattr(init, name), (3,))
+    euler0 = _arr(init.euler)
+    if not np.all(np.abs(euler0[..., :2]) < np.pi / 2):
+        raise ValueError(
+            f"initial.euler roll and pitch must lie in (-pi/2, pi/2) (M(1,1) = m cos(phi) cos(theta) > 0); got {euler0}"
+        )
+    validate_schedule(scenario.plant_schedule, n, name="plant_schedule")
+    validate_schedule(scenario.controller_schedule, n, name="controller_schedule")
+
+
+def as_dtype(tree, dtype):
+    """Cast every floating leaf of a pytree to ``dtype`` (integer leaves, e.g. schedule ids, kept)."""
+
+    def cast(x):
+        x = jnp.asarray(x)
+        return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
+
+    return jax.tree.map(cast, tree)

@@ -1,0 +1,91 @@
+"""The 6-DOF quadrotor model (A1) with the disturbance of (1): the simulated truth."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from quadswitch_jax.state import PlantState
+
+
+class RigidBody(NamedTuple):
+    """Constants of the active payload phase (scalars)."""
+
+    mass: jax.Array
+    ixx: jax.Array
+    iyy: jax.Array
+    izz: jax.Array
+    arm: jax.Array
+    gravity: jax.Array
+
+
+def phase_body(vehicle, phase) -> RigidBody:
+    """The rigid body of payload phase ``phase`` (0-based) from stacked ``VehicleParams``."""
+    inertia = vehicle.inertia[phase]
+    return RigidBody(vehicle.mass[phase], inertia[0], inertia[1], inertia[2], vehicle.arm, vehicle.gravity)
+
+
+def rotation_matrix(euler) -> jax.Array:
+    """R of (A1) (world-to-body, ZYX Euler angles); R^T maps body vectors to the world frame."""
+    phi, theta, psi = euler[0], euler[1], euler[2]
+    cf, sf = jnp.cos(phi), jnp.sin(phi)
+    ct, st = jnp.cos(theta), jnp.sin(theta)
+    cp, sp = jnp.cos(psi), jnp.sin(psi)
+    return jnp.array(
+        [
+            [cp * ct, sp * ct, -st],
+            [cp * st * sf - sp * cf, sp * st * sf + cp * cf, ct * sf],
+            [cp * st * cf + sp * sf, sp * st * cf - cp * sf, ct * cf],
+        ]
+    )
+
+
+def thrust_direction(euler) -> jax.Array:
+    """R^T e3: the body z-axis in the world frame (third row of R)."""
+    phi, theta, psi = euler[0], euler[1], euler[2]
+    cf, sf = jnp.cos(phi), jnp.sin(phi)
+    ct, st = jnp.cos(theta), jnp.sin(theta)
+    cp, sp = jnp.cos(psi), jnp.sin(psi)
+    return jnp.stack([cp * st * cf + sp * sf, sp * st * cf - cp * sf, ct * cf])
+
+
+def attitude_acceleration(euler_rates, tau, body: RigidBody, d) -> jax.Array:
+    """(phi'', theta'', psi'') from (A1b) with the disturbance d of (1) on the left-hand side.
+
+    (Ixx/l) phi'' + ((Izz - Iyy)/l) theta' psi' + d_phi = tau_phi, and likewise for theta, psi.
+    """
+    p, t, y = euler_rates[0], euler_rates[1], euler_rates[2]
+    phi_dd = (body.arm * (tau[1] - d[1]) - (body.izz - body.iyy) * t * y) / body.ixx
+    theta_dd = (body.arm * (tau[2] - d[2]) - (body.ixx - body.izz) * p * y) / body.iyy
+    psi_dd = (tau[3] - d[3] - (body.iyy - body.ixx) * p * t) / body.izz
+    return jnp.stack([phi_dd, theta_dd, psi_dd])
+
+
+def plant_rhs(state: PlantState, tau, body: RigidBody, d) -> PlantState:
+    """Time derivative of the plant state, (A1a) and (A1b).
+
+    Args:
+        state: plant state.
+        tau: ``(4,)`` (T in N, tau_phi and tau_theta in N (forces at the arm), tau_psi in N m), (A3).
+        body: constants of the active payload phase.
+        d: ``(4,)`` disturbance of (1) in q-coordinates; d_z acts along the body z-axis against T.
+
+    Returns:
+        The derivative, as a ``PlantState`` (velocity, euler rates, acceleration, euler acceleration).
+    """
+    accel = ((tau[0] - d[0]) / body.mass * thrust_direction(state.euler)).at[2].add(-body.gravity)
+    return PlantState(
+        position=state.velocity,
+        euler=state.euler_rates,
+        velocity=accel,
+        euler_rates=attitude_acceleration(state.euler_rates, tau, body, d),
+    )
+
+
+def actuated_acceleration(state: PlantState, tau, body: RigidBody, d) -> jax.Array:
+    """q'' = (z'', phi'', theta'', psi'') of the plant, as an accelerometer/gyro pair would measure it."""
+    phi, theta = state.euler[0], state.euler[1]
+    z_dd = (tau[0] - d[0]) / body.mass * jnp.cos(theta) * jnp.cos(phi) - body.gravity
+    return jnp.concatenate([z_dd[None], attitude_acceleration(state.euler_rates, tau, body, d)])

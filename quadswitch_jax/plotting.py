@@ -1,0 +1,137 @@
+"""Matplotlib figures of a rollout, in the layout of the paper's Figs. 3-8. Not imported by the core."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from quadswitch_jax.disturbance import disturbance  # noqa: E402
+
+_ERR_LABELS = ("$e_z$ (m)", r"$e_\phi$ (deg)", r"$e_\theta$ (deg)", r"$e_\psi$ (deg)")
+_GAIN_LABELS = (r"$\hat\theta_0$", r"$\hat\theta_1$", r"$\hat\theta_2$", r"$\hat\theta_3$", r"$\zeta$", r"$\gamma$")
+
+
+def _np(x):
+    return np.asarray(x)
+
+
+def fig_switching(traj):
+    """Fig. 3: sigma(t), 1-based, for the plant and (if different) the controller."""
+    fig, ax = plt.subplots(figsize=(7, 2.4))
+    t = _np(traj.t)
+    ax.step(t, _np(traj.plant_mode) + 1, where="post", label="plant phase")
+    if not np.array_equal(_np(traj.plant_mode), _np(traj.controller_mode)):
+        ax.step(t, _np(traj.controller_mode) + 1, where="post", ls="--", label="controller")
+        ax.legend()
+    ax.set(xlabel="t (s)", ylabel=r"$\sigma(t)$", title="Switching signal")
+    ax.set_yticks(sorted(set((_np(traj.plant_mode) + 1).tolist()) | set((_np(traj.controller_mode) + 1).tolist())))
+    fig.tight_layout()
+    return fig
+
+
+def fig_disturbance(traj, disturbance_params):
+    """Fig. 4: the pulse disturbance d_p on yaw (and the sinusoid on z)."""
+    t = _np(traj.t)
+    d = np.stack([_np(disturbance(disturbance_params, ti)) for ti in t])
+    fig, axes = plt.subplots(2, 1, figsize=(7, 3.6), sharex=True)
+    axes[0].plot(t, d[:, 0])
+    axes[0].set(ylabel="$d_z$ (N)", title="External disturbance")
+    axes[1].plot(t, d[:, 3])
+    axes[1].set(xlabel="t (s)", ylabel=r"$d_p$ on $\psi$ (N m)")
+    fig.tight_layout()
+    return fig
+
+
+def fig_errors(traj):
+    """Fig. 5: tracking errors, z in m, attitudes in degrees."""
+    t, e = _np(traj.t), _np(traj.error).copy()
+    e[:, 1:] = np.degrees(e[:, 1:])
+    fig, axes = plt.subplots(4, 1, figsize=(7, 7), sharex=True)
+    for i, ax in enumerate(axes):
+        ax.plot(t, e[:, i], lw=1)
+        ax.set_ylabel(_ERR_LABELS[i])
+        ax.grid(alpha=0.3)
+    axes[0].set_title("Tracking errors")
+    axes[-1].set_xlabel("t (s)")
+    fig.tight_layout()
+    return fig
+
+
+def fig_gains(traj, subsystem: int):
+    """Figs. 6-8: theta_hat_0..3, zeta, gamma of one subsystem (1-based), with its active intervals shaded."""
+    t = _np(traj.t)
+    ad = traj.state.adaptive
+    k = subsystem - 1
+    series = [_np(ad.theta_hat)[:, k, j] for j in range(4)] + [_np(ad.zeta)[:, k], _np(ad.gamma)[:, k]]
+    active = _np(traj.controller_mode) == k
+    fig, axes = plt.subplots(3, 2, figsize=(8, 6), sharex=True)
+    for ax, y, lab in zip(axes.T.ravel(), series, _GAIN_LABELS):
+        ax.plot(t, y, lw=1)
+        ax.fill_between(t, 0, 1, where=active, transform=ax.get_xaxis_transform(), color="C2", alpha=0.12, lw=0)
+        ax.set_ylabel(lab)
+        ax.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("t (s)")
+    fig.suptitle(f"Gains of subsystem {subsystem} (shaded: active)")
+    fig.tight_layout()
+    return fig
+
+
+def fig_lateral(traj):
+    """Lateral drift of the unactuated x, y (the collocated design leaves them free)."""
+    t, pos = _np(traj.t), _np(traj.state.plant.position)
+    fig, ax = plt.subplots(figsize=(7, 2.6))
+    ax.plot(t, pos[:, 0], label="x")
+    ax.plot(t, pos[:, 1], label="y")
+    ax.set(xlabel="t (s)", ylabel="m", title="Unactuated lateral position (not controlled)")
+    ax.legend()
+    fig.tight_layout()
+    return fig
+
+
+def fig_overview(traj):
+    """One-page summary used in the README: sigma(t), z and z_d, attitude errors."""
+    t, e = _np(traj.t), _np(traj.error)
+    z = _np(traj.state.plant.position)[:, 2]
+    fig, axes = plt.subplots(3, 1, figsize=(7.5, 6), sharex=True, gridspec_kw={"height_ratios": [1, 2, 2]})
+    axes[0].step(t, _np(traj.plant_mode) + 1, where="post", color="k")
+    axes[0].set(ylabel=r"$\sigma$", yticks=[1, 2, 3])
+    axes[1].plot(t, z, label="z")
+    axes[1].plot(t, z - e[:, 0], "--", label="$z_d$")
+    axes[1].set_ylabel("z (m)")
+    axes[1].legend(loc="lower right")
+    for i, name in enumerate([r"$\phi$", r"$\theta$", r"$\psi$"], start=1):
+        axes[2].plot(t, np.degrees(e[:, i]), lw=1, label=name)
+    axes[2].set(xlabel="t (s)", ylabel="attitude error (deg)", ylim=(-1.0, 1.0))
+    axes[2].legend(loc="upper right", ncol=3)
+    axes[0].set_title("Paper scenario: switched adaptive control through payload switches")
+    fig.tight_layout()
+    return fig
+
+
+def save_paper_figures(traj, disturbance_params, out_dir) -> list[Path]:
+    """Write Figs. 3-8 (and the lateral drift and overview) as PNG into ``out_dir``."""
+    out = Path(out_dir)
+    n = int(np.max(_np(traj.plant_mode))) + 1
+    n = max(n, int(np.max(_np(traj.controller_mode))) + 1, _np(traj.state.adaptive.zeta).shape[-1])
+    figs = {
+        "fig3_switching.png": fig_switching(traj),
+        "fig4_disturbance.png": fig_disturbance(traj, disturbance_params),
+        "fig5_tracking_errors.png": fig_errors(traj),
+        "lateral_drift.png": fig_lateral(traj),
+        "overview.png": fig_overview(traj),
+    }
+    for k in range(1, n + 1):
+        figs[f"fig{5 + k}_gains_subsystem{k}.png"] = fig_gains(traj, k)
+    paths = []
+    for name, fig in figs.items():
+        path = out / name
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+    return paths

@@ -1,0 +1,208 @@
+"""The closed loop: one step as a pure function, and the whole run as nested ``lax.scan``.
+
+Default timing (``SimConfig.timing = "zoh"``), as on a flight computer running at 1/dt:
+
+1. at t_k = k dt sample the state; sigma_c (controller) and sigma_p (plant phase) from their schedules;
+2. evaluate the law (4), (5), (8) once, with the measured q'' held from the previous step;
+3. advance the adaptive gains (9) over the step with their inputs held (exact, see ``adaptive``);
+4. integrate the plant (A1) over [t_k, t_k + dt] with tau held (RK4 by default), the disturbance
+   evaluated at every stage time;
+5. measure q'' of the plant at the end of the step, with the tau just applied: that is what the
+   next step's law uses (``accel = "previous_step"``; the algebraic loop of q'' in rho is broken here).
+
+``timing = "continuous"`` instead evaluates the law and the adaptive rates in every integrator
+stage (the continuous-time reading of the paper); q'' stays the sampled one.
+Switches take effect at the first step boundary at or after their time.
+
+A step that leaves the state non-finite or with ||xi|| above ``divergence_bound`` is discarded and
+the variant frozen and flagged (``metrics.diverged``), so one bad variant never poisons a batch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from quadswitch_jax.adaptive import adaptive_rates, adaptive_update
+from quadswitch_jax.controller import control_law
+from quadswitch_jax.disturbance import disturbance, reference
+from quadswitch_jax.integrators import INTEGRATORS
+from quadswitch_jax.linalg import LyapunovBlocks, lyapunov_blocks, lyapunov_bounds, safe_norm
+from quadswitch_jax.metrics import Metrics, init_metrics, update_metrics
+from quadswitch_jax.params import Scenario, SimConfig, validate_config, validate_scenario
+from quadswitch_jax.plant import actuated_acceleration, phase_body, plant_rhs
+from quadswitch_jax.state import ClosedLoopState, actuated, init_state
+from quadswitch_jax.switching import active_mode
+
+
+class Derived(NamedTuple):
+    """Quantities that depend only on the gains and dt: computed once per rollout, not per step."""
+
+    blocks: LyapunovBlocks  # P_sigma, each (N, 4)
+    varrho_sigma: jax.Array  # (N,)
+    theta_blend: jax.Array  # (N, 4) 1 - exp(-alpha dt)
+
+
+class Record(NamedTuple):
+    """One saved sample of the decimated trajectory (stacked on a leading time axis by the rollout).
+
+    Attributes:
+        t: s.
+        state: the closed-loop state at t.
+        error: ``(4,)`` e = q - q_d at t.
+        plant_mode: 0-based payload phase sigma_p(t).
+        controller_mode: 0-based controller subsystem sigma_c(t).
+    """
+
+    t: jax.Array
+    state: ClosedLoopState
+    error: jax.Array
+    plant_mode: jax.Array
+    controller_mode: jax.Array
+
+
+class RolloutResult(NamedTuple):
+    """What a rollout returns: final state, streaming metrics and the decimated trajectory."""
+
+    final: ClosedLoopState
+    metrics: Metrics
+    trajectory: Record
+
+
+def derive(scenario: Scenario, dt: float) -> Derived:
+    g = scenario.gains
+    return Derived(
+        blocks=lyapunov_blocks(g.k1, g.k2, g.q),
+        varrho_sigma=lyapunov_bounds(g.k1, g.k2, g.q).varrho_sigma,
+        theta_blend=-jnp.expm1(-g.alpha * dt),
+    )
+
+
+def _time(state: ClosedLoopState, dt):
+    return state.step.astype(state.plant.position.dtype) * dt
+
+
+def _tracking(plant, scenario: Scenario, t):
+    q, q_dot = actuated(plant)
+    q_d, qd_d, qdd_d = reference(scenario.reference, t)
+    return q - q_d, q_dot - qd_d, qdd_d
+
+
+def step(carry, scenario: Scenario, derived: Derived, config: SimConfig):
+    """One closed-loop step: ``(ClosedLoopState, Metrics) -> (ClosedLoopState, Metrics)``."""
+    state, metrics = carry
+    dt = config.dt
+    integrate = INTEGRATORS[config.integrator]
+    t = _time(state, dt)
+    sigma_c = active_mode(scenario.controller_schedule, t)
+    body = phase_body(scenario.vehicle, active_mode(scenario.plant_schedule, t))
+    gains = scenario.gains
+
+    def dist(s):
+        return disturbance(scenario.disturbance, t + s)
+
+    e, e_dot, qdd_d = _tracking(state.plant, scenario, t)
+    terms = control_law(e, e_dot, qdd_d, state.accel_meas, gains, derived.blocks, state.adaptive, sigma_c)
+
+    if config.timing == "zoh":
+        adaptive = adaptive_update(state.adaptive, sigma_c, terms.r_norm, terms.regressor, gains,
+                                   derived.varrho_sigma, dt, derived.theta_blend)
+        h = dt / config.substeps
+        plant = state.plant
+        for i in range(config.substeps):  # static and small: unrolled
+            plant = integrate(lambda x, s, s0=i * h: plant_rhs(x, terms.tau, body, dist(s0 + s)), plant, h)
+        tau_end = terms.tau
+    else:  # "continuous": law and adaptive rates re-evaluated at every stage
+
+        def closed_loop_rhs(y, s):
+            x, a = y
+            ee, ee_dot, qdd = _tracking(x, scenario, t + s)
+            c = control_law(ee, ee_dot, qdd, state.accel_meas, gains, derived.blocks, a, sigma_c)
+            return plant_rhs(x, c.tau, body, dist(s)), adaptive_rates(a, sigma_c, c.r_norm, c.regressor, gains,
+                                                                       derived.varrho_sigma)
+
+        plant, adaptive = integrate(closed_loop_rhs, (state.plant, state.adaptive), dt)
+        ee, ee_dot, qdd = _tracking(plant, scenario, t + dt)
+        tau_end = control_law(ee, ee_dot, qdd, state.accel_meas, gains, derived.blocks, adaptive, sigma_c).tau
+
+    if config.accel == "previous_step":
+        accel = actuated_acceleration(plant, tau_end, body, dist(dt))
+    else:
+        accel = jnp.zeros_like(state.accel_meas)
+    new = ClosedLoopState(plant, adaptive, accel, terms.tau, state.step + 1)
+
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree.leaves((plant, adaptive, accel))]))
+    xi_norm = terms.regressor[1]
+    diverged_now = ~finite | (xi_norm > config.divergence_bound)
+    metrics = update_metrics(metrics, e, state.plant.position, terms.tau, t >= config.metrics_start,
+                             diverged_now, state.step)
+    # Frozen variants keep their last good state; the step counter still advances (time stays k dt).
+    keep = metrics.diverged
+    new = jax.tree.map(lambda old, nw: jnp.where(keep, old, nw), state, new)
+    return dataclasses.replace(new, step=state.step + 1), metrics
+
+
+def record(state: ClosedLoopState, scenario: Scenario, config: SimConfig) -> Record:
+    t = _time(state, config.dt)
+    e, _, _ = _tracking(state.plant, scenario, t)
+    return Record(t, state, e, active_mode(scenario.plant_schedule, t), active_mode(scenario.controller_schedule, t))
+
+
+def rollout(scenario: Scenario, config: SimConfig) -> RolloutResult:
+    """Run one variant for ``config.n_steps`` steps. Pure and unvalidated: jit, vmap and grad it.
+
+    The trajectory holds the state at t = 0 and after every ``save_every`` steps (plus the final
+    state when ``n_steps`` is not a multiple of ``save_every``), so memory grows with the number of
+    saves, not of steps. Use :func:`simulate` for a validated, jitted call.
+    """
+    derived = derive(scenario, config.dt)
+    state0 = init_state(scenario.initial, scenario.adaptive_init)
+    carry = (state0, init_metrics(state0.plant.position.dtype))
+
+    def one(c, _):
+        return step(c, scenario, derived, config), None
+
+    def chunk(c, _):
+        c, _ = lax.scan(one, c, None, length=config.save_every, unroll=config.unroll)
+        return c, record(c[0], scenario, config)
+
+    if config.checkpoint:
+        chunk = jax.checkpoint(chunk)
+    n_chunks, remainder = divmod(config.n_steps, config.save_every)
+    carry, saved = lax.scan(chunk, carry, None, length=n_chunks)
+    records = [jax.tree.map(lambda x: x[None], record(state0, scenario, config)), saved]
+    if remainder:
+        carry, _ = lax.scan(one, carry, None, length=remainder)
+        records.append(jax.tree.map(lambda x: x[None], record(carry[0], scenario, config)))
+    trajectory = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=0), *records)
+    return RolloutResult(carry[0], carry[1], trajectory)
+
+
+def batch_in_axes(batched, single):
+    """``vmap`` in_axes for a pytree in which only some leaves carry a leading batch axis.
+
+    A leaf is mapped (axis 0) when it has one more dimension than the same leaf of ``single`` (an
+    unbatched example, e.g. the base scenario the variants were made from), and broadcast (None)
+    otherwise.
+    """
+    return jax.tree.map(lambda b, s: 0 if jnp.ndim(b) == jnp.ndim(s) + 1 else None, batched, single)
+
+
+def rollout_batch(scenarios: Scenario, config: SimConfig, single: Scenario) -> RolloutResult:
+    """``rollout`` vmapped over the leaves of ``scenarios`` that carry a batch axis (see ``batch_in_axes``)."""
+    return jax.vmap(rollout, in_axes=(batch_in_axes(scenarios, single), None))(scenarios, config)
+
+
+rollout_jit = jax.jit(rollout, static_argnames="config")
+"""``rollout`` compiled once per (config, shapes, dtypes); parameter values never recompile it."""
+
+
+def simulate(scenario: Scenario, config: SimConfig) -> RolloutResult:
+    """Validate ``scenario`` and ``config`` (clear ``ValueError`` before tracing), then run ``rollout_jit``."""
+    validate_config(config)
+    validate_scenario(scenario)
+    return rollout_jit(scenario, config)

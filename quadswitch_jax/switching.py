@@ -1,0 +1,215 @@
+"""Switching signal sigma(t), the ADT switching law (10) and Definition 1.
+
+A :class:`Schedule` is data: switch times ``(K,)`` and the subsystem of each interval ``(K+1,)``
+(0-based). sigma(t) = modes[#{k : switch_times[k] <= t}], so a switch at t_k takes effect at t_k.
+Schedules of different lengths are padded with ``+inf`` switch times so that they stack and vmap.
+Gradients with respect to switch times are zero (the signal is piecewise constant).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from quadswitch_jax.linalg import lyapunov_bounds
+
+DEFAULT_CHATTER_BOUND = 2.0
+"""Default N0 of Definition 1: two switches in quick succession are tolerated (the paper's
+Fig. 3 has fast switches early that later slow switches compensate; with N0 = 1 every pair of
+consecutive switches would have to be vartheta apart)."""
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Schedule:
+    """Piecewise-constant switching signal.
+
+    Attributes:
+        switch_times: ``(K,)`` s, strictly increasing; trailing ``+inf`` entries are padding.
+        modes: ``(K+1,)`` int32 0-based subsystem of each interval; modes[0] holds from t = 0.
+    """
+
+    switch_times: jax.Array
+    modes: jax.Array
+
+
+def make_schedule(switch_times, subsystems, *, pad_to: int | None = None) -> Schedule:
+    """Build a schedule from switch times and the paper's **1-based** subsystem ids.
+
+    Args:
+        switch_times: the K switch instants (s).
+        subsystems: the K+1 subsystem ids (1..N) active on [0, t_1), [t_1, t_2), ...
+        pad_to: pad to this many switch slots with +inf (so schedules of different length stack).
+    """
+    times = np.asarray(switch_times, dtype=np.float64).reshape(-1)
+    ids = np.asarray(subsystems).reshape(-1)
+    if ids.size != times.size + 1:
+        raise ValueError(
+            f"schedule needs one more subsystem id than switch times; got {times.size} times and {ids.size} ids"
+        )
+    if not np.all(np.equal(np.mod(ids, 1), 0)) or np.any(ids < 1):
+        raise ValueError(f"schedule subsystem ids are 1-based integers >= 1; got {ids.tolist()}")
+    modes = ids.astype(np.int32) - 1
+    if pad_to is not None:
+        if pad_to < times.size:
+            raise ValueError(f"pad_to={pad_to} is smaller than the number of switches {times.size}")
+        extra = pad_to - times.size
+        times = np.concatenate([times, np.full(extra, np.inf)])
+        modes = np.concatenate([modes, np.full(extra, modes[-1], dtype=np.int32)])
+    return Schedule(jnp.asarray(times), jnp.asarray(modes, dtype=jnp.int32))
+
+
+def validate_schedule(schedule: Schedule, n_subsystems: int, name: str = "schedule") -> None:
+    """Raise ``ValueError`` for unknown subsystem ids, negative or decreasing switch times."""
+    times = np.asarray(jax.device_get(schedule.switch_times), dtype=np.float64)
+    modes = np.asarray(jax.device_get(schedule.modes))
+    if times.ndim < 1 or modes.shape[:-1] != times.shape[:-1] or modes.shape[-1] != times.shape[-1] + 1:
+        raise ValueError(
+            f"{name}: modes must have one more entry than switch_times; got shapes {modes.shape} and {times.shape}"
+        )
+    if not np.issubdtype(modes.dtype, np.integer):
+        raise ValueError(f"{name}.modes must be integers (0-based inside, 1-based in files); got dtype {modes.dtype}")
+    if np.any(modes < 0) or np.any(modes >= n_subsystems):
+        bad = sorted(set((modes[(modes < 0) | (modes >= n_subsystems)] + 1).tolist()))
+        raise ValueError(f"{name} uses unknown subsystem id(s) {bad}; valid ids are 1..{n_subsystems}")
+    if np.any(np.isnan(times)) or np.any(times < 0) or np.any(np.isneginf(times)):
+        raise ValueError(f"{name}.switch_times must be >= 0 (or +inf padding); got {times}")
+    finite = np.isfinite(times)
+    with np.errstate(invalid="ignore"):  # inf - inf between padding slots
+        steps = np.diff(times, axis=-1)
+    if np.any(finite[..., 1:] & (steps <= 0)):
+        raise ValueError(f"{name}.switch_times must be strictly increasing; got {times}")
+    if np.any(~finite[..., :-1] & finite[..., 1:]):
+        raise ValueError(f"{name}.switch_times: +inf padding must come after every finite switch time; got {times}")
+    if np.any(finite & (modes[..., 1:] == modes[..., :-1])):
+        raise ValueError(f"{name}: a switch must change the subsystem (consecutive equal ids); got ids {modes + 1}")
+
+
+def active_mode(schedule: Schedule, t) -> jax.Array:
+    """sigma(t), 0-based, inside jit: the mode of the last switch at or before t."""
+    idx = jnp.searchsorted(schedule.switch_times, t, side="right")
+    return schedule.modes[idx]
+
+
+class AdtThreshold(NamedTuple):
+    """The switching law (10): vartheta* = ln(mu) / kappa, with its ingredients (scalars)."""
+
+    threshold: jax.Array
+    mu: jax.Array
+    varrho: jax.Array
+    kappa: jax.Array
+
+
+def adt_threshold(gains) -> AdtThreshold:
+    """vartheta* of (10) from the gains, as printed: mu = max_sigma lambda_max(P_sigma) /
+    min_sigma lambda_min(P_sigma), varrho = min_sigma lambda_min(Q_sigma)/lambda_max(P_sigma),
+    kappa = kappa_fraction * varrho. Differentiable in K1, K2, Q.
+
+    For the paper's gains this gives 6.7597 s; the paper prints 6.57 s (see the README).
+    """
+    b = lyapunov_bounds(gains.k1, gains.k2, gains.q)
+    mu = jnp.max(b.lam_max_p, axis=-1) / jnp.min(b.lam_min_p, axis=-1)
+    varrho = jnp.min(b.varrho_sigma, axis=-1)
+    kappa = gains.kappa_fraction * varrho
+    return AdtThreshold(jnp.log(mu) / kappa, mu, varrho, kappa)
+
+
+def finite_switch_times(schedule: Schedule, t_final: float | None = None) -> np.ndarray:
+    """The switch times of one (unbatched) schedule that fall before ``t_final`` (NumPy)."""
+    times = np.asarray(jax.device_get(schedule.switch_times), dtype=np.float64).reshape(-1)
+    times = times[np.isfinite(times)]
+    if t_final is not None:
+        times = times[times < t_final]
+    return times
+
+
+def schedule_average_dwell_time(switch_times, chatter_bound: float = DEFAULT_CHATTER_BOUND) -> float:
+    """The largest vartheta for which Definition 1 holds with chatter bound N0.
+
+    N(t1, t2) <= N0 + (t2 - t1)/vartheta for all t2 >= t1 is tightest on intervals that start at a
+    switch t_i and end just after a switch t_j, which hold j - i + 1 switches. Hence
+    vartheta = min over i <= j with j - i + 1 > N0 of (t_j - t_i) / (j - i + 1 - N0), and +inf when no
+    interval holds more than N0 switches.
+
+    Args:
+        switch_times: switch instants (s); +inf padding is ignored. A ``Schedule`` is accepted too.
+        chatter_bound: N0 >= 1.
+    """
+    if isinstance(switch_times, Schedule):
+        switch_times = finite_switch_times(switch_times)
+    if not (chatter_bound >= 1):
+        raise ValueError(f"chatter_bound N0 must be >= 1; got {chatter_bound}")
+    t = np.asarray(switch_times, dtype=np.float64).reshape(-1)
+    t = np.sort(t[np.isfinite(t)])
+    best = math.inf
+    for i in range(t.size):
+        for j in range(i, t.size):
+            count = j - i + 1
+            if count > chatter_bound:
+                best = min(best, (t[j] - t[i]) / (count - chatter_bound))
+    return best
+
+
+def satisfies_definition1(switch_times, dwell_time: float, chatter_bound: float = DEFAULT_CHATTER_BOUND) -> bool:
+    """Whether the schedule has average dwell time ``dwell_time`` with chatter bound N0 (Definition 1)."""
+    return schedule_average_dwell_time(switch_times, chatter_bound) >= dwell_time
+
+
+def random_schedule(
+    rng: np.random.Generator,
+    n_subsystems: int,
+    t_final: float,
+    dwell_time: float,
+    chatter_bound: float = DEFAULT_CHATTER_BOUND,
+    *,
+    max_switches: int = 8,
+    mean_extra_gap: float | None = None,
+    first_mode: int = 1,
+) -> Schedule:
+    """A random schedule on [0, t_final) that satisfies Definition 1 with ADT ``dwell_time`` and N0.
+
+    Switch j is placed at the earliest time Definition 1 allows given the earlier switches,
+    max_i (t_i + (j - i + 1 - N0) * dwell_time), plus an exponential gap (mean ``mean_extra_gap``,
+    default dwell_time / 2). The next subsystem is drawn uniformly from the others. The result is
+    padded to ``max_switches`` with +inf, so schedules from one call pattern stack for vmap.
+
+    Args:
+        rng: NumPy generator (the seed fixes the schedule).
+        n_subsystems: N >= 2.
+        t_final: horizon (s); no switch at or after it.
+        dwell_time: vartheta (s) the schedule must respect, > 0.
+        chatter_bound: N0 >= 1.
+        max_switches: number of switch slots.
+        mean_extra_gap: s.
+        first_mode: 1-based subsystem active from t = 0.
+    """
+    if n_subsystems < 2:
+        raise ValueError(f"random_schedule needs n_subsystems >= 2; got {n_subsystems}")
+    if not dwell_time > 0:
+        raise ValueError(f"random_schedule dwell_time must be > 0; got {dwell_time}")
+    if not chatter_bound >= 1:
+        raise ValueError(f"chatter_bound N0 must be >= 1; got {chatter_bound}")
+    gap = dwell_time / 2 if mean_extra_gap is None else mean_extra_gap
+    times: list[float] = []
+    ids = [int(first_mode)]
+    while len(times) < max_switches:
+        j = len(times)
+        earliest = 0.0
+        for i, ti in enumerate(times):
+            count = j - i + 1
+            if count > chatter_bound:
+                earliest = max(earliest, ti + (count - chatter_bound) * dwell_time)
+        if times:
+            earliest = max(earliest, times[-1])
+        t_new = earliest + rng.exponential(gap) + 1e-9
+        if t_new >= t_final:
+            break
+        times.append(float(t_new))
+        choices = [s for s in range(1, n_subsystems + 1) if s != ids[-1]]
+        ids.append(int(rng.choice(choices)))
+    return make_schedule(times, ids, pad_to=max_switches)
