@@ -1,0 +1,28 @@
+"""Tests run with float64 available; float32 runs cast their inputs explicitly (``as_dtype``)."""
+
+import jax
+import numpy as np
+import pytest
+
+jax.config.update("jax_enable_x64", True)
+
+import quadswitch_jax as qs  # noqa: E402
+
+
+def tree_allclose(a, b, rtol=0.0, atol=0.0):
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    assert jax.tree.structure(a) == jax.tree.structure(b)
+    for x, y in zip(la, lb):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=rtol, atol=atol)
+
+
+@pytest.fixture(scope="session")
+def paper():
+    return qs.paper_scenario()
+
+
+@pytest.fixture(scope="session")
+def paper_run(paper):
+    """The full 60 s paper scenario in float64 at the default step (shared by several tests)."""
+    config = qs.paper_config(save_every=100)
+    return qs.simulate(paper, config), config

@@ -1,0 +1,84 @@
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import quadswitch_jax as qs
+from quadswitch_jax.switching import validate_schedule
+from tests.reference_model import lyapunov_P
+
+
+def test_adt_threshold_matches_numpy_eigenvalues():
+    g = qs.paper_scenario().gains
+    Ps = [lyapunov_P(np.asarray(g.k1[s]), np.asarray(g.k2[s]), np.asarray(g.q[s])) for s in range(3)]
+    ev = [np.linalg.eigvalsh(P) for P in Ps]
+    mu = max(e.max() for e in ev) / min(e.min() for e in ev)
+    varrho = min(2.0 / e.max() for e in ev)
+    expected = np.log(mu) / (0.9 * varrho)
+    adt = qs.adt_threshold(g)
+    np.testing.assert_allclose(adt.threshold, expected, rtol=1e-10)
+    np.testing.assert_allclose(adt.mu, 298.0, rtol=1e-3)  # PAPER_NOTES: mu = 298.0, varrho = 0.93645
+    np.testing.assert_allclose(adt.varrho, 0.93645, rtol=1e-4)
+    np.testing.assert_allclose(adt.threshold, 6.7597, rtol=1e-4)  # the formula as printed; the paper says 6.57
+
+
+def _brute_force_adt_ok(times, adt, n0, t_end):
+    """Check N(t1, t2) <= N0 + (t2 - t1)/adt on a dense grid of intervals (independent of the formula)."""
+    grid = np.unique(np.concatenate([np.linspace(0, t_end, 301), times, times + 1e-9, times - 1e-9]))
+    for t1, t2 in itertools.combinations(grid, 2):
+        count = np.sum((times >= t1) & (times < t2))
+        if count > n0 + (t2 - t1) / adt + 1e-12:
+            return False
+    return True
+
+
+def test_schedule_adt_and_definition1():
+    times = np.array(qs.scenarios.PAPER_SWITCH_TIMES)
+    assert qs.schedule_average_dwell_time(times, 2) == pytest.approx(18.5)  # (45 - 8) / (4 - 2)
+    assert qs.schedule_average_dwell_time(times, 1) == pytest.approx(3.0)  # 11 - 8
+    assert qs.satisfies_definition1(times, 18.5, 2) and not qs.satisfies_definition1(times, 18.6, 2)
+    assert _brute_force_adt_ok(times, 18.5 - 1e-6, 2, 60) and not _brute_force_adt_ok(times, 19.0, 2, 60)
+    # the paper schedule violates (10) with N0 = 1 and satisfies it with the default N0 = 2
+    threshold = float(qs.adt_threshold(qs.paper_scenario().gains).threshold)
+    assert qs.schedule_average_dwell_time(times, 1) < threshold < qs.schedule_average_dwell_time(times)
+    assert qs.schedule_average_dwell_time([5.0, 50.0], 2) == np.inf
+    # a schedule with ADT between 6.57 and 6.76 s violates (10) (PAPER_NOTES)
+    assert not qs.satisfies_definition1([1.0, 7.7, 14.4], threshold, 1)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_random_schedules_satisfy_definition1(seed):
+    rng = np.random.default_rng(seed)
+    s = qs.random_schedule(rng, 3, 60.0, 6.8, 2, max_switches=10)
+    times = qs.switching.finite_switch_times(s)
+    assert times.size >= 2
+    assert qs.satisfies_definition1(times, 6.8, 2)
+    assert _brute_force_adt_ok(times, 6.8, 2, 60.0)
+    validate_schedule(s, 3)
+    assert s.switch_times.shape == (10,)
+
+
+def test_active_mode_piecewise_constant():
+    s = qs.make_schedule([1.0, 2.5], [1, 3, 2], pad_to=4)
+    f = jax.jit(jax.vmap(lambda t: qs.active_mode(s, t)))
+    got = np.asarray(f(jnp.array([0.0, 0.999, 1.0, 2.0, 2.5, 100.0])))
+    np.testing.assert_array_equal(got, [0, 0, 2, 2, 1, 1])
+
+
+@pytest.mark.parametrize(
+    "times, ids, match",
+    [([1.0, 0.5], [1, 2, 3], "strictly increasing"),
+     ([1.0], [1, 4], "unknown subsystem"),
+     ([1.0], [1, 1], "change the subsystem"),
+     ([-1.0], [1, 2], ">= 0")],
+)
+def test_bad_schedules(times, ids, match):
+    with pytest.raises(ValueError, match=match):
+        validate_schedule(qs.make_schedule(times, ids), 3, "plant_schedule")
+
+
+def test_make_schedule_rejects_zero_based_ids():
+    with pytest.raises(ValueError, match="1-based"):
+        qs.make_schedule([1.0], [0, 1])
