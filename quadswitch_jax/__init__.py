@@ -5,7 +5,7 @@ Operations". See the README for the modelling choices.
 """
 
 from quadswitch_jax.linalg import lyapunov_blocks, lyapunov_bounds, lyapunov_matrix, safe_norm
-from quadswitch_jax.metrics import Metrics, rms_error
+from quadswitch_jax.metrics import STANDARD, Metrics, Observer, Sample, rms_error
 from quadswitch_jax.params import (
     DisturbanceParams,
     GainParams,

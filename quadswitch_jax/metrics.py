@@ -1,26 +1,73 @@
 """Streaming per-variant metrics, carried through the scan instead of storing trajectories.
 
-Errors are sampled at the control instants t_k = k dt (k = 0 .. n_steps - 1), from the state the
-controller sees. Only samples with t_k >= ``metrics_start`` enter the error metrics.
+A metric is an :class:`Observer`, an ``(init, update)`` pair of pure functions: ``init(scenario,
+config)`` gives the carry, ``update(carry, sample, scenario, config)`` folds in one :class:`Sample`
+per step. The rollout takes the observer as a static argument, so sweeps and tuners define their
+own (per-switch peaks, a differentiable cost, ...) without touching the step. :data:`STANDARD`
+is the default.
+
+Samples are taken at the control instants t_k = k dt (k = 0 .. n_steps - 1), from the state the
+controller sees.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 
+class Sample(NamedTuple):
+    """What one step exposes to observers (one variant; all scalars unless noted).
+
+    Attributes:
+        step: int32 k.
+        t: s, k dt.
+        error: ``(4,)`` e = q - q_d at t_k.
+        error_rate: ``(4,)`` e'.
+        position: ``(3,)`` m.
+        velocity: ``(3,)`` m/s.
+        control: ``(4,)`` tau applied over [t_k, t_k+1).
+        rho: rho_sigma of (8).
+        r_norm: ||r_sigma||.
+        plant_mode: 0-based payload phase.
+        controller_mode: 0-based controller subsystem.
+        live: False once the variant has diverged (this step included): observers should ignore it.
+        diverged_now: the step that flags divergence.
+    """
+
+    step: jax.Array
+    t: jax.Array
+    error: jax.Array
+    error_rate: jax.Array
+    position: jax.Array
+    velocity: jax.Array
+    control: jax.Array
+    rho: jax.Array
+    r_norm: jax.Array
+    plant_mode: jax.Array
+    controller_mode: jax.Array
+    live: jax.Array
+    diverged_now: jax.Array
+
+
+class Observer(NamedTuple):
+    """A streaming metric: ``init(scenario, config) -> carry``, ``update(carry, sample, scenario, config) -> carry``."""
+
+    init: Callable
+    update: Callable
+
+
 class Metrics(NamedTuple):
-    """Running sums and maxima of one variant.
+    """The standard running sums and maxima of one variant.
 
     Attributes:
         sum_sq_error: ``(4,)`` sum of e_i^2 over post-transient samples (z in m^2, angles in rad^2).
         n_samples: ``()`` number of post-transient samples.
         max_abs_error: ``(4,)`` max |e_i| after the transient.
         max_abs_lateral: ``(2,)`` max |x|, |y| (m) over the whole run (x_d = y_d = 0).
-        sum_sq_control: ``(4,)`` sum of tau_i^2 over all steps (control effort, times dt gives the integral).
+        sum_sq_control: ``(4,)`` sum of tau_i^2 over all steps (times dt: the control-effort integral).
         max_thrust: ``()`` max T over all steps (N).
         diverged: ``()`` bool, the state became non-finite or ||xi|| exceeded the divergence bound.
         diverged_step: ``()`` int32 first step flagged as diverged (-1 if none).
@@ -36,28 +83,33 @@ class Metrics(NamedTuple):
     diverged_step: jax.Array
 
 
-def init_metrics(dtype) -> Metrics:
+def init_metrics(scenario, config) -> Metrics:
+    del config
+    dtype = jnp.asarray(scenario.initial.position).dtype
     z4 = jnp.zeros(4, dtype)
     return Metrics(z4, jnp.zeros((), jnp.int32), z4, jnp.zeros(2, dtype), z4, jnp.zeros((), dtype),
                    jnp.zeros((), bool), jnp.full((), -1, jnp.int32))
 
 
-def update_metrics(m: Metrics, e, position, tau, in_window, diverged_now, step) -> Metrics:
+def update_metrics(m: Metrics, s: Sample, scenario, config) -> Metrics:
     """Fold one sample into the running metrics; a diverged variant stops updating (frozen)."""
-    live = ~m.diverged & ~diverged_now
-    use = live & in_window
-    sq = jnp.where(use, e * e, 0.0)
-    newly = ~m.diverged & diverged_now
+    del scenario
+    use = s.live & (s.t >= config.metrics_start)
+    e = s.error
     return Metrics(
-        sum_sq_error=m.sum_sq_error + sq,
+        sum_sq_error=m.sum_sq_error + jnp.where(use, e * e, 0.0),
         n_samples=m.n_samples + use.astype(jnp.int32),
         max_abs_error=jnp.where(use, jnp.maximum(m.max_abs_error, jnp.abs(e)), m.max_abs_error),
-        max_abs_lateral=jnp.where(live, jnp.maximum(m.max_abs_lateral, jnp.abs(position[:2])), m.max_abs_lateral),
-        sum_sq_control=m.sum_sq_control + jnp.where(live, tau * tau, 0.0),
-        max_thrust=jnp.where(live, jnp.maximum(m.max_thrust, tau[0]), m.max_thrust),
-        diverged=m.diverged | diverged_now,
-        diverged_step=jnp.where(newly, step, m.diverged_step),
+        max_abs_lateral=jnp.where(s.live, jnp.maximum(m.max_abs_lateral, jnp.abs(s.position[:2])), m.max_abs_lateral),
+        sum_sq_control=m.sum_sq_control + jnp.where(s.live, s.control * s.control, 0.0),
+        max_thrust=jnp.where(s.live, jnp.maximum(m.max_thrust, s.control[0]), m.max_thrust),
+        diverged=m.diverged | s.diverged_now,
+        diverged_step=jnp.where(s.diverged_now, s.step, m.diverged_step),
     )
+
+
+STANDARD = Observer(init_metrics, update_metrics)
+"""The default observer: :class:`Metrics`."""
 
 
 def rms_error(m: Metrics) -> jax.Array:

@@ -32,7 +32,7 @@ from quadswitch_jax.controller import control_law
 from quadswitch_jax.disturbance import disturbance, reference
 from quadswitch_jax.integrators import INTEGRATORS
 from quadswitch_jax.linalg import LyapunovBlocks, lyapunov_blocks, lyapunov_bounds, safe_norm
-from quadswitch_jax.metrics import Metrics, init_metrics, update_metrics
+from quadswitch_jax.metrics import STANDARD, Observer, Sample
 from quadswitch_jax.params import Scenario, SimConfig, validate_config, validate_scenario
 from quadswitch_jax.plant import actuated_acceleration, phase_body, plant_rhs
 from quadswitch_jax.state import ClosedLoopState, actuated, init_state
@@ -69,7 +69,7 @@ class RolloutResult(NamedTuple):
     """What a rollout returns: final state, streaming metrics and the decimated trajectory."""
 
     final: ClosedLoopState
-    metrics: Metrics
+    metrics: object  # the observer's carry (``Metrics`` for the default observer)
     trajectory: Record
 
 
@@ -92,14 +92,15 @@ def _tracking(plant, scenario: Scenario, t):
     return q - q_d, q_dot - qd_d, qdd_d
 
 
-def step(carry, scenario: Scenario, derived: Derived, config: SimConfig):
-    """One closed-loop step: ``(ClosedLoopState, Metrics) -> (ClosedLoopState, Metrics)``."""
+def step(carry, scenario: Scenario, derived: Derived, config: SimConfig, observer: Observer = STANDARD):
+    """One closed-loop step: ``(ClosedLoopState, observer carry) -> (ClosedLoopState, observer carry)``."""
     state, metrics = carry
     dt = config.dt
     integrate = INTEGRATORS[config.integrator]
     t = _time(state, dt)
     sigma_c = active_mode(scenario.controller_schedule, t)
-    body = phase_body(scenario.vehicle, active_mode(scenario.plant_schedule, t))
+    sigma_p = active_mode(scenario.plant_schedule, t)
+    body = phase_body(scenario.vehicle, sigma_p)
     gains = scenario.gains
 
     def dist(s):
@@ -133,17 +134,24 @@ def step(carry, scenario: Scenario, derived: Derived, config: SimConfig):
         accel = actuated_acceleration(plant, tau_end, body, dist(dt))
     else:
         accel = jnp.zeros_like(state.accel_meas)
-    new = ClosedLoopState(plant, adaptive, accel, terms.tau, state.step + 1)
-
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree.leaves((plant, adaptive, accel))]))
     xi_norm = terms.regressor[1]
-    diverged_now = ~finite | (xi_norm > config.divergence_bound)
-    metrics = update_metrics(metrics, e, state.plant.position, terms.tau, t >= config.metrics_start,
-                             diverged_now, state.step)
-    # Frozen variants keep their last good state; the step counter still advances (time stays k dt).
-    keep = metrics.diverged
-    new = jax.tree.map(lambda old, nw: jnp.where(keep, old, nw), state, new)
-    return dataclasses.replace(new, step=state.step + 1), metrics
+    diverged_now = ~state.diverged & (~finite | (xi_norm > config.divergence_bound))
+    diverged = state.diverged | diverged_now
+    sample = Sample(state.step, t, e, e_dot, state.plant.position, state.plant.velocity, terms.tau, terms.rho,
+                    terms.r_norm, sigma_p, sigma_c, ~diverged, diverged_now)
+    metrics = observer.update(metrics, sample, scenario, config)
+    # A diverged variant keeps its last good state; the step counter still advances (time stays k dt).
+    keep = lambda old, nw: jnp.where(diverged, old, nw)  # noqa: E731
+    new = ClosedLoopState(
+        plant=jax.tree.map(keep, state.plant, plant),
+        adaptive=jax.tree.map(keep, state.adaptive, adaptive),
+        accel_meas=keep(state.accel_meas, accel),
+        control=keep(state.control, terms.tau),
+        step=state.step + 1,
+        diverged=diverged,
+    )
+    return new, metrics
 
 
 def record(state: ClosedLoopState, scenario: Scenario, config: SimConfig) -> Record:
@@ -152,7 +160,7 @@ def record(state: ClosedLoopState, scenario: Scenario, config: SimConfig) -> Rec
     return Record(t, state, e, active_mode(scenario.plant_schedule, t), active_mode(scenario.controller_schedule, t))
 
 
-def rollout(scenario: Scenario, config: SimConfig) -> RolloutResult:
+def rollout(scenario: Scenario, config: SimConfig, observer: Observer = STANDARD) -> RolloutResult:
     """Run one variant for ``config.n_steps`` steps. Pure and unvalidated: jit, vmap and grad it.
 
     The trajectory holds the state at t = 0 and after every ``save_every`` steps (plus the final
@@ -161,10 +169,10 @@ def rollout(scenario: Scenario, config: SimConfig) -> RolloutResult:
     """
     derived = derive(scenario, config.dt)
     state0 = init_state(scenario.initial, scenario.adaptive_init)
-    carry = (state0, init_metrics(state0.plant.position.dtype))
+    carry = (state0, observer.init(scenario, config))
 
     def one(c, _):
-        return step(c, scenario, derived, config), None
+        return step(c, scenario, derived, config, observer), None
 
     def chunk(c, _):
         c, _ = lax.scan(one, c, None, length=config.save_every, unroll=config.unroll)
@@ -192,17 +200,18 @@ def batch_in_axes(batched, single):
     return jax.tree.map(lambda b, s: 0 if jnp.ndim(b) == jnp.ndim(s) + 1 else None, batched, single)
 
 
-def rollout_batch(scenarios: Scenario, config: SimConfig, single: Scenario) -> RolloutResult:
+def rollout_batch(scenarios: Scenario, config: SimConfig, single: Scenario, observer: Observer = STANDARD) -> RolloutResult:
     """``rollout`` vmapped over the leaves of ``scenarios`` that carry a batch axis (see ``batch_in_axes``)."""
-    return jax.vmap(rollout, in_axes=(batch_in_axes(scenarios, single), None))(scenarios, config)
+    run = lambda s: rollout(s, config, observer)  # noqa: E731
+    return jax.vmap(run, in_axes=(batch_in_axes(scenarios, single),))(scenarios)
 
 
-rollout_jit = jax.jit(rollout, static_argnames="config")
+rollout_jit = jax.jit(rollout, static_argnames=("config", "observer"))
 """``rollout`` compiled once per (config, shapes, dtypes); parameter values never recompile it."""
 
 
-def simulate(scenario: Scenario, config: SimConfig) -> RolloutResult:
+def simulate(scenario: Scenario, config: SimConfig, observer: Observer = STANDARD) -> RolloutResult:
     """Validate ``scenario`` and ``config`` (clear ``ValueError`` before tracing), then run ``rollout_jit``."""
     validate_config(config)
     validate_scenario(scenario)
-    return rollout_jit(scenario, config)
+    return rollout_jit(scenario, config, observer)

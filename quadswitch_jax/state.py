@@ -54,6 +54,7 @@ class ClosedLoopState:
         accel_meas: ``(4,)`` measured q'' = (z'', phi'', theta'', psi'') fed to (8), (9b), (9c).
         control: ``(4,)`` tau = (T, tau_phi, tau_theta, tau_psi) held over the last step.
         step: ``()`` int32 step count k; time is ``k * dt`` (never an accumulated float sum).
+        diverged: ``()`` bool; once set the variant is frozen at its last good state.
     """
 
     plant: PlantState
@@ -61,6 +62,7 @@ class ClosedLoopState:
     accel_meas: jax.Array
     control: jax.Array
     step: jax.Array
+    diverged: jax.Array
 
 
 def actuated(plant: PlantState) -> tuple[jax.Array, jax.Array]:
@@ -79,4 +81,5 @@ def init_state(initial: PlantState, adaptive_init: AdaptiveState) -> ClosedLoopS
         accel_meas=jnp.zeros(4, dtype),
         control=jnp.zeros(4, dtype),
         step=jnp.zeros((), jnp.int32),
+        diverged=jnp.zeros((), bool),
     )
