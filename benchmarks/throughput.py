@@ -1,35 +1,80 @@
-"""Closed-loop throughput of the paper scenario: compile time, the 60 s run, variant-steps per second.
+"""Closed-loop throughput of the paper scenario, against the practical peak of XLA on this machine
+and against a vectorised NumPy implementation, all measured in one run.
 
 One variant-step = plant, controller and adaptive laws of one variant advanced by one step.
-Prints one JSON object (and a table to stderr); medians of ``--repeats`` runs, compile time apart.
+Prints one JSON object with ``variant_steps_per_s`` (at ``--batch``), ``useful_flops_per_variant_step``,
+``achieved_gflops``, ``peak_gflops`` (the measured practical elementwise peak), ``numpy_speedup``
+(at batch 1024), ``compile_s``; ``--jsonl FILE`` also writes one line per batch size; a table goes to
+stderr and ``--plot FILE`` draws throughput against batch size. Medians of ``--repeats`` runs,
+compile time reported apart.
 
-    python benchmarks/throughput.py               # batches 1, 256, 4096 (float32)
-    python benchmarks/throughput.py --quick       # < 1 min
+    python benchmarks/throughput.py --batch 4096 --json out.json
+    python benchmarks/throughput.py --host-devices 2 --batch 4096   # shard the batch over both cores
+    python benchmarks/throughput.py --quick                          # < 2 min
+
+``--host-devices K`` sets ``XLA_FLAGS=--xla_force_host_platform_device_count=K`` before JAX is
+imported (it must be) and shards the variant axis over the K host devices, so XLA uses K cores.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
+import os
 import sys
 import time
-import warnings
 
-import jax
-import jax.numpy as jnp
-import numpy as np
 
-sys.path.insert(0, __file__.rsplit("/", 1)[0])
+def _parse(argv):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", type=int, default=4096, help="the batch of the headline number")
+    ap.add_argument("--batches", type=int, nargs="+", default=None,
+                    help="batch sizes of the scaling sweep (default 1 16 256 1024 4096 16384 65536)")
+    ap.add_argument("--t-final", type=float, default=1.0, help="horizon of the timed batched runs (s)")
+    ap.add_argument("--integrator", default="rk4", choices=["rk4", "rk2", "euler"])
+    ap.add_argument("--unroll", type=int, default=1)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--host-devices", type=int, default=1, help="shard the batch over this many host devices")
+    ap.add_argument("--x64", action="store_true", help="float64 instead of float32")
+    ap.add_argument("--no-numpy", action="store_true", help="skip the NumPy baseline")
+    ap.add_argument("--quick", action="store_true", help="fewer batch sizes, short horizons")
+    ap.add_argument("--json", help="write the JSON object here")
+    ap.add_argument("--jsonl", help="write one JSON line per batch size here")
+    ap.add_argument("--plot", help="PNG of throughput against batch size")
+    return ap.parse_args(argv)
+
+
+ARGS = _parse(sys.argv[1:]) if __name__ == "__main__" else None
+if ARGS is not None and ARGS.host_devices > 1:
+    if "jax" in sys.modules:
+        raise RuntimeError("--host-devices must be applied before jax is imported")
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={ARGS.host_devices}").strip()
+
+import dataclasses  # noqa: E402
+import statistics  # noqa: E402
+import warnings  # noqa: E402
+
+import jax  # noqa: E402
+
+if ARGS is not None and ARGS.x64:
+    jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from jax import lax  # noqa: E402
+from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import _flops  # noqa: E402
 from _common import machine, time_call  # noqa: E402
 
 import quadswitch_jax as qs  # noqa: E402
 
 warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
+_rollout_module = sys.modules["quadswitch_jax.rollout"]
 
 
 def batched_variants(base, n, seed=0):
-    """n payload variants (masses and inertias +-10 %) of the paper scenario."""
+    """n payload variants (masses and inertias +-10 %) of the paper scenario; other leaves shared."""
     rng = np.random.default_rng(seed)
     v = base.vehicle
     vehicle = dataclasses.replace(
@@ -40,58 +85,190 @@ def batched_variants(base, n, seed=0):
     return dataclasses.replace(base, vehicle=vehicle)
 
 
-def measure_batch(base, config, batch, repeats):
+def shard(batch, base, devices):
+    """Place the batched leaves split over ``devices`` along the variant axis, the rest replicated."""
+    if len(devices) == 1:
+        return batch
+    mesh = Mesh(np.array(devices), ("variant",))
+    axes = qs.batch_in_axes(batch, base)
+    return jax.tree.map(lambda x, a: jax.device_put(x, NamedSharding(mesh, PartitionSpec("variant" if a == 0 else None))),
+                        batch, axes)
+
+
+def useful_flops(base, config, batch=256, transcendental_flops=20.0):
+    """Flops per variant-step from the jaxpr of one step over a batch (shared time-only work, e.g.
+    the reference and disturbance, counts once per batch-step), divided by the batch."""
     scn = batched_variants(base, batch)
+    axes = qs.batch_in_axes(scn, base)
+    derived = _rollout_module.derive(base, config.dt)
+
+    def one(s):
+        d = _rollout_module.derive(s, config.dt)
+        state = qs.init_state(s.initial, s.adaptive_init)
+        return _rollout_module.step((state, qs.STANDARD.init(s, config)), s, d, config)
+
+    del derived
+
+    def derive_only(s):
+        return _rollout_module.derive(s, config.dt)
+
+    counted = _flops.count(jax.make_jaxpr(jax.vmap(one, in_axes=(axes,)))(scn), transcendental_flops)
+    single = _flops.count(jax.make_jaxpr(one)(base), transcendental_flops)
+    # derive() (P, varrho: once per rollout) sits inside `one` for vmapping; take its cost out again
+    d_batched = _flops.count(jax.make_jaxpr(jax.vmap(derive_only, in_axes=(axes,)))(scn), transcendental_flops)
+    d_cost = _flops.count(jax.make_jaxpr(derive_only)(base), transcendental_flops)
+    return {
+        "useful_flops_per_variant_step": (counted["flops"] - d_batched["flops"]) / batch,
+        "single_variant_source_flops": single["flops"] - d_cost["flops"],
+        "single_variant_transcendental_ops": single["transcendental_ops"] - d_cost["transcendental_ops"],
+        "single_variant_arithmetic_ops": single["arithmetic_ops"] - d_cost["arithmetic_ops"],
+        "transcendental_flops_each": transcendental_flops,
+    }
+
+
+def practical_peak(dtype, n=4096, inner=32, iters=4000, repeats=5):
+    """GFLOP/s of a cache-resident chain of FMAs under XLA (x = a x + b, ``inner`` per loop trip),
+    over ``n`` elements on each device: the practical elementwise peak XLA reaches here."""
+    devices = jax.devices()
+    a, b = jnp.asarray(0.999, dtype), jnp.asarray(1e-3, dtype)
+
+    def chain(x):
+        def body(_, x):
+            for _ in range(inner):
+                x = x * a + b
+            return x
+        return lax.fori_loop(0, iters, body, x)
+
+    x = jnp.linspace(0.0, 1.0, n * len(devices), dtype=dtype)
+    if len(devices) > 1:
+        x = jax.device_put(x, NamedSharding(Mesh(np.array(devices), ("v",)), PartitionSpec("v")))
+    f = jax.jit(chain).lower(x).compile()
+    t = time_call(f, x, repeats=repeats)["median_s"]
+    return 2.0 * inner * iters * x.size / t / 1e9
+
+
+def theoretical_peak(dtype_bytes):
+    """Cores x clock x FMA units (2) x SIMD lanes x 2, from /proc/cpuinfo (context only)."""
+    flags, mhz = "", None
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags") and not flags:
+                    flags = line
+                if line.startswith("cpu MHz") and mhz is None:
+                    mhz = float(line.split(":")[1])
+    except OSError:
+        return None
+    bits = 512 if "avx512f" in flags else 256 if "avx2" in flags else 128
+    lanes = bits // (8 * dtype_bytes)
+    if mhz is None:
+        return None
+    return {"simd_bits": bits, "clock_mhz": mhz, "cores": os.cpu_count(),
+            "gflops": os.cpu_count() * mhz / 1e3 * 2 * lanes * 2}
+
+
+def measure_batch(base, config, batch, repeats, devices):
+    scn = shard(batched_variants(base, batch), base, devices)
     fn = jax.jit(lambda s: qs.rollout_batch(s, config, base).metrics)
     t0 = time.perf_counter()
     compiled = fn.lower(scn).compile()
     compile_s = time.perf_counter() - t0
     timing = time_call(compiled, scn, repeats=repeats)
-    steps = config.n_steps * batch
+    mem = compiled.memory_analysis()
+    temp = getattr(mem, "temp_size_in_bytes", None) if mem is not None else None
     return {"batch": batch, "steps": config.n_steps, "compile_s": compile_s, **timing,
-            "variant_steps_per_s": steps / timing["median_s"]}
+            "variant_steps_per_s": batch * config.n_steps / timing["median_s"],
+            "xla_temp_bytes": temp}
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--batches", type=int, nargs="+", default=[1, 256, 4096])
-    ap.add_argument("--t-final", type=float, default=2.0, help="horizon of the batched runs (s)")
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--quick", action="store_true", help="batches 1 and 256, 1 s")
-    ap.add_argument("--json", help="also write the JSON object here")
-    args = ap.parse_args(argv)
-    if args.quick:
-        args.batches, args.t_final = [1, 256], 1.0
-
+def main(args):
+    quick = args.quick
+    batches = args.batches or ([1, 256, 1024, 4096] if quick else [1, 16, 256, 1024, 4096, 16384, 65536])
+    if args.batch not in batches:
+        batches = sorted(set(batches) | {args.batch})
+    devices = jax.devices()
     base = qs.paper_scenario()
-    dtype = str(base.vehicle.mass.dtype)
-    out = {"machine": machine(), "dtype": dtype}
+    dtype = base.vehicle.mass.dtype
+    t_final = 0.5 if quick else args.t_final
+    config = qs.paper_config(t_final=t_final, save_every=max(1, int(round(t_final / 1e-3))),
+                             integrator=args.integrator, unroll=args.unroll)
+    out = {"machine": machine(), "dtype": str(dtype), "dt": config.dt, "integrator": config.integrator,
+           "unroll": config.unroll, "host_devices": len(devices), "t_final_timed_s": t_final,
+           "repeats": args.repeats}
 
-    full = qs.paper_config()
+    full = qs.paper_config(integrator=args.integrator, unroll=args.unroll)
     t0 = time.perf_counter()
     compiled = qs.rollout_jit.lower(base, config=full).compile()
     out["compile_s"] = time.perf_counter() - t0
-    out["paper_60s"] = {"steps": full.n_steps, "dt": full.dt, **time_call(compiled, base, repeats=args.repeats)}
+    out["paper_60s_single"] = {"steps": full.n_steps, **time_call(compiled, base, repeats=args.repeats)}
 
-    config = qs.paper_config(t_final=args.t_final, save_every=max(1, int(round(args.t_final / 1e-3))))
-    out["dt"] = config.dt
-    out["integrator"] = config.integrator
-    out["batches"] = [measure_batch(base, config, b, args.repeats) for b in args.batches]
-    out["variant_steps_per_s"] = out["batches"][-1]["variant_steps_per_s"]
+    flops = useful_flops(base, config)
+    out.update(flops)
+    out["peak_gflops"] = practical_peak(dtype)
+    out["theoretical_peak"] = theoretical_peak(np.dtype(dtype).itemsize)
 
-    print(json.dumps(out, indent=1))
+    rows = []
+    for b in batches:
+        r = measure_batch(base, config, b, args.repeats, devices)
+        r["achieved_gflops"] = r["variant_steps_per_s"] * flops["useful_flops_per_variant_step"] / 1e9
+        rows.append(r)
+        print(f"  batch {b}: {r['variant_steps_per_s']:.3e} variant-steps/s", file=sys.stderr)
+    out["batches"] = rows
+    head = next(r for r in rows if r["batch"] == args.batch)
+    out["variant_steps_per_s"] = head["variant_steps_per_s"]
+    out["achieved_gflops"] = head["achieved_gflops"]
+    out["fraction_of_practical_peak"] = head["achieved_gflops"] / out["peak_gflops"]
+
+    if not args.no_numpy:
+        import importlib.util
+
+        spec = importlib.util.spec_from_file_location("numpy_baseline", os.path.join(os.path.dirname(__file__), "numpy_baseline.py"))
+        nb = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(nb)
+        np_res = nb.throughput(1024, 0.1 if quick else 0.5, repeats=args.repeats,
+                               dtype=np.float64 if args.x64 else np.float32)
+        jax_1024 = next((r for r in rows if r["batch"] == 1024), None) or measure_batch(base, config, 1024, args.repeats, devices)
+        out["numpy_baseline"] = np_res
+        out["numpy_speedup"] = jax_1024["variant_steps_per_s"] / np_res["variant_steps_per_s"]
+
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=1)
-    print(f"\n{out['machine']['cpu']} ({out['machine']['cores']} cores), jax {out['machine']['jax']}, {dtype}, "
-          f"dt = {config.dt} s", file=sys.stderr)
-    print(f"compile {out['compile_s']:.2f} s; 60 s paper run {out['paper_60s']['median_s']:.3f} s (median of {args.repeats})",
-          file=sys.stderr)
-    print(f"{'batch':>7} {'steps':>7} {'median s':>9} {'variant-steps/s':>16} {'compile s':>9}", file=sys.stderr)
-    for r in out["batches"]:
-        print(f"{r['batch']:>7} {r['steps']:>7} {r['median_s']:>9.3f} {r['variant_steps_per_s']:>16.3e} {r['compile_s']:>9.2f}",
-              file=sys.stderr)
+    if args.jsonl:
+        with open(args.jsonl, "w") as f:
+            for r in rows:
+                f.write(json.dumps({**r, "dtype": out["dtype"], "integrator": out["integrator"],
+                                    "host_devices": out["host_devices"], "cpu": out["machine"]["cpu"]}) + "\n")
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        ax.loglog([r["batch"] for r in rows], [r["variant_steps_per_s"] for r in rows], "o-")
+        ax.set(xlabel="batch (variants)", ylabel="variant-steps / s",
+               title=f"{out['integrator']}, {out['dtype']}, {len(devices)} host device(s)")
+        ax.grid(alpha=0.3, which="both")
+        fig.tight_layout()
+        fig.savefig(args.plot, dpi=110)
+
+    print(json.dumps(out, indent=1))
+    m = out["machine"]
+    print(f"\n{m['cpu']} ({m['cores']} cores), jax {m['jax']}, {out['dtype']}, {out['integrator']}, dt = {out['dt']} s, "
+          f"{len(devices)} host device(s); medians of {args.repeats}", file=sys.stderr)
+    print(f"compile {out['compile_s']:.2f} s; 60 s paper run (batch 1) {out['paper_60s_single']['median_s']:.3f} s", file=sys.stderr)
+    print(f"useful flops / variant-step {out['useful_flops_per_variant_step']:.0f} (transcendental = {flops['transcendental_flops_each']:g}); "
+          f"practical peak {out['peak_gflops']:.1f} GFLOP/s", file=sys.stderr)
+    print(f"{'batch':>7} {'median s':>9} {'variant-steps/s':>16} {'GFLOP/s':>8} {'% peak':>7} {'compile s':>9}", file=sys.stderr)
+    for r in rows:
+        print(f"{r['batch']:>7} {r['median_s']:>9.3f} {r['variant_steps_per_s']:>16.3e} {r['achieved_gflops']:>8.2f} "
+              f"{100 * r['achieved_gflops'] / out['peak_gflops']:>6.1f}% {r['compile_s']:>9.2f}", file=sys.stderr)
+    if "numpy_speedup" in out:
+        print(f"NumPy baseline (batch 1024): {out['numpy_baseline']['variant_steps_per_s']:.3e} variant-steps/s; "
+              f"JAX is {out['numpy_speedup']:.1f}x faster", file=sys.stderr)
+    return out
 
 
 if __name__ == "__main__":
-    main()
+    main(ARGS)
