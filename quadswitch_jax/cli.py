@@ -125,7 +125,7 @@ def simulate_main(args, argv) -> dict:
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     io.save_trajectory(out / "trajectory.npz", result.trajectory)
     if not args.no_plots:
-        plotting.save_paper_figures(result.trajectory, scenario.disturbance, out)
+        plotting.save_paper_figures(result.trajectory, scenario.disturbance, out, config.metrics_start)
     r, mx = summary["rms_error"], summary["max_abs_error"]
     print(f"ADT threshold (10): {summary['adt_threshold_s']:.4f} s (paper prints {PAPER_ADT_S}); schedule ADT "
           f"(N0={chatter:g}): {sched_adt:.3g} s -> {'satisfied' if summary['adt_satisfied'] else 'VIOLATED'}")

@@ -47,17 +47,22 @@ def fig_disturbance(traj, disturbance_params):
     return fig
 
 
-def fig_errors(traj):
-    """Fig. 5: tracking errors, z in m, attitudes in degrees."""
+def fig_errors(traj, transient: float = 5.0):
+    """Fig. 5: tracking errors, z in m, attitudes in degrees; the right column zooms on t >= transient."""
     t, e = _np(traj.t), _np(traj.error).copy()
     e[:, 1:] = np.degrees(e[:, 1:])
-    fig, axes = plt.subplots(4, 1, figsize=(7, 7), sharex=True)
-    for i, ax in enumerate(axes):
-        ax.plot(t, e[:, i], lw=1)
-        ax.set_ylabel(_ERR_LABELS[i])
-        ax.grid(alpha=0.3)
-    axes[0].set_title("Tracking errors")
-    axes[-1].set_xlabel("t (s)")
+    late = t >= transient
+    fig, axes = plt.subplots(4, 2, figsize=(10, 7), sharex="col", gridspec_kw={"width_ratios": [1, 2]})
+    for i in range(4):
+        axes[i, 0].plot(t, e[:, i], lw=1)
+        axes[i, 0].set_ylabel(_ERR_LABELS[i])
+        axes[i, 1].plot(t[late], e[late, i], lw=1)
+        for ax in axes[i]:
+            ax.grid(alpha=0.3)
+    axes[0, 0].set_title("Tracking errors")
+    axes[0, 1].set_title(f"after the transient (t >= {transient:g} s)")
+    for ax in axes[-1]:
+        ax.set_xlabel("t (s)")
     fig.tight_layout()
     return fig
 
@@ -114,7 +119,7 @@ def fig_overview(traj):
     return fig
 
 
-def save_paper_figures(traj, disturbance_params, out_dir) -> list[Path]:
+def save_paper_figures(traj, disturbance_params, out_dir, transient: float = 5.0) -> list[Path]:
     """Write Figs. 3-8 (and the lateral drift and overview) as PNG into ``out_dir``."""
     out = Path(out_dir)
     n = int(np.max(_np(traj.plant_mode))) + 1
@@ -122,7 +127,7 @@ def save_paper_figures(traj, disturbance_params, out_dir) -> list[Path]:
     figs = {
         "fig3_switching.png": fig_switching(traj),
         "fig4_disturbance.png": fig_disturbance(traj, disturbance_params),
-        "fig5_tracking_errors.png": fig_errors(traj),
+        "fig5_tracking_errors.png": fig_errors(traj, transient),
         "lateral_drift.png": fig_lateral(traj),
         "overview.png": fig_overview(traj),
     }
