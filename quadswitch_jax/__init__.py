@@ -41,4 +41,18 @@ from quadswitch_jax.switching import (
     schedule_average_dwell_time,
 )
 
+from quadswitch_jax.tune import (
+    CostWeights,
+    TuneResult,
+    TuneSettings,
+    batch_loss,
+    sample_payload_variants,
+    step_size_check,
+    to_gains,
+    to_unconstrained,
+    tracking_observer,
+    tune_config,
+)
+from quadswitch_jax.tune import tune as tune_gains
+
 __version__ = "0.1.0"

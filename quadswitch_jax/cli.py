@@ -33,6 +33,9 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--gains", type=Path, default=None, help="JSON of controller gains (the tuner's format)")
     sim.add_argument("--chatter-bound", type=float, default=None, help="N0 of Definition 1 (default 2)")
     sim.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    from quadswitch_jax import cli_tune
+
+    cli_tune.add_parser(sub)
     return ap
 
 
@@ -144,6 +147,10 @@ def main(argv=None) -> int:
     try:
         if args.command == "simulate":
             simulate_main(args, argv)
+        elif args.command == "tune":
+            from quadswitch_jax import cli_tune
+
+            return cli_tune.run(args, argv)
     except ValueError as err:
         print(f"quadswitch: error: {err}", file=sys.stderr)
         return 2
