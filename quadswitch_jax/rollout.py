@@ -98,6 +98,15 @@ def step(carry, scenario: Scenario, derived: Derived, config: SimConfig, observe
     dt = config.dt
     integrate = INTEGRATORS[config.integrator]
     t = _time(state, dt)
+    # A frozen (diverged) variant computes its discarded step from the initial state, not from the
+    # state whose step overflowed: no inf/NaN is ever formed, so reverse mode through the masks stays finite.
+    fresh = lambda x, x0: jnp.where(state.diverged, x0, x)  # noqa: E731
+    live = dataclasses.replace(
+        state,
+        plant=jax.tree.map(fresh, state.plant, scenario.initial),
+        adaptive=jax.tree.map(fresh, state.adaptive, scenario.adaptive_init),
+        accel_meas=fresh(state.accel_meas, jnp.zeros_like(state.accel_meas)),
+    )
     sigma_c = active_mode(scenario.controller_schedule, t)
     sigma_p = active_mode(scenario.plant_schedule, t)
     body = phase_body(scenario.vehicle, sigma_p)
@@ -106,14 +115,14 @@ def step(carry, scenario: Scenario, derived: Derived, config: SimConfig, observe
     def dist(s):
         return disturbance(scenario.disturbance, t + s)
 
-    e, e_dot, qdd_d = _tracking(state.plant, scenario, t)
-    terms = control_law(e, e_dot, qdd_d, state.accel_meas, gains, derived.blocks, state.adaptive, sigma_c)
+    e, e_dot, qdd_d = _tracking(live.plant, scenario, t)
+    terms = control_law(e, e_dot, qdd_d, live.accel_meas, gains, derived.blocks, live.adaptive, sigma_c)
 
     if config.timing == "zoh":
-        adaptive = adaptive_update(state.adaptive, sigma_c, terms.r_norm, terms.regressor, gains,
+        adaptive = adaptive_update(live.adaptive, sigma_c, terms.r_norm, terms.regressor, gains,
                                    derived.varrho_sigma, dt, derived.theta_blend)
         h = dt / config.substeps
-        plant = state.plant
+        plant = live.plant
         for i in range(config.substeps):  # static and small: unrolled
             plant = integrate(lambda x, s, s0=i * h: plant_rhs(x, terms.tau, body, dist(s0 + s)), plant, h)
         tau_end = terms.tau
@@ -122,18 +131,18 @@ def step(carry, scenario: Scenario, derived: Derived, config: SimConfig, observe
         def closed_loop_rhs(y, s):
             x, a = y
             ee, ee_dot, qdd = _tracking(x, scenario, t + s)
-            c = control_law(ee, ee_dot, qdd, state.accel_meas, gains, derived.blocks, a, sigma_c)
+            c = control_law(ee, ee_dot, qdd, live.accel_meas, gains, derived.blocks, a, sigma_c)
             return plant_rhs(x, c.tau, body, dist(s)), adaptive_rates(a, sigma_c, c.r_norm, c.regressor, gains,
                                                                        derived.varrho_sigma)
 
-        plant, adaptive = integrate(closed_loop_rhs, (state.plant, state.adaptive), dt)
+        plant, adaptive = integrate(closed_loop_rhs, (live.plant, live.adaptive), dt)
         ee, ee_dot, qdd = _tracking(plant, scenario, t + dt)
-        tau_end = control_law(ee, ee_dot, qdd, state.accel_meas, gains, derived.blocks, adaptive, sigma_c).tau
+        tau_end = control_law(ee, ee_dot, qdd, live.accel_meas, gains, derived.blocks, adaptive, sigma_c).tau
 
     if config.accel == "previous_step":
         accel = actuated_acceleration(plant, tau_end, body, dist(dt))
     else:
-        accel = jnp.zeros_like(state.accel_meas)
+        accel = jnp.zeros_like(live.accel_meas)
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree.leaves((plant, adaptive, accel))]))
     xi_norm = terms.regressor[1]
     diverged_now = ~state.diverged & (~finite | (xi_norm > config.divergence_bound))
