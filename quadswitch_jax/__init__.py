@@ -41,6 +41,27 @@ from quadswitch_jax.switching import (
     schedule_average_dwell_time,
 )
 
+from quadswitch_jax.sweep import (
+    SWEEP,
+    Dist,
+    Payload,
+    PayloadModel,
+    ScheduleSpec,
+    SweepMetrics,
+    SweepResult,
+    SweepSpec,
+    load_spec,
+    make_observer,
+    resimulate,
+    run_sweep,
+    sample_variants,
+    spec_from_dict,
+    spec_to_dict,
+    summarize,
+    validate_spec,
+    wilson_interval,
+    write_outputs,
+)
 from quadswitch_jax.tune import (
     CostWeights,
     TuneResult,

@@ -1,0 +1,121 @@
+"""``quadswitch sweep``: Monte Carlo robustness sweep, a thin argparse layer over :mod:`quadswitch_jax.sweep`.
+
+Writes into ``--out``: ``sweep_manifest.json`` and ``chunks/`` (for ``--resume``), ``metrics.npz``
+and ``metrics.csv`` (one row per variant), ``summary.json`` and the figures (histograms, error vs
+payload mass, worst-case trajectories re-simulated).
+
+Until it is wired into ``quadswitch``: ``python -m quadswitch_jax.cli_sweep --n 1000 --out runs/mc``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime as _dt
+import json
+import sys
+import warnings
+from pathlib import Path
+
+
+def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    ap.add_argument("--n", type=int, required=True, help="number of variants")
+    ap.add_argument("--seed", type=int, default=0, help="PRNG seed (variant i uses fold_in(key(seed), i)); default 0")
+    ap.add_argument("--spec", type=Path, default=None,
+                    help="JSON sweep spec (params / payload / schedule / settle_band); default: masses and inertias +-20 %%")
+    ap.add_argument("--out", type=Path, default=None, help="output directory (default runs/sweep-<timestamp>/)")
+    ap.add_argument("--t-final", type=float, default=None, help="horizon in s (default 60)")
+    ap.add_argument("--dt", type=float, default=None, help="control/integration step in s (default 1e-3)")
+    ap.add_argument("--transient", type=float, default=None, help="metrics ignore t < this (s; default 5)")
+    ap.add_argument("--divergence-bound", type=float, default=None, help="||xi|| above this counts as diverged (default 1e3)")
+    ap.add_argument("--chunk-size", type=int, default=None, help="variants per chunk (default: from the memory budget)")
+    ap.add_argument("--memory-budget-gb", type=float, default=None,
+                    help="memory for the chunks in flight, GiB over all devices (default: half the free memory)")
+    ap.add_argument("--resume", action="store_true", help="continue the sweep in --out (refused if spec/seed/version differ)")
+    ap.add_argument("--scenario", type=Path, default=None, help="JSON overriding the base scenario (as `simulate --scenario`)")
+    ap.add_argument("--gains", type=Path, default=None, help="JSON of base controller gains (the tuner's format)")
+    ap.add_argument("--x64", action="store_true", help="run in float64 (default float32)")
+    ap.add_argument("--worst", type=int, default=3, help="re-simulate and plot this many worst variants (default 3)")
+    ap.add_argument("--worst-metric", default="max_e_z_m", help="column that ranks the worst variants (diverged first)")
+    ap.add_argument("--no-plots", action="store_true", help="skip the figures")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return ap
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Register ``sweep`` on the ``quadswitch`` sub-parsers."""
+    return add_arguments(subparsers.add_parser("sweep", help="Monte Carlo robustness sweep over payloads, disturbances, schedules"))
+
+
+def sweep_main(args, argv) -> dict:
+    import jax
+
+    if args.x64:
+        jax.config.update("jax_enable_x64", True)
+    import quadswitch_jax as qs
+    from quadswitch_jax import io, sweep
+
+    base, config = qs.paper_scenario(), qs.paper_config()
+    if args.scenario is not None:
+        base, config = io.apply_overrides(base, config, io.load_json(args.scenario))
+    if args.gains is not None:
+        base = dataclasses.replace(base, gains=io.load_gains(args.gains, base.gains))
+    over = {k: v for k, v in (("t_final", args.t_final), ("dt", args.dt), ("metrics_start", args.transient),
+                              ("divergence_bound", args.divergence_bound)) if v is not None}
+    config = dataclasses.replace(config, **over)
+    spec = sweep.load_spec(args.spec) if args.spec is not None else sweep.spec_from_dict(sweep.DEFAULT_SPEC)
+    if args.worst < 0:
+        raise ValueError(f"--worst must be >= 0; got {args.worst}")
+    out = args.out or Path("runs") / _dt.datetime.now().strftime("sweep-%Y%m%d-%H%M%S")
+    budget = None if args.memory_budget_gb is None else int(args.memory_budget_gb * (1 << 30))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)  # the paper's base; reported in the summary
+        spec = sweep.validate_spec(spec, base, config)
+    print(f"quadswitch sweep: {args.n} variants, seed {args.seed}, {config.n_steps} steps of {config.dt:g} s, "
+          f"{'float64' if args.x64 else 'float32'}, {len(jax.devices())} device(s), output in {out}", file=sys.stderr)
+    result = sweep.run_sweep(spec, args.n, args.seed, config, base, out=out, chunk_size=args.chunk_size,
+                             memory_budget=budget, resume=args.resume, progress=not args.no_progress)
+    summary = result.summary
+    summary["provenance"]["command"] = [Path(sys.argv[0]).name] + list(argv)
+    if jax.process_index() == 0:
+        sweep.write_outputs(result, out)
+        if not args.no_plots:
+            from quadswitch_jax import sweep_plots
+
+            sweep_plots.save_sweep_figures(result.columns, out)
+            worst = sweep.worst_variants(result.columns, args.worst_metric, args.worst)
+            if worst:
+                cfg = dataclasses.replace(config, save_every=max(1, config.n_steps // 2000))
+                sweep_plots.save_worst_cases(spec, args.seed, worst, cfg, base, out, result.columns)
+            summary["worst_variants"] = worst
+            (out / "summary.json").write_text(json.dumps(sweep._jsonable(summary), indent=1))
+    lo, hi = summary["failure_rate_ci95"]
+    print(f"diverged {summary['n_diverged']}/{summary['n_variants']} = {summary['failure_rate']:.4f} "
+          f"(95 % CI {lo:.4f} - {hi:.4f}); chunk {summary['chunk_size']}, compile {summary['compile_time_s'] or 0:.1f} s, "
+          f"wall {summary['wall_time_s']:.1f} s, {summary['variants_per_s'] or 0:.1f} variants/s")
+    q = summary["metrics"].get("max_e_z_m", {})
+    if "q50" in q:
+        print(f"max |e_z| after transient: median {q['q50'] * 100:.2f} cm, 95 % {q['q95'] * 100:.2f} cm, "
+              f"99 % {q['q99'] * 100:.2f} cm; wrote {out}/summary.json, metrics.npz, metrics.csv"
+              + ("" if args.no_plots else ", figures"))
+    return summary
+
+
+def run(args, argv) -> int:
+    """Entry point for ``quadswitch sweep`` (``args`` from the parser of :func:`add_parser`)."""
+    try:
+        sweep_main(args, argv)
+    except ValueError as err:
+        print(f"quadswitch sweep: error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    ap = add_arguments(argparse.ArgumentParser(prog="quadswitch sweep", description=__doc__.splitlines()[0]))
+    return run(ap.parse_args(argv), argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

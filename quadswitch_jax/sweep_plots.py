@@ -1,0 +1,111 @@
+"""Matplotlib figures of a Monte Carlo sweep: metric histograms, error vs payload mass, worst cases.
+
+Not imported by the core. Worst-case trajectories are re-simulated with
+:func:`quadswitch_jax.sweep.resimulate` (i.e. :func:`quadswitch_jax.rollout`) and drawn with
+:mod:`quadswitch_jax.plotting`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from quadswitch_jax import plotting  # noqa: E402
+
+# (column, label, scale): angles are shown in degrees
+HIST_METRICS = (
+    ("rms_e_z_m", "RMS $e_z$ after transient (cm)", 100.0),
+    ("max_e_z_m", "max $|e_z|$ after transient (cm)", 100.0),
+    ("max_e_att_rad", "max attitude error after transient (deg)", np.degrees(1.0)),
+    ("switch_peak_e_z_m", "largest $|e_z|$ after a switch (cm)", 100.0),
+    ("switch_peak_e_att_rad", "largest attitude error after a switch (deg)", np.degrees(1.0)),
+    ("settle_time_max_s", "longest re-settle time after a switch (s)", 1.0),
+    ("max_lateral_m", "largest lateral drift (m)", 1.0),
+    ("max_thrust_N", "peak thrust (N)", 1.0),
+)
+
+
+def _ok(columns):
+    return ~np.asarray(columns["diverged"], bool)
+
+
+def fig_histograms(columns, bins: int = 30):
+    """Histograms of the error metrics over the non-diverged variants (non-finite values left out)."""
+    present = [m for m in HIST_METRICS if m[0] in columns]
+    ncol = 4
+    nrow = -(-len(present) // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 2.6 * nrow), squeeze=False)
+    ok = _ok(columns)
+    for ax, (name, label, scale) in zip(axes.ravel(), present):
+        x = np.asarray(columns[name], float)[ok] * scale
+        x = x[np.isfinite(x)]
+        if x.size:
+            ax.hist(x, bins=bins, color="C0")
+        ax.set_xlabel(label, fontsize=8)
+        ax.tick_params(labelsize=7)
+    for ax in axes.ravel()[len(present):]:
+        ax.axis("off")
+    n, k = ok.size, int((~ok).sum())
+    fig.suptitle(f"{n} variants, {k} diverged (left out)")
+    fig.tight_layout()
+    return fig
+
+
+def fig_error_vs_mass(columns, metric: str = "max_e_z_m", scale: float = 100.0, label: str = "max $|e_z|$ (cm)"):
+    """``metric`` against each phase's mass; diverged variants as red crosses on the top edge."""
+    phases = sorted(int(k.split("_")[1]) for k in columns if k.startswith("mass_") and k.endswith("_kg"))
+    fig, axes = plt.subplots(1, len(phases), figsize=(3.6 * len(phases), 3.0), squeeze=False, sharey=True)
+    ok = _ok(columns)
+    y = np.asarray(columns[metric], float) * scale
+    top = np.nanmax(np.where(np.isfinite(y) & ok, y, np.nan)) if np.any(ok & np.isfinite(y)) else 1.0
+    for ax, p in zip(axes[0], phases):
+        m = np.asarray(columns[f"mass_{p}_kg"], float)
+        ax.scatter(m[ok], y[ok], s=8, alpha=0.6)
+        if (~ok).any():
+            ax.scatter(m[~ok], np.full((~ok).sum(), top * 1.05), marker="x", color="C3", label="diverged")
+            ax.legend(fontsize=7)
+        ax.set_xlabel(f"mass of phase {p} (kg)")
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel(label)
+    fig.tight_layout()
+    return fig
+
+
+def save_sweep_figures(columns, out_dir) -> list[Path]:
+    """Write ``hist_metrics.png`` and ``error_vs_mass.png``."""
+    out = Path(out_dir)
+    paths = []
+    for name, fig in (("hist_metrics.png", fig_histograms(columns)), ("error_vs_mass.png", fig_error_vs_mass(columns))):
+        fig.savefig(out / name, dpi=100)
+        plt.close(fig)
+        paths.append(out / name)
+    return paths
+
+
+def save_worst_cases(spec, seed, indices, config, base, out_dir, columns=None) -> list[Path]:
+    """Re-simulate the variants ``indices`` with a saved trajectory and write their error and
+    switching figures (``worst_<rank>_variant<i>_errors.png``, ``..._switching.png``)."""
+    from quadswitch_jax.sweep import resimulate
+
+    out = Path(out_dir)
+    paths = []
+    for rank, i in enumerate(indices, start=1):
+        _, res = resimulate(spec, seed, int(i), config, base)
+        traj = res.trajectory
+        tag = f"worst_{rank}_variant{int(i)}"
+        fig = plotting.fig_errors(traj)
+        if columns is not None and bool(np.asarray(columns["diverged"])[i]):
+            fig.suptitle(f"variant {int(i)}: diverged at t = {float(np.asarray(columns['diverged_time_s'])[i]):.3f} s")
+        else:
+            fig.suptitle(f"variant {int(i)}")
+        fig.tight_layout()
+        for name, f in ((f"{tag}_errors.png", fig), (f"{tag}_switching.png", plotting.fig_switching(traj))):
+            f.savefig(out / name, dpi=100)
+            plt.close(f)
+            paths.append(out / name)
+    return paths

@@ -1,0 +1,277 @@
+"""Monte Carlo sweeps: against the single rollout, chunking, sharding, seeds, divergence, spec errors, resume, CLI."""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jax
+import matplotlib.image
+import numpy as np
+import pytest
+
+import quadswitch_jax as qs
+from quadswitch_jax import sweep as sw
+from tests.conftest import tree_allclose
+
+ROOT = Path(__file__).resolve().parent.parent
+T_FINAL = 3.0
+
+FULL_SPEC = {
+    "params": {
+        "vehicle.arm": {"dist": "uniform", "low": 0.18, "high": 0.22},
+        "disturbance.pulse_height[3]": {"dist": "uniform", "low": 0.0, "high": 1e-3},
+        "initial.euler": {"dist": "normal", "mean": 0.1, "std": 0.02},
+        "gains.boundary_layer": {"dist": "choice", "values": [0.05, 0.1]},
+    },
+    "payload": {
+        "airframe_mass": {"dist": "uniform", "low": 1.4, "high": 1.6},
+        "airframe_inertia": [1.69e-5, 1.69e-5, 3.38e-5],
+        "payloads": [
+            {"mass": {"dist": "uniform", "low": 0.05, "high": 0.15}, "offset": {"dist": "normal", "mean": [0, 0, -0.1], "std": 0.01},
+             "size": [0.05, 0.05, 0.05], "phases": [2, 3]},
+            {"mass": {"dist": "lognormal", "median": 0.1, "sigma": 0.2}, "offset": [0.0, 0.0, -0.12], "phases": [3]},
+        ],
+    },
+    "schedule": {"dwell_time": 0.5, "chatter_bound": 2, "max_switches": 6,
+                 "controller_delay": {"dist": "uniform", "low": 0.0, "high": 0.02}},
+}
+
+
+def _config(**kw):
+    return qs.paper_config(t_final=kw.pop("t_final", T_FINAL), metrics_start=kw.pop("metrics_start", 1.0), **kw)
+
+
+def _switching_base():
+    """The paper scenario with switches at 1 and 2 s, so a 3 s run crosses two."""
+    sched = qs.make_schedule([1.0, 2.0], [1, 2, 3])
+    return dataclasses.replace(qs.paper_scenario(), plant_schedule=sched, controller_schedule=sched)
+
+
+def test_identical_variants_reproduce_single_rollout():
+    base, config = _switching_base(), _config()
+    res = sw.run_sweep(sw.SweepSpec(), 3, 0, config, base, chunk_size=3, progress=False)
+    c = res.columns
+    # the core's STANDARD observer on one rollout, independent of the sweep observer
+    one = qs.rollout_jit(base, sw.sweep_config(config))
+    m = one.metrics
+    for i in range(3):
+        np.testing.assert_allclose([c[f"rms_e_{k}_{u}"][i] for k, u in zip(sw.COORDS, sw.UNITS)], qs.rms_error(m), rtol=1e-12)
+        np.testing.assert_allclose([c[f"max_e_{k}_{u}"][i] for k, u in zip(sw.COORDS, sw.UNITS)], m.max_abs_error, rtol=1e-12)
+        np.testing.assert_allclose(c["max_thrust_N"][i], m.max_thrust, rtol=1e-12)
+        np.testing.assert_allclose(c["effort_T_N2s"][i], m.sum_sq_control[0] * config.dt, rtol=1e-12)
+        assert not c["diverged"][i]
+    assert np.all(c["n_switches"] == 2)
+    # per-switch peaks and re-settle times against the saved trajectory (every step), computed in NumPy
+    traj = qs.rollout_jit(base, dataclasses.replace(config, save_every=1)).trajectory
+    t, e = np.asarray(traj.t)[:-1], np.asarray(traj.error)[:-1]  # samples at t_k = k dt, k < n_steps
+    pm, cm = np.asarray(traj.plant_mode)[:-1], np.asarray(traj.controller_mode)[:-1]
+    mass, k1 = np.array([1.5, 1.6, 1.7]), np.array([120.0, 150.0, 200.0])
+    dev = np.abs(e - np.stack([-mass[pm] * 9.81 / (2.0 * k1[cm]), 0 * t, 0 * t, 0 * t], axis=1))
+    out = np.any(dev > np.asarray(sw.DEFAULT_SETTLE_BAND), axis=1)
+    for s, (t0, t1) in enumerate([(1.0, 2.0), (2.0, T_FINAL)]):
+        w = (t >= t0) & (t < t1)
+        np.testing.assert_allclose(res.arrays["switch_peak_abs_e"][0, s], np.abs(e[w]).max(axis=0), rtol=1e-12)
+        expect = 0.0 if not out[w].any() else (np.inf if out[w][-1] else t[w][out[w]].max() + config.dt - t0)
+        np.testing.assert_allclose(res.arrays["switch_settle_time_s"][0, s], expect, rtol=1e-9)
+    assert np.isnan(res.arrays["switch_peak_abs_e"][0, 2:]).all()  # padding slots: no switch
+
+
+def test_chunked_equals_unchunked_and_same_seed_same_result():
+    base, config = qs.paper_scenario(), _config(t_final=2.0)
+    spec = sw.spec_from_dict(FULL_SPEC)
+    whole = sw.run_sweep(spec, 6, 7, config, base, chunk_size=6, progress=False)
+    chunked = sw.run_sweep(spec, 6, 7, config, base, chunk_size=4, progress=False)  # last chunk padded 2 -> 4
+    # different batch shapes may vectorise differently in XLA: float64 rounding only
+    tree_allclose(chunked.columns, whole.columns, rtol=1e-11, atol=1e-15)
+    tree_allclose(chunked.arrays, whole.arrays, rtol=1e-11, atol=1e-15)
+    again = sw.run_sweep(spec, 6, 7, config, base, chunk_size=6, progress=False)
+    tree_allclose(again.columns, whole.columns)  # exact
+    other = sw.run_sweep(spec, 6, 8, config, base, chunk_size=6, progress=False)
+    assert not np.allclose(other.columns["mass_1_kg"], whole.columns["mass_1_kg"])
+    # a variant depends on its index only: variants 2..5 of a sweep are the same draws
+    sub = sw.sample_variants(sw.resolve_spec(spec, base), base, jax.random.key(7), np.arange(2, 6))
+    np.testing.assert_array_equal(np.asarray(sub.vehicle.mass[:, 0]), whole.columns["mass_1_kg"][2:])
+
+
+def test_sampled_bodies_are_physical_and_schedules_satisfy_definition1():
+    base = qs.paper_scenario()
+    spec = sw.resolve_spec(sw.spec_from_dict(FULL_SPEC), base)
+    batch = sw.sample_variants(spec, base, jax.random.key(3), np.arange(64))
+    inertia = np.asarray(batch.vehicle.inertia)
+    ixx, iyy, izz = inertia[..., 0], inertia[..., 1], inertia[..., 2]
+    assert np.all(ixx <= iyy + izz + 1e-15) and np.all(iyy <= ixx + izz + 1e-15) and np.all(izz <= ixx + iyy + 1e-15)
+    for i in range(64):
+        times = np.asarray(batch.plant_schedule.switch_times[i])
+        modes = np.asarray(batch.plant_schedule.modes[i])
+        finite = times[np.isfinite(times)]
+        assert finite.size >= 1 and np.all(np.diff(finite) > 0)
+        assert np.all(modes[1:] != modes[:-1]) and modes[0] == 0
+        # NumPy Definition 1 check of the JAX sampler
+        assert qs.schedule_average_dwell_time(finite, 2.0) >= 0.5 - 1e-9
+        delay = np.asarray(batch.controller_schedule.switch_times[i]) - times
+        assert 0 <= delay[0] <= 0.02
+    # parallel-axis theorem against the two-body closed form: I = I0 + mu d^2 (mu the reduced mass)
+    fixed = sw.spec_from_dict({"payload": {"airframe_mass": 1.5, "airframe_inertia": [1e-3, 2e-3, 3e-3],
+                                           "payloads": [{"mass": 0.1, "offset": [0.0, 0.0, -0.1], "phases": [2, 3]}]}})
+    one = sw.sample_variants(fixed, base, jax.random.key(0), np.arange(1))
+    mu, d2 = 1.5 * 0.1 / 1.6, 0.1 ** 2
+    np.testing.assert_allclose(np.asarray(one.vehicle.mass[0]), [1.5, 1.6, 1.6], rtol=1e-14)
+    loaded = [1e-3 + mu * d2, 2e-3 + mu * d2, 3e-3]
+    np.testing.assert_allclose(np.asarray(one.vehicle.inertia[0]), [[1e-3, 2e-3, 3e-3], loaded, loaded], rtol=1e-12)
+
+
+def test_absurd_variant_is_flagged_diverged_and_leaves_others_unchanged():
+    base, config = qs.paper_scenario(), _config(t_final=2.0)
+    masses = {"vehicle.mass": {"dist": "uniform", "low": 0.9, "high": 1.1, "relative": True}}
+    # an absurd payload: every inertia 1e-4 of nominal (yaw mode D_psi / Izz far beyond what dt = 1 ms resolves)
+    absurd = sw.spec_from_dict({"params": {**masses, "vehicle.inertia": {"dist": "choice", "values": [1.0, 1e-4],
+                                                                          "relative": True, "shared": True}}})
+    plain = sw.spec_from_dict({"params": masses})
+    a = sw.run_sweep(absurd, 8, 1, config, base, chunk_size=8, progress=False)
+    b = sw.run_sweep(plain, 8, 1, config, base, chunk_size=8, progress=False)
+    scale = a.columns["inertia_zz_1_kgm2"] / 3.38e-5
+    bad = scale < 0.5
+    assert 0 < bad.sum() < 8
+    np.testing.assert_array_equal(a.columns["diverged"], bad)
+    assert np.all(np.isfinite(a.columns["diverged_time_s"][bad])) and not b.columns["diverged"].any()
+    np.testing.assert_array_equal(a.columns["mass_2_kg"], b.columns["mass_2_kg"])  # same draws by parameter name
+    for name in ("rms_e_z_m", "max_e_att_rad", "switch_peak_e_z_m", "max_thrust_N", "effort_T_N2s", "max_lateral_m"):
+        np.testing.assert_allclose(a.columns[name][~bad], b.columns[name][~bad], rtol=1e-12, err_msg=name)
+    s = a.summary
+    assert s["n_diverged"] == bad.sum() and s["n_variants"] == 8
+    lo, hi = s["failure_rate_ci95"]
+    assert lo < s["failure_rate"] < hi
+    # the statistics are those of the good variants alone
+    ref = sw.summarize({k: v[~bad] for k, v in b.columns.items()})
+    assert s["metrics"]["max_e_z_m"] == ref["metrics"]["max_e_z_m"]
+
+
+@pytest.mark.parametrize("data, match", [
+    ({"params": {"vehicle.mass": {"dist": "uniform", "low": -1.0, "high": 2.0}}}, r"vehicle\.mass.*> 0"),
+    ({"params": {"vehicle.mas": {"dist": "uniform", "low": 1.0, "high": 2.0}}}, r"unknown parameter 'vehicle\.mas'"),
+    ({"params": {"payloads.mass": 1.0}}, r"unknown parameter 'payloads\.mass'"),
+    ({"params": {"disturbance.pulse_height[7]": 1.0}}, r"index out of range"),
+    ({"params": {"vehicle.arm": {"dist": "gauss", "mean": 0.2}}}, r"dist must be one of"),
+    ({"params": {"vehicle.arm": {"dist": "uniform", "low": 0.3, "high": 0.2}}}, r"low must be <= high"),
+    ({"schedule": {"dwell_time": 3.0, "require_adt": True}}, r"dwell_time = 3 s does not exceed .* 6\.7597"),
+    ({"schedule": {"dwell_factor": 0.9, "require_adt": True}}, r"require_adt"),
+    ({"payload": {"airframe_mass": 1.5, "airframe_inertia": [1e-3, 1e-3, 2e-3],
+                  "payloads": [{"mass": {"dist": "uniform", "low": -0.1, "high": 0.1}, "phases": [2]}]}}, r"payloads\[0\]\.mass"),
+    ({"params": {"gains.alpha": 0.1}}, r"\(9e\)"),
+    ({"sweep": {}}, r"unknown sweep spec section"),
+])
+def test_bad_specs_raise_before_anything_runs(data, match, tmp_path):
+    with pytest.raises(ValueError, match=match):
+        spec = sw.spec_from_dict(data)
+        sw.run_sweep(spec, 4, 0, _config(), out=tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists()
+
+
+def test_resume_skips_finished_chunks_and_refuses_a_different_sweep(tmp_path):
+    base, config = _switching_base(), _config()
+    spec = sw.SweepSpec()
+    first = sw.run_sweep(spec, 6, 0, config, base, out=tmp_path, chunk_size=3, progress=False)
+    assert sorted(p.name for p in (tmp_path / "chunks").iterdir()) == ["chunk_000000.npz", "chunk_000001.npz"]
+    (tmp_path / "chunks" / "chunk_000001.npz").unlink()  # an interrupted sweep
+    again = sw.run_sweep(spec, 6, 0, config, base, out=tmp_path, resume=True, progress=False)
+    assert again.summary["variants_run"] == 3 and again.summary["variants_resumed"] == 3
+    tree_allclose(again.columns, first.columns)
+    with pytest.raises(ValueError, match="pass resume=True"):
+        sw.run_sweep(spec, 6, 0, config, base, out=tmp_path, progress=False)
+    with pytest.raises(ValueError, match=r"cannot resume .* seed"):
+        sw.run_sweep(spec, 6, 1, config, base, out=tmp_path, resume=True, progress=False)
+    with pytest.raises(ValueError, match=r"cannot resume .* spec"):
+        sw.run_sweep(sw.spec_from_dict({"params": {"vehicle.arm": 0.25}}), 6, 0, config, base, out=tmp_path, resume=True,
+                     progress=False)
+    manifest = json.loads((tmp_path / sw.MANIFEST).read_text())
+    manifest["versions"]["quadswitch_jax"] = "0.0.0-other"
+    (tmp_path / sw.MANIFEST).write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match=r"cannot resume .* versions"):
+        sw.run_sweep(spec, 6, 0, config, base, out=tmp_path, resume=True, progress=False)
+
+
+def test_wilson_interval_and_chunk_sizing():
+    # reference values of the Wilson score interval (z = 1.96)
+    np.testing.assert_allclose(sw.wilson_interval(0, 10), (0.0, 0.27753), atol=1e-5)
+    np.testing.assert_allclose(sw.wilson_interval(5, 10), (0.23659, 0.76341), atol=1e-5)
+    # the bounds are the roots of (k/n - p)^2 = z^2 p (1 - p) / n
+    k, n, z = 10, 1000, 1.959963984540054
+    roots = np.sort(np.roots([1 + z * z / n, -(2 * k / n + z * z / n), (k / n) ** 2]))
+    np.testing.assert_allclose(sw.wilson_interval(k, n), roots, rtol=1e-12)
+    base, spec = qs.paper_scenario(), sw.spec_from_dict(sw.DEFAULT_SPEC)
+    per = sw.bytes_per_variant(base, spec)
+    small = sw.chunk_size_for_budget(base, spec, 4, 64 * per)
+    assert small == 64
+    big = sw.chunk_size_for_budget(base, spec, 4, 24 << 30)  # 24 GiB: capped so progress and resume stay fine
+    assert big % 4 == 0 and big == 4 * 16384 and big * per < 24 << 30
+
+
+SHARD_SCRIPT = textwrap.dedent("""
+    import os, sys
+    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+    import quadswitch_jax as qs
+    from quadswitch_jax import sweep as sw
+    sys.path.insert(0, {root!r})
+    from tests.test_sweep import FULL_SPEC
+    assert len(jax.devices()) == 4, jax.devices()
+    spec, cfg = sw.spec_from_dict(FULL_SPEC), qs.paper_config(t_final=1.0, metrics_start=0.5)
+    four = sw.run_sweep(spec, 6, 5, cfg, chunk_size=8, progress=False)              # 4 devices, padded 6 -> 8
+    one = sw.run_sweep(spec, 6, 5, cfg, chunk_size=8, progress=False, devices=jax.devices()[:1])
+    assert four.summary["devices"] != one.summary["devices"]
+    for k in one.columns:
+        np.testing.assert_allclose(four.columns[k], one.columns[k], rtol=1e-11, atol=1e-15, err_msg=k)
+    for k in one.arrays:
+        np.testing.assert_allclose(four.arrays[k], one.arrays[k], rtol=1e-11, atol=1e-15, err_msg=k)
+    print("SHARDED_OK")
+""")
+
+
+def test_sharded_over_four_host_devices_equals_one_device():
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_ENABLE_X64")}
+    proc = subprocess.run([sys.executable, "-c", SHARD_SCRIPT.format(root=str(ROOT))], capture_output=True, text=True,
+                          env=env, cwd=str(ROOT), timeout=300)
+    assert proc.returncode == 0 and "SHARDED_OK" in proc.stdout, proc.stderr[-3000:]
+
+
+def test_cli_writes_metrics_summary_plots_and_refuses_bad_resume(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
+    spec = tmp_path / "spec.json"
+    spec.write_text(json.dumps({"params": {"vehicle.mass": {"dist": "uniform", "low": 0.9, "high": 1.1, "relative": True}},
+                                "schedule": {"dwell_factor": 1.1, "require_adt": True}}))
+    out = tmp_path / "mc"
+    cmd = [sys.executable, "-m", "quadswitch_jax.cli_sweep", "--n", "4", "--seed", "3", "--spec", str(spec), "--out", str(out),
+           "--t-final", "2", "--transient", "1", "--chunk-size", "2", "--worst", "1"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "variants/s" in proc.stderr  # the progress bar
+    s = json.loads((out / "summary.json").read_text())
+    for key in ("n_variants", "n_diverged", "failure_rate", "failure_rate_ci95", "metrics", "wall_time_s", "variants_per_s",
+                "provenance", "chunk_size"):
+        assert key in s
+    assert s["n_variants"] == 4 and s["chunk_size"] == 2 and s["provenance"]["seed"] == 3
+    assert s["provenance"]["spec"]["schedule"]["dwell_time"] > 6.7597 and s["provenance"]["dtype"] == "float32"
+    assert set(s["metrics"]["max_e_z_m"]) >= {"q05", "q50", "q95", "q99"}
+    rows = (out / "metrics.csv").read_text().splitlines()
+    assert len(rows) == 5 and rows[0].startswith("variant,rms_e_z_m")
+    z = np.load(out / "metrics.npz")
+    assert z["max_e_z_m"].shape == (4,) and z["switch_peak_abs_e"].shape == (4, 8, 4)
+    for name in ("hist_metrics.png", "error_vs_mass.png", f"worst_1_variant{s['worst_variants'][0]}_errors.png"):
+        img = matplotlib.image.imread(out / name)
+        assert img.shape[0] > 200 and img[..., :3].std() > 0.05  # a real, non-blank figure
+    proc = subprocess.run(cmd[:6] + ["1"] + cmd[7:] + ["--resume"], capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 2 and "cannot resume" in proc.stderr and "seed" in proc.stderr
+
+
+def test_transient_window_longer_than_run_is_refused():
+    import quadswitch_jax as qs
+    from quadswitch_jax import sweep as sw
+
+    with pytest.raises(ValueError, match="transient window"):
+        sw.validate_spec(sw.DEFAULT_SPEC, qs.paper_scenario(), qs.paper_config(t_final=3.0))
