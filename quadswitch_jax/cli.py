@@ -33,18 +33,19 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--gains", type=Path, default=None, help="JSON of controller gains (the tuner's format)")
     sim.add_argument("--chatter-bound", type=float, default=None, help="N0 of Definition 1 (default 2)")
     sim.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-    from quadswitch_jax import cli_tune
+    from quadswitch_jax import cli_sweep, cli_tune
 
+    cli_sweep.add_parser(sub)
     cli_tune.add_parser(sub)
     return ap
 
 
-def _per_coordinate(values) -> dict:
+def _per_coordinate(values, valid: bool = True) -> dict:
     import numpy as np
 
     v = np.asarray(values, dtype=float)
-    return {"z_m": float(v[0]), "phi_deg": float(np.degrees(v[1])), "theta_deg": float(np.degrees(v[2])),
-            "psi_deg": float(np.degrees(v[3]))}
+    out = {"z_m": v[0], "phi_deg": np.degrees(v[1]), "theta_deg": np.degrees(v[2]), "psi_deg": np.degrees(v[3])}
+    return {k: (float(x) if valid and np.isfinite(x) else None) for k, x in out.items()}
 
 
 def simulate_main(args, argv) -> dict:
@@ -71,6 +72,9 @@ def simulate_main(args, argv) -> dict:
         warnings.simplefilter("always", qs.PhysicalPlausibilityWarning)
         qs.validate_scenario(scenario)
     notes = [str(w.message) for w in caught if issubclass(w.category, qs.PhysicalPlausibilityWarning)]
+    if config.metrics_start >= config.t_final:
+        notes.append(f"the transient window ({config.metrics_start:g} s) covers the whole run ({config.t_final:g} s): "
+                     "RMS and max errors are empty (null); set config.metrics_start in --scenario to score a short run")
     for n in notes:
         print(f"warning: {n}", file=sys.stderr)
     sched_adt = qs.schedule_average_dwell_time(qs.switching.finite_switch_times(scenario.plant_schedule, config.t_final), chatter)
@@ -101,8 +105,8 @@ def simulate_main(args, argv) -> dict:
         "dt_s": config.dt,
         "steps": config.n_steps,
         "transient_window_s": [0.0, config.metrics_start],
-        "rms_error": _per_coordinate(np.sqrt(np.asarray(m.sum_sq_error) / max(int(m.n_samples), 1))),
-        "max_abs_error": _per_coordinate(m.max_abs_error),
+        "rms_error": _per_coordinate(np.sqrt(np.asarray(m.sum_sq_error) / max(int(m.n_samples), 1)), int(m.n_samples) > 0),
+        "max_abs_error": _per_coordinate(m.max_abs_error, int(m.n_samples) > 0),
         "diverged": bool(m.diverged),
         "lateral_drift": {"max_abs_x_m": float(m.max_abs_lateral[0]), "max_abs_y_m": float(m.max_abs_lateral[1]),
                           "final_x_m": float(result.final.plant.position[0]),
@@ -132,8 +136,9 @@ def simulate_main(args, argv) -> dict:
     r, mx = summary["rms_error"], summary["max_abs_error"]
     print(f"ADT threshold (10): {summary['adt_threshold_s']:.4f} s (paper prints {PAPER_ADT_S}); schedule ADT "
           f"(N0={chatter:g}): {sched_adt:.3g} s -> {'satisfied' if summary['adt_satisfied'] else 'VIOLATED'}")
-    print(f"after {config.metrics_start:g} s: RMS e_z {r['z_m'] * 100:.2f} cm, max |e_z| {mx['z_m'] * 100:.2f} cm; "
-          f"max |e_att| {max(mx['phi_deg'], mx['theta_deg'], mx['psi_deg']):.3f} deg; diverged: {summary['diverged']}")
+    if r["z_m"] is not None:
+        print(f"after {config.metrics_start:g} s: RMS e_z {r['z_m'] * 100:.2f} cm, max |e_z| {mx['z_m'] * 100:.2f} cm; "
+              f"max |e_att| {max(mx['phi_deg'], mx['theta_deg'], mx['psi_deg']):.3f} deg; diverged: {summary['diverged']}")
     print(f"lateral drift (uncontrolled): max |x| {summary['lateral_drift']['max_abs_x_m']:.1f} m, "
           f"max |y| {summary['lateral_drift']['max_abs_y_m']:.1f} m")
     print(f"compile {compile_s:.2f} s, run {wall_s:.3f} s; wrote {out}/summary.json, trajectory.npz"
@@ -147,6 +152,10 @@ def main(argv=None) -> int:
     try:
         if args.command == "simulate":
             simulate_main(args, argv)
+        elif args.command == "sweep":
+            from quadswitch_jax import cli_sweep
+
+            return cli_sweep.run(args, argv)
         elif args.command == "tune":
             from quadswitch_jax import cli_tune
 

@@ -88,3 +88,12 @@ def test_scenario_dict_roundtrip():
 def test_override_broadcasts_scalars():
     scn, _ = io.apply_overrides(qs.paper_scenario(), qs.paper_config(), {"gains": {"alpha": 0.7}})
     assert scn.gains.alpha.shape == (3, 4) and np.all(np.asarray(scn.gains.alpha) == 0.7)
+
+
+def test_short_run_reports_empty_metrics_as_null_with_a_warning(tmp_path):
+    out = tmp_path / "short"
+    proc = _cli("simulate", "--t-final", "1", "--no-plots", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "transient window" in proc.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["rms_error"]["z_m"] is None and s["max_abs_error"]["psi_deg"] is None
