@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 from collections import Counter
 
-import jax
 from jax.extend import core as jex_core
 
 ARITH = {"add", "sub", "mul", "div", "neg", "max", "min", "abs", "sign", "square", "integer_pow", "pow", "rem",

@@ -51,7 +51,6 @@ if ARGS is not None and ARGS.host_devices > 1:
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={ARGS.host_devices}").strip()
 
 import dataclasses  # noqa: E402
-import statistics  # noqa: E402
 import warnings  # noqa: E402
 
 import jax  # noqa: E402
@@ -91,7 +90,7 @@ def shard(batch, base, devices):
         return batch
     mesh = Mesh(np.array(devices), ("variant",))
     axes = qs.batch_in_axes(batch, base)
-    return jax.tree.map(lambda x, a: jax.device_put(x, NamedSharding(mesh, PartitionSpec("variant" if a == 0 else None))),
+    return jax.tree.map(lambda x, a: jax.device_put(x, NamedSharding(mesh, PartitionSpec("variant") if a == 0 else PartitionSpec())),
                         batch, axes)
 
 
@@ -102,18 +101,23 @@ def useful_flops(base, config, batch=256, transcendental_flops=20.0):
     axes = qs.batch_in_axes(scn, base)
     derived = _rollout_module.derive(base, config.dt)
 
-    def one(s):
+    def one(s, state):
         d = _rollout_module.derive(s, config.dt)
-        state = qs.init_state(s.initial, s.adaptive_init)
         return _rollout_module.step((state, qs.STANDARD.init(s, config)), s, d, config)
 
     del derived
+    # every variant's state differs after the first step: count the step on a batched state, except the
+    # step counter, which the rollout keeps unbatched (so time-only work is shared, as when it runs)
+    state1 = qs.init_state(base.initial, base.adaptive_init)
+    states = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), state1)
+    states = dataclasses.replace(states, step=state1.step)
+    state_axes = dataclasses.replace(jax.tree.map(lambda _: 0, state1), step=None)
 
     def derive_only(s):
         return _rollout_module.derive(s, config.dt)
 
-    counted = _flops.count(jax.make_jaxpr(jax.vmap(one, in_axes=(axes,)))(scn), transcendental_flops)
-    single = _flops.count(jax.make_jaxpr(one)(base), transcendental_flops)
+    counted = _flops.count(jax.make_jaxpr(jax.vmap(one, in_axes=(axes, state_axes)))(scn, states), transcendental_flops)
+    single = _flops.count(jax.make_jaxpr(one)(base, state1), transcendental_flops)
     # derive() (P, varrho: once per rollout) sits inside `one` for vmapping; take its cost out again
     d_batched = _flops.count(jax.make_jaxpr(jax.vmap(derive_only, in_axes=(axes,)))(scn), transcendental_flops)
     d_cost = _flops.count(jax.make_jaxpr(derive_only)(base), transcendental_flops)
@@ -208,7 +212,11 @@ def main(args):
     out["theoretical_peak"] = theoretical_peak(np.dtype(dtype).itemsize)
 
     rows = []
-    for b in batches:
+    skipped = [b for b in batches if b % len(devices)]
+    if skipped:
+        print(f"  skipping batch sizes {skipped}: not divisible by {len(devices)} devices", file=sys.stderr)
+    out["skipped_batches"] = skipped
+    for b in [b for b in batches if b % len(devices) == 0]:
         r = measure_batch(base, config, b, args.repeats, devices)
         r["achieved_gflops"] = r["variant_steps_per_s"] * flops["useful_flops_per_variant_step"] / 1e9
         rows.append(r)

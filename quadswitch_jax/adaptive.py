@@ -19,7 +19,6 @@ inside the bounds of (12) for any step, and tends to forward Euler as dt -> 0.
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 from quadswitch_jax.state import AdaptiveState

@@ -58,11 +58,7 @@ def simulate_main(args, argv) -> dict:
     import quadswitch_jax as qs
     from quadswitch_jax import io, plotting
 
-    scenario, config = qs.paper_scenario(), qs.paper_config()
-    if args.scenario is not None:
-        scenario, config = io.apply_overrides(scenario, config, io.load_json(args.scenario))
-    if args.gains is not None:
-        scenario = dataclasses.replace(scenario, gains=io.load_gains(args.gains, scenario.gains))
+    scenario, config = io.load_scenario(args.scenario, args.gains)
     overrides = {k: v for k, v in (("t_final", args.t_final), ("dt", args.dt), ("save_every", args.save_every)) if v is not None}
     config = dataclasses.replace(config, **overrides)
     chatter = qs.DEFAULT_CHATTER_BOUND if args.chatter_bound is None else args.chatter_bound

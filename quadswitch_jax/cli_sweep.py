@@ -55,11 +55,7 @@ def sweep_main(args, argv) -> dict:
     import quadswitch_jax as qs
     from quadswitch_jax import io, sweep
 
-    base, config = qs.paper_scenario(), qs.paper_config()
-    if args.scenario is not None:
-        base, config = io.apply_overrides(base, config, io.load_json(args.scenario))
-    if args.gains is not None:
-        base = dataclasses.replace(base, gains=io.load_gains(args.gains, base.gains))
+    base, config = io.load_scenario(args.scenario, args.gains)
     over = {k: v for k, v in (("t_final", args.t_final), ("dt", args.dt), ("metrics_start", args.transient),
                               ("divergence_bound", args.divergence_bound)) if v is not None}
     config = dataclasses.replace(config, **over)

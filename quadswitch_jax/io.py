@@ -111,6 +111,18 @@ def load_gains(path, base: GainParams) -> GainParams:
     return _override_group(base, data, "gains")
 
 
+def load_scenario(scenario_file=None, gains_file=None) -> tuple[Scenario, SimConfig]:
+    """The paper scenario and config, overridden by a ``--scenario`` JSON file and then a ``--gains`` file."""
+    from quadswitch_jax.scenarios import paper_config, paper_scenario  # scenarios imports params only
+
+    scenario, config = paper_scenario(), paper_config()
+    if scenario_file is not None:
+        scenario, config = apply_overrides(scenario, config, load_json(scenario_file))
+    if gains_file is not None:
+        scenario = dataclasses.replace(scenario, gains=load_gains(gains_file, scenario.gains))
+    return scenario, config
+
+
 def save_gains(path, gains: GainParams, **extra) -> None:
     payload = {"gains": {f.name: _tolist(getattr(gains, f.name)) for f in dataclasses.fields(gains)}, **extra}
     Path(path).write_text(json.dumps(payload, indent=1))

@@ -31,7 +31,7 @@ from quadswitch_jax.adaptive import adaptive_rates, adaptive_update
 from quadswitch_jax.controller import control_law
 from quadswitch_jax.disturbance import disturbance, reference
 from quadswitch_jax.integrators import INTEGRATORS
-from quadswitch_jax.linalg import LyapunovBlocks, lyapunov_blocks, lyapunov_bounds, safe_norm
+from quadswitch_jax.linalg import LyapunovBlocks, lyapunov_blocks, lyapunov_bounds
 from quadswitch_jax.metrics import STANDARD, Observer, Sample
 from quadswitch_jax.params import Scenario, SimConfig, validate_config, validate_scenario
 from quadswitch_jax.plant import actuated_acceleration, phase_body, plant_rhs

@@ -2,7 +2,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import scipy.linalg
 
 import quadswitch_jax as qs
 from tests.reference_model import lyapunov_P

@@ -3,7 +3,6 @@
 import dataclasses
 
 import numpy as np
-import pytest
 from scipy.integrate import solve_ivp
 
 import quadswitch_jax as qs
