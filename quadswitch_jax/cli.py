@@ -101,7 +101,7 @@ def simulate_main(args, argv) -> dict:
         "dt_s": config.dt,
         "steps": config.n_steps,
         "transient_window_s": [0.0, config.metrics_start],
-        "rms_error": _per_coordinate(np.sqrt(np.asarray(m.sum_sq_error) / max(int(m.n_samples), 1)), int(m.n_samples) > 0),
+        "rms_error": _per_coordinate(qs.rms_error(m), int(m.n_samples) > 0),
         "max_abs_error": _per_coordinate(m.max_abs_error, int(m.n_samples) > 0),
         "diverged": bool(m.diverged),
         "lateral_drift": {"max_abs_x_m": float(m.max_abs_lateral[0]), "max_abs_y_m": float(m.max_abs_lateral[1]),
@@ -142,24 +142,27 @@ def simulate_main(args, argv) -> dict:
     return summary
 
 
+def run_command(command, args, argv, prog: str) -> int:
+    """Run one sub-command; a ``ValueError`` (bad input, raised before anything runs) becomes exit
+    status 2 with a one-line message instead of a traceback."""
+    try:
+        command(args, argv)
+    except ValueError as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = _parser().parse_args(argv)
-    try:
-        if args.command == "simulate":
-            simulate_main(args, argv)
-        elif args.command == "sweep":
-            from quadswitch_jax import cli_sweep
-
-            return cli_sweep.run(args, argv)
-        elif args.command == "tune":
-            from quadswitch_jax import cli_tune
-
-            return cli_tune.run(args, argv)
-    except ValueError as err:
-        print(f"quadswitch: error: {err}", file=sys.stderr)
-        return 2
-    return 0
+    if args.command == "sweep":
+        from quadswitch_jax.cli_sweep import sweep_main as command
+    elif args.command == "tune":
+        from quadswitch_jax.cli_tune import tune_main as command
+    else:
+        command = simulate_main
+    return run_command(command, args, argv, f"quadswitch {args.command}")
 
 
 if __name__ == "__main__":

@@ -99,12 +99,9 @@ def sweep_main(args, argv) -> dict:
 
 def run(args, argv) -> int:
     """Entry point for ``quadswitch sweep`` (``args`` from the parser of :func:`add_parser`)."""
-    try:
-        sweep_main(args, argv)
-    except ValueError as err:
-        print(f"quadswitch sweep: error: {err}", file=sys.stderr)
-        return 2
-    return 0
+    from quadswitch_jax.cli import run_command
+
+    return run_command(sweep_main, args, argv, "quadswitch sweep")
 
 
 def main(argv=None) -> int:

@@ -62,15 +62,12 @@ def _arguments(ap: argparse.ArgumentParser) -> None:
 
 def run(args, argv) -> int:
     """Execute ``quadswitch tune`` for parsed ``args``; ``argv`` is recorded as provenance. Returns the exit code."""
-    try:
-        _run(args, argv)
-    except ValueError as err:
-        print(f"quadswitch tune: error: {err}", file=sys.stderr)
-        return 2
-    return 0
+    from quadswitch_jax.cli import run_command
+
+    return run_command(tune_main, args, argv, "quadswitch tune")
 
 
-def _run(args, argv) -> dict:
+def tune_main(args, argv) -> dict:
     import jax
 
     if args.x64:
