@@ -72,7 +72,11 @@ def _block_eigs(b: LyapunovBlocks):
 
 def lyapunov_bounds(k1, k2, q) -> LyapunovBounds:
     """Eigen-bounds of P_sigma and Q_sigma for every subsystem (leading axes are kept)."""
-    blocks = lyapunov_blocks(k1, k2, q)
+    return bounds_from_blocks(lyapunov_blocks(k1, k2, q), q)
+
+
+def bounds_from_blocks(blocks: LyapunovBlocks, q) -> LyapunovBounds:
+    """:func:`lyapunov_bounds` from already solved blocks of P (and the diagonal of Q)."""
     lo, hi = _block_eigs(blocks)
     lam_min_p = jnp.min(lo, axis=-1)
     lam_max_p = jnp.max(hi, axis=-1)

@@ -31,7 +31,7 @@ from quadswitch_jax.adaptive import adaptive_rates, adaptive_update
 from quadswitch_jax.controller import control_law
 from quadswitch_jax.disturbance import disturbance, reference
 from quadswitch_jax.integrators import INTEGRATORS
-from quadswitch_jax.linalg import LyapunovBlocks, lyapunov_blocks, lyapunov_bounds
+from quadswitch_jax.linalg import LyapunovBlocks, bounds_from_blocks, lyapunov_blocks
 from quadswitch_jax.metrics import STANDARD, Observer, Sample
 from quadswitch_jax.params import Scenario, SimConfig, validate_config, validate_scenario
 from quadswitch_jax.plant import actuated_acceleration, phase_body, plant_rhs
@@ -75,9 +75,10 @@ class RolloutResult(NamedTuple):
 
 def derive(scenario: Scenario, dt: float) -> Derived:
     g = scenario.gains
+    blocks = lyapunov_blocks(g.k1, g.k2, g.q)
     return Derived(
-        blocks=lyapunov_blocks(g.k1, g.k2, g.q),
-        varrho_sigma=lyapunov_bounds(g.k1, g.k2, g.q).varrho_sigma,
+        blocks=blocks,
+        varrho_sigma=bounds_from_blocks(blocks, g.q).varrho_sigma,
         theta_blend=-jnp.expm1(-g.alpha * dt),
     )
 
