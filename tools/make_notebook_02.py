@@ -1,15 +1,10 @@
 """Write ``notebooks/02_monte_carlo.ipynb`` (without outputs) from the cell sources below.
 
-Run ``python tools/make_notebook_02.py``; the test suite executes the notebook (``tests/test_notebooks.py``,
+Written by ``python tools/make_notebooks.py``; the test suite executes the notebook (``tests/test_notebooks.py``,
 with ``QUADSWITCH_T_FINAL=15``, which also makes the sweeps small unless ``QUADSWITCH_SWEEP_N`` is set).
 """
 
-from pathlib import Path
-
-import nbformat
-from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
-
-HERE = Path(__file__).resolve().parent.parent / "notebooks"
+from nbformat.v4 import new_code_cell, new_markdown_cell
 
 CELLS = [
     new_markdown_cell(
@@ -145,12 +140,3 @@ CELLS = [
         "plotting.fig_errors(res.trajectory); plt.show()"
     ),
 ]
-
-
-def main():
-    nb = new_notebook(cells=CELLS, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}})
-    nbformat.write(nb, HERE / "02_monte_carlo.ipynb")
-
-
-if __name__ == "__main__":
-    main()

@@ -1,16 +1,11 @@
 """Write ``notebooks/03_gain_tuning.ipynb`` (without outputs) from the cell sources below.
 
-Run ``python tools/make_notebook_03.py``; the test suite executes the notebook. With
+Written by ``python tools/make_notebooks.py``; the test suite executes the notebook. With
 ``QUADSWITCH_T_FINAL`` below 60 (the suite sets 15) or ``QUADSWITCH_TUNE_FAST=1`` it tunes a tiny
 problem (1 s horizon, 8 variants, 6 steps) so that it runs in well under a minute.
 """
 
-from pathlib import Path
-
-import nbformat
-from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
-
-HERE = Path(__file__).resolve().parent.parent / "notebooks"
+from nbformat.v4 import new_code_cell, new_markdown_cell
 
 CELLS = [
     new_markdown_cell(
@@ -104,12 +99,3 @@ CELLS = [
         "plt.xlabel('per-variant test cost'); plt.legend(); plt.show()"
     ),
 ]
-
-
-def write(name, cells):
-    nb = new_notebook(cells=cells, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}})
-    nbformat.write(nb, HERE / name)
-
-
-if __name__ == "__main__":
-    write("03_gain_tuning.ipynb", CELLS)
