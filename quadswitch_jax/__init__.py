@@ -6,22 +6,29 @@ Operations". See the README for the modelling choices.
 
 from quadswitch_jax.linalg import lyapunov_blocks, lyapunov_bounds, lyapunov_matrix, safe_norm
 from quadswitch_jax.metrics import STANDARD, Metrics, Observer, Sample, rms_error
+from quadswitch_jax.controllers import CONTROLLERS, Controller, ControlOutput, Measurement, PIDState
 from quadswitch_jax.params import (
+    ActuatorParams,
+    BaselineGains,
     DisturbanceParams,
     GainParams,
+    LateralParams,
     PhysicalPlausibilityWarning,
     ReferenceParams,
     Scenario,
+    SensorParams,
     SimConfig,
     VehicleParams,
     as_dtype,
     validate_config,
+    validate_options,
     validate_scenario,
 )
 from quadswitch_jax.rollout import (
     Record,
     RolloutResult,
     batch_in_axes,
+    initial_state,
     rollout,
     rollout_batch,
     rollout_jit,

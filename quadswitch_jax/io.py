@@ -22,7 +22,8 @@ import numpy as np
 from quadswitch_jax.params import GainParams, Scenario, SimConfig
 from quadswitch_jax.switching import Schedule, finite_switch_times, make_schedule
 
-_GROUPS = ("vehicle", "gains", "adaptive_init", "disturbance", "reference", "initial")
+_GROUPS = ("vehicle", "gains", "adaptive_init", "disturbance", "reference", "initial", "baseline", "sensor",
+           "actuator", "lateral")
 _SCHEDULES = ("plant_schedule", "controller_schedule")
 
 
@@ -138,9 +139,9 @@ def save_trajectory(path, trajectory) -> None:
         euler=np.asarray(st.plant.euler),
         velocity=np.asarray(st.plant.velocity),
         euler_rates=np.asarray(st.plant.euler_rates),
-        theta_hat=np.asarray(st.adaptive.theta_hat),
-        zeta=np.asarray(st.adaptive.zeta),
-        gamma=np.asarray(st.adaptive.gamma),
+        **({} if st.adaptive is None else dict(theta_hat=np.asarray(st.adaptive.theta_hat),
+                                                zeta=np.asarray(st.adaptive.zeta), gamma=np.asarray(st.adaptive.gamma))),
+        rotor_thrust=np.asarray(st.rotor_thrust),
         accel_meas=np.asarray(st.accel_meas),
         control=np.asarray(st.control),
         error=np.asarray(trajectory.error),

@@ -113,5 +113,6 @@ STANDARD = Observer(init_metrics, update_metrics)
 
 
 def rms_error(m: Metrics) -> jax.Array:
-    """RMS of each error coordinate after the transient (NaN when no sample fell in the window)."""
-    return jnp.sqrt(m.sum_sq_error / m.n_samples)
+    """RMS of each error coordinate after the transient (NaN when no sample fell in the window);
+    ``(..., 4)`` for metrics with leading batch axes."""
+    return jnp.sqrt(m.sum_sq_error / jnp.asarray(m.n_samples)[..., None])

@@ -118,6 +118,91 @@ class ReferenceParams:
     frequency: jax.Array
 
 
+def _zeros(*shape):
+    return lambda: jnp.zeros(shape)
+
+
+@_pytree
+class BaselineGains:
+    """Gains of the baseline controllers (``SimConfig.controller`` = ``"pd"`` or ``"pid"``), in
+    acceleration units per actuated coordinate q = (z, phi, theta, psi). Defaults: the PD part of the
+    paper's phase-1 design (K1 = 120, K2 = 100) and a small integral gain.
+
+    Attributes:
+        kp: ``(4,)`` 1/s^2, proportional gain.
+        kd: ``(4,)`` 1/s, derivative gain.
+        ki: ``(4,)`` 1/s^3, integral gain (PID only).
+        integral_limit: ``(4,)`` anti-windup clamp on |integral of e| (m s for z, rad s for angles), > 0.
+    """
+
+    kp: jax.Array = dataclasses.field(default_factory=lambda: jnp.full(4, 120.0))
+    kd: jax.Array = dataclasses.field(default_factory=lambda: jnp.full(4, 100.0))
+    ki: jax.Array = dataclasses.field(default_factory=lambda: jnp.full(4, 50.0))
+    integral_limit: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray([0.05, 0.01, 0.01, 0.01]))
+
+
+@_pytree
+class SensorParams:
+    """Measurement model (``SimConfig.sensors = "noisy"``): what the controller sees is the truth plus
+    a constant bias and white Gaussian noise, drawn from ``jax.random.key(seed)`` folded with the step.
+    Defaults are zero (a noisy run with these defaults is bit-identical to the ideal one).
+
+    Attributes:
+        accel_noise_std: ``(4,)`` std of the noise on the measured q'' (m/s^2, rad/s^2), >= 0.
+        accel_bias: ``(4,)`` constant bias on the measured q''.
+        state_noise_std: ``(12,)`` std of the noise on the fed-back state (position m, Euler angles rad,
+            velocity m/s, Euler rates rad/s; 3 each), >= 0.
+        seed: ``()`` int32, seed of the noise (vmap over it for independent realisations).
+    """
+
+    accel_noise_std: jax.Array = dataclasses.field(default_factory=_zeros(4))
+    accel_bias: jax.Array = dataclasses.field(default_factory=_zeros(4))
+    state_noise_std: jax.Array = dataclasses.field(default_factory=_zeros(12))
+    seed: jax.Array = dataclasses.field(default_factory=lambda: jnp.zeros((), jnp.int32))
+
+
+@_pytree
+class ActuatorParams:
+    """Actuator limits (``SimConfig.actuation = "limits"``) and the rotor model (``"rotors"``).
+
+    Rotors in a + configuration: 1 on +x, 2 on +y, 3 on -x, 4 on -y; T = sum f_i, tau_phi = f2 - f4,
+    tau_theta = f3 - f1 (forces at the arm, as in (A1b)), tau_psi = c (f1 - f2 + f3 - f4).
+
+    Attributes:
+        thrust_min: ``()`` N, lower limit of T (``"limits"``), >= 0.
+        thrust_max: ``()`` N, upper limit of T (``"limits"``), above the heaviest hover weight.
+        torque_max: ``(3,)`` limits of |tau_phi|, |tau_theta| (N at the arm) and |tau_psi| (N m), > 0.
+        rotor_thrust_max: ``()`` N, per-rotor thrust limit (``"rotors"``); 4 of them lift the heaviest phase.
+        yaw_coefficient: ``()`` m, c: rotor drag torque per newton of thrust, > 0.
+        motor_time_constant: ``()`` s, first-order lag of each rotor's thrust (0: no lag), >= 0.
+    """
+
+    thrust_min: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(0.0))
+    thrust_max: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(40.0))
+    torque_max: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray([5.0, 5.0, 0.5]))
+    rotor_thrust_max: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(10.0))
+    yaw_coefficient: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(0.016))
+    motor_time_constant: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(0.02))
+
+
+@_pytree
+class LateralParams:
+    """Outer loop for lateral station-keeping (``SimConfig.lateral = True``): a PD on (x, y) gives a
+    desired horizontal acceleration, turned into roll/pitch references (bounded tilt) for the inner loop.
+
+    Attributes:
+        position_ref: ``(2,)`` m, (x_d, y_d) to hold.
+        kp: ``(2,)`` 1/s^2.
+        kd: ``(2,)`` 1/s.
+        max_tilt: ``()`` rad, bound on the commanded |phi_d|, |theta_d|, in (0, pi/2).
+    """
+
+    position_ref: jax.Array = dataclasses.field(default_factory=_zeros(2))
+    kp: jax.Array = dataclasses.field(default_factory=lambda: jnp.full(2, 0.02))
+    kd: jax.Array = dataclasses.field(default_factory=lambda: jnp.full(2, 0.2))
+    max_tilt: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(0.2))
+
+
 @_pytree
 class Scenario:
     """Everything traced that defines one closed-loop run (one *variant*).
@@ -127,6 +212,8 @@ class Scenario:
     ``plant_schedule`` is the payload phase of the plant; ``controller_schedule`` is the subsystem
     the controller believes active. They are usually equal; they differ for a detection delay or a
     controller that never switches.
+    ``baseline``, ``sensor``, ``actuator`` and ``lateral`` are read only by the options of
+    :class:`SimConfig` that use them (``controller``, ``sensors``, ``actuation``, ``lateral``).
     """
 
     vehicle: VehicleParams
@@ -137,6 +224,10 @@ class Scenario:
     initial: PlantState
     plant_schedule: Schedule
     controller_schedule: Schedule
+    baseline: BaselineGains = dataclasses.field(default_factory=BaselineGains)
+    sensor: SensorParams = dataclasses.field(default_factory=SensorParams)
+    actuator: ActuatorParams = dataclasses.field(default_factory=ActuatorParams)
+    lateral: LateralParams = dataclasses.field(default_factory=LateralParams)
 
     @property
     def n_subsystems(self) -> int:
@@ -146,6 +237,10 @@ class Scenario:
 INTEGRATORS = ("rk4", "rk2", "euler")
 TIMINGS = ("zoh", "continuous")
 ACCEL_MODELS = ("previous_step", "none")
+CONTROLLERS = ("switched_adaptive", "single_mode_adaptive", "pd", "pid")
+PLANTS = ("paper", "rigid_body")
+ACTUATIONS = ("ideal", "limits", "rotors")
+SENSORS = ("ideal", "noisy")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -172,6 +267,22 @@ class SimConfig:
         checkpoint: rematerialise each saved chunk of steps in reverse mode (``jax.checkpoint``),
             so gradient memory grows with the number of saves, not of steps.
         unroll: ``lax.scan`` unroll factor of the inner (per-step) loop.
+        controller: ``"switched_adaptive"`` (the paper's), ``"single_mode_adaptive"`` (the same law
+            with subsystem 1's gains and adaptive state throughout, whatever the schedules say),
+            ``"pd"`` (fixed-gain inverse dynamics with the nominal phase-1 mass and inertia) or
+            ``"pid"`` (PID on z and attitude with gravity feed-forward); see :mod:`quadswitch_jax.controllers`.
+        plant: ``"paper"`` -- (A1) as printed (Euler-angle rates treated as body rates); ``"rigid_body"``
+            -- Newton-Euler with body rates and the ZYX Euler-rate kinematics (:mod:`quadswitch_jax.rigid_body`).
+        actuation: ``"ideal"`` (tau applied as commanded), ``"limits"`` (T and torques clipped to the
+            ``actuator`` limits) or ``"rotors"`` (mixer to four rotor thrusts, per-rotor saturation,
+            first-order motor lag; :mod:`quadswitch_jax.actuation`).
+        sensors: ``"ideal"`` (the controller sees the true state and q'') or ``"noisy"`` (bias and
+            seeded noise of ``scenario.sensor``; :mod:`quadswitch_jax.sensing`).
+        accel_delay: extra delay of the measured q'' in control steps (0: the previous step's q'').
+        lateral: close the outer (x, y) loop of ``scenario.lateral`` (off in the paper reproduction).
+
+    The controller rate is 1 / dt; integrate the plant at a finer step with ``substeps`` (e.g. a
+    500 Hz controller over a 1 kHz plant: ``dt = 2e-3, substeps = 2``).
     """
 
     dt: float = 1e-3
@@ -185,6 +296,12 @@ class SimConfig:
     divergence_bound: float = 1e3
     checkpoint: bool = False
     unroll: int = 1
+    controller: str = "switched_adaptive"
+    plant: str = "paper"
+    actuation: str = "ideal"
+    sensors: str = "ideal"
+    accel_delay: int = 0
+    lateral: bool = False
 
     @property
     def n_steps(self) -> int:
@@ -213,12 +330,25 @@ def validate_config(config: SimConfig) -> None:
         raise ValueError("SimConfig.substeps > 1 needs timing='zoh' (the continuous timing has no held control)")
     if not (isinstance(config.save_every, int) and config.save_every >= 1):
         raise ValueError(f"SimConfig.save_every must be an integer >= 1; got {config.save_every!r}")
-    for name, allowed in (("integrator", INTEGRATORS), ("timing", TIMINGS), ("accel", ACCEL_MODELS)):
+    for name, allowed in (("integrator", INTEGRATORS), ("timing", TIMINGS), ("accel", ACCEL_MODELS),
+                          ("controller", CONTROLLERS), ("plant", PLANTS), ("actuation", ACTUATIONS),
+                          ("sensors", SENSORS)):
         value = getattr(config, name)
         if value not in allowed:
             raise ValueError(f"SimConfig.{name} must be one of {allowed}; got {value!r}")
     if not (isinstance(config.unroll, int) and config.unroll >= 1):
         raise ValueError(f"SimConfig.unroll must be an integer >= 1; got {config.unroll!r}")
+    if not (isinstance(config.accel_delay, int) and config.accel_delay >= 0):
+        raise ValueError(f"SimConfig.accel_delay must be an integer >= 0 (control steps); got {config.accel_delay!r}")
+    if not isinstance(config.lateral, bool):
+        raise ValueError(f"SimConfig.lateral must be True or False; got {config.lateral!r}")
+    if config.timing == "continuous":
+        plain = {"controller": ("switched_adaptive", "single_mode_adaptive"), "actuation": ("ideal",),
+                 "sensors": ("ideal",), "accel_delay": (0,), "lateral": (False,)}
+        for name, allowed in plain.items():
+            if getattr(config, name) not in allowed:
+                raise ValueError(f"SimConfig.timing='continuous' supports only {name} in {allowed} "
+                                 f"(the realism options are sampled-data models); got {getattr(config, name)!r}")
     if not config.divergence_bound > 0:
         raise ValueError(f"SimConfig.divergence_bound must be > 0; got {config.divergence_bound!r}")
     if not (math.isfinite(config.metrics_start) and config.metrics_start >= 0):
@@ -351,3 +481,65 @@ def as_dtype(tree, dtype):
         return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
 
     return jax.tree.map(cast, tree)
+
+
+def validate_options(scenario: Scenario, config: SimConfig) -> None:
+    """Check the baseline, sensor, actuator and lateral parameters against the options that read them.
+
+    Raises:
+        ValueError: a negative noise scale; sensor noise or bias given while ``config.sensors`` is
+            ``"ideal"`` (it would be silently ignored); actuator limits below the hover thrust of the
+            heaviest phase; non-positive baseline or outer-loop gains; a tilt bound outside (0, pi/2).
+    """
+    s = scenario.sensor
+    accel_std = _check_shape("sensor.accel_noise_std", s.accel_noise_std, (4,))
+    bias = _check_shape("sensor.accel_bias", s.accel_bias, (4,))
+    state_std = _check_shape("sensor.state_noise_std", s.state_noise_std, (12,))
+    for name, a in (("sensor.accel_noise_std", accel_std), ("sensor.state_noise_std", state_std)):
+        if not np.all(a >= 0):
+            raise ValueError(f"{name} (a noise standard deviation) must be >= 0; got min {a.min():.6g}")
+    if config.sensors == "ideal" and (np.any(accel_std) or np.any(bias) or np.any(state_std)):
+        raise ValueError("scenario.sensor has non-zero noise or bias but SimConfig.sensors='ideal' would ignore it; "
+                         "set sensors='noisy' (or zero the sensor parameters)")
+
+    weight = float(np.max(_arr(scenario.vehicle.mass) * _arr(scenario.vehicle.gravity)[..., None]))
+    a = scenario.actuator
+    t_min = _check_shape("actuator.thrust_min", a.thrust_min, ())
+    t_max = _check_shape("actuator.thrust_max", a.thrust_max, ())
+    torque = _check_shape("actuator.torque_max", a.torque_max, (3,))
+    rotor = _check_shape("actuator.rotor_thrust_max", a.rotor_thrust_max, ())
+    c = _check_shape("actuator.yaw_coefficient", a.yaw_coefficient, ())
+    lag = _check_shape("actuator.motor_time_constant", a.motor_time_constant, ())
+    if config.actuation == "limits":
+        if not np.all(t_min >= 0):
+            raise ValueError(f"actuator.thrust_min must be >= 0 (N); got {t_min}")
+        if not np.all(t_max > weight):
+            raise ValueError(f"actuator.thrust_max must exceed the hover thrust of the heaviest phase, "
+                             f"max(m g) = {weight:.4g} N; got {t_max}")
+        if not np.all(t_min < weight):
+            raise ValueError(f"actuator.thrust_min must be below the hover thrust max(m g) = {weight:.4g} N; got {t_min}")
+        _check_positive("actuator.torque_max (|tau_phi|, |tau_theta| in N, |tau_psi| in N m)", torque)
+    if config.actuation == "rotors":
+        if not np.all(4.0 * rotor > weight):
+            raise ValueError(f"actuator.rotor_thrust_max must let four rotors lift the heaviest phase: 4 x "
+                             f"rotor_thrust_max > max(m g) = {weight:.4g} N; got {rotor}")
+        _check_positive("actuator.yaw_coefficient (m)", c)
+        if not np.all(lag >= 0):
+            raise ValueError(f"actuator.motor_time_constant must be >= 0 (s); got {lag}")
+
+    if config.controller in ("pd", "pid"):
+        b = scenario.baseline
+        _check_positive("baseline.kp", _check_shape("baseline.kp", b.kp, (4,)))
+        _check_positive("baseline.kd", _check_shape("baseline.kd", b.kd, (4,)))
+        ki = _check_shape("baseline.ki", b.ki, (4,))
+        if not np.all(ki >= 0):
+            raise ValueError(f"baseline.ki must be >= 0; got {ki}")
+        _check_positive("baseline.integral_limit", _check_shape("baseline.integral_limit", b.integral_limit, (4,)))
+    if config.lateral:
+        lat = scenario.lateral
+        _check_shape("lateral.position_ref", lat.position_ref, (2,))
+        _check_positive("lateral.kp", _check_shape("lateral.kp", lat.kp, (2,)))
+        _check_positive("lateral.kd", _check_shape("lateral.kd", lat.kd, (2,)))
+        tilt = _check_shape("lateral.max_tilt", lat.max_tilt, ())
+        if not np.all((tilt > 0) & (tilt < np.pi / 2)):
+            raise ValueError(f"lateral.max_tilt must lie in (0, pi/2) rad; got {tilt}")

@@ -93,7 +93,7 @@ def fig_lateral(traj):
     fig, ax = plt.subplots(figsize=(7, 2.6))
     ax.plot(t, pos[:, 0], label="x")
     ax.plot(t, pos[:, 1], label="y")
-    ax.set(xlabel="t (s)", ylabel="m", title="Unactuated lateral position (not controlled)")
+    ax.set(xlabel="t (s)", ylabel="m", title="Lateral position x, y (not controlled unless the outer loop is on)")
     ax.legend()
     fig.tight_layout()
     return fig
@@ -123,7 +123,8 @@ def save_paper_figures(traj, disturbance_params, out_dir, transient: float = 5.0
     """Write Figs. 3-8 (and the lateral drift and overview) as PNG into ``out_dir``."""
     out = Path(out_dir)
     n = int(np.max(_np(traj.plant_mode))) + 1
-    n = max(n, int(np.max(_np(traj.controller_mode))) + 1, _np(traj.state.adaptive.zeta).shape[-1])
+    adaptive = traj.state.adaptive is not None  # the baselines have no adaptive gains to plot
+    n = max(n, int(np.max(_np(traj.controller_mode))) + 1, _np(traj.state.adaptive.zeta).shape[-1] if adaptive else 0)
     figs = {
         "fig3_switching.png": fig_switching(traj),
         "fig4_disturbance.png": fig_disturbance(traj, disturbance_params),
@@ -131,7 +132,7 @@ def save_paper_figures(traj, disturbance_params, out_dir, transient: float = 5.0
         "lateral_drift.png": fig_lateral(traj),
         "overview.png": fig_overview(traj),
     }
-    for k in range(1, n + 1):
+    for k in range(1, n + 1 if adaptive else 1):
         figs[f"fig{5 + k}_gains_subsystem{k}.png"] = fig_gains(traj, k)
     paths = []
     for name, fig in figs.items():

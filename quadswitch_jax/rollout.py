@@ -27,14 +27,19 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from quadswitch_jax.adaptive import adaptive_rates, adaptive_update
+from quadswitch_jax.actuation import clip_wrench, mix, motor_response, rotor_command
+from quadswitch_jax.adaptive import adaptive_rates
 from quadswitch_jax.controller import control_law
+from quadswitch_jax.controllers import CONTROLLERS, ControlOutput, Measurement
 from quadswitch_jax.disturbance import disturbance, reference
 from quadswitch_jax.integrators import INTEGRATORS
-from quadswitch_jax.linalg import LyapunovBlocks, bounds_from_blocks, lyapunov_blocks
+from quadswitch_jax.lateral import tilt_reference, with_tilt
+from quadswitch_jax.linalg import LyapunovBlocks, bounds_from_blocks, lyapunov_blocks, safe_norm
 from quadswitch_jax.metrics import STANDARD, Observer, Sample
-from quadswitch_jax.params import Scenario, SimConfig, validate_config, validate_scenario
+from quadswitch_jax.params import Scenario, SimConfig, validate_config, validate_options, validate_scenario
 from quadswitch_jax.plant import actuated_acceleration, phase_body, plant_rhs
+from quadswitch_jax.rigid_body import rigid_body_acceleration, rigid_body_rhs
+from quadswitch_jax.sensing import delayed, measure, push
 from quadswitch_jax.state import ClosedLoopState, actuated, init_state
 from quadswitch_jax.switching import active_mode
 
@@ -93,11 +98,43 @@ def _tracking(plant, scenario: Scenario, t):
     return q - q_d, q_dot - qd_d, qdd_d
 
 
+PLANTS = {"paper": (plant_rhs, actuated_acceleration), "rigid_body": (rigid_body_rhs, rigid_body_acceleration)}
+
+
+def _actuator(config: SimConfig, scenario: Scenario, tau_cmd, rotor_now):
+    """(applied tau at time s into the step, rotor thrusts at the end of the step) for ``config.actuation``."""
+    act = scenario.actuator
+    if config.actuation == "ideal":
+        return (lambda s: tau_cmd), rotor_now
+    if config.actuation == "limits":
+        tau = clip_wrench(tau_cmd, act)
+        return (lambda s: tau), rotor_now
+    command = rotor_command(tau_cmd, act)
+    return (lambda s: mix(motor_response(rotor_now, command, act, s), act)), motor_response(rotor_now, command, act, config.dt)
+
+
+def _sample_and_reference(live: ClosedLoopState, scenario: Scenario, config: SimConfig, t):
+    """(true e, true e', measurement the controller sees) at t_k: sensors, then the (outer-loop) reference."""
+    accel = delayed(live.accel_history, live.accel_meas)
+    measured = live.plant
+    if config.sensors == "noisy":
+        measured, accel = measure(live.plant, accel, scenario.sensor, live.step)
+    q_d, qd_d, qdd_d = reference(scenario.reference, t)
+    if config.lateral:
+        q_d, qd_d, qdd_d = with_tilt(q_d, qd_d, qdd_d, tilt_reference(measured, scenario.lateral, scenario.vehicle.gravity))
+    q, q_dot = actuated(measured)
+    q_true, q_dot_true = actuated(live.plant)
+    seen = Measurement(q, q_dot, q - q_d, q_dot - qd_d, qdd_d, accel)
+    return q_true - q_d, q_dot_true - qd_d, seen
+
+
 def step(carry, scenario: Scenario, derived: Derived, config: SimConfig, observer: Observer = STANDARD):
     """One closed-loop step: ``(ClosedLoopState, observer carry) -> (ClosedLoopState, observer carry)``."""
     state, metrics = carry
     dt = config.dt
     integrate = INTEGRATORS[config.integrator]
+    controller = CONTROLLERS[config.controller]
+    rhs, plant_accel = PLANTS[config.plant]
     t = _time(state, dt)
     # A frozen (diverged) variant computes its discarded step from the initial state, not from the
     # state whose step overflowed: no inf/NaN is ever formed, so reverse mode through the masks stays finite.
@@ -105,69 +142,92 @@ def step(carry, scenario: Scenario, derived: Derived, config: SimConfig, observe
     live = dataclasses.replace(
         state,
         plant=jax.tree.map(fresh, state.plant, scenario.initial),
-        adaptive=jax.tree.map(fresh, state.adaptive, scenario.adaptive_init),
+        controller=jax.tree.map(fresh, state.controller, controller.init(scenario)),
         accel_meas=fresh(state.accel_meas, jnp.zeros_like(state.accel_meas)),
+        accel_history=fresh(state.accel_history, jnp.zeros_like(state.accel_history)),
     )
     sigma_c = active_mode(scenario.controller_schedule, t)
+    if not controller.switched:
+        sigma_c = jnp.zeros_like(sigma_c)
     sigma_p = active_mode(scenario.plant_schedule, t)
     body = phase_body(scenario.vehicle, sigma_p)
-    gains = scenario.gains
 
     def dist(s):
         return disturbance(scenario.disturbance, t + s)
 
-    e, e_dot, qdd_d = _tracking(live.plant, scenario, t)
-    terms = control_law(e, e_dot, qdd_d, live.accel_meas, gains, derived.blocks, live.adaptive, sigma_c)
+    e, e_dot, seen = _sample_and_reference(live, scenario, config, t)
 
     if config.timing == "zoh":
-        adaptive = adaptive_update(live.adaptive, sigma_c, terms.r_norm, terms.regressor, gains,
-                                   derived.varrho_sigma, dt, derived.theta_blend)
+        out, ctrl = controller.step(live.controller, seen, scenario, derived, sigma_c, dt)
+        applied, rotor = _actuator(config, scenario, out.tau, live.rotor_thrust)
         h = dt / config.substeps
         plant = live.plant
         for i in range(config.substeps):  # static and small: unrolled
-            plant = integrate(lambda x, s, s0=i * h: plant_rhs(x, terms.tau, body, dist(s0 + s)), plant, h)
-        tau_end = terms.tau
-    else:  # "continuous": law and adaptive rates re-evaluated at every stage
+            plant = integrate(lambda x, s, s0=i * h: rhs(x, applied(s0 + s), body, dist(s0 + s)), plant, h)
+        tau_start, tau_end = applied(0.0), applied(dt)
+    else:  # "continuous": law and adaptive rates re-evaluated at every stage (adaptive controllers only)
+        gains = scenario.gains
+
+        def law(x, a, s):
+            ee, ee_dot, qdd = _tracking(x, scenario, t + s)
+            return control_law(ee, ee_dot, qdd, seen.accel, gains, derived.blocks, a, sigma_c)
 
         def closed_loop_rhs(y, s):
             x, a = y
-            ee, ee_dot, qdd = _tracking(x, scenario, t + s)
-            c = control_law(ee, ee_dot, qdd, live.accel_meas, gains, derived.blocks, a, sigma_c)
-            return plant_rhs(x, c.tau, body, dist(s)), adaptive_rates(a, sigma_c, c.r_norm, c.regressor, gains,
-                                                                       derived.varrho_sigma)
+            c = law(x, a, s)
+            return rhs(x, c.tau, body, dist(s)), adaptive_rates(a, sigma_c, c.r_norm, c.regressor, gains,
+                                                                 derived.varrho_sigma)
 
-        plant, adaptive = integrate(closed_loop_rhs, (live.plant, live.adaptive), dt)
-        ee, ee_dot, qdd = _tracking(plant, scenario, t + dt)
-        tau_end = control_law(ee, ee_dot, qdd, live.accel_meas, gains, derived.blocks, adaptive, sigma_c).tau
+        terms = law(live.plant, live.controller, 0.0)
+        out = ControlOutput(terms.tau, terms.r_norm, terms.rho)
+        plant, ctrl = integrate(closed_loop_rhs, (live.plant, live.controller), dt)
+        tau_start, tau_end = out.tau, law(plant, ctrl, dt).tau
+        rotor = live.rotor_thrust
 
     if config.accel == "previous_step":
-        accel = actuated_acceleration(plant, tau_end, body, dist(dt))
+        accel = plant_accel(plant, tau_end, body, dist(dt))
     else:
         accel = jnp.zeros_like(live.accel_meas)
-    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree.leaves((plant, adaptive, accel))]))
-    xi_norm = terms.regressor[1]
+    history = push(live.accel_history, live.accel_meas)
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree.leaves((plant, ctrl, accel, rotor))]))
+    xi_norm = safe_norm(jnp.concatenate([e, e_dot]))
     diverged_now = ~state.diverged & (~finite | (xi_norm > config.divergence_bound))
     diverged = state.diverged | diverged_now
-    sample = Sample(state.step, t, e, e_dot, state.plant.position, state.plant.velocity, terms.tau, terms.rho,
-                    terms.r_norm, sigma_p, sigma_c, ~diverged, diverged_now)
+    sample = Sample(state.step, t, e, e_dot, state.plant.position, state.plant.velocity, tau_start, out.rho,
+                    out.r_norm, sigma_p, sigma_c, ~diverged, diverged_now)
     metrics = observer.update(metrics, sample, scenario, config)
     # A diverged variant keeps its last good state; the step counter still advances (time stays k dt).
     keep = lambda old, nw: jnp.where(diverged, old, nw)  # noqa: E731
     new = ClosedLoopState(
         plant=jax.tree.map(keep, state.plant, plant),
-        adaptive=jax.tree.map(keep, state.adaptive, adaptive),
+        controller=jax.tree.map(keep, state.controller, ctrl),
         accel_meas=keep(state.accel_meas, accel),
-        control=keep(state.control, terms.tau),
+        control=keep(state.control, tau_end),
         step=state.step + 1,
         diverged=diverged,
+        accel_history=keep(state.accel_history, history),
+        rotor_thrust=keep(state.rotor_thrust, rotor),
     )
     return new, metrics
 
 
 def record(state: ClosedLoopState, scenario: Scenario, config: SimConfig) -> Record:
+    """The saved sample at the state's time; e is against the paper's reference q_d (before any outer loop)."""
     t = _time(state, config.dt)
     e, _, _ = _tracking(state.plant, scenario, t)
-    return Record(t, state, e, active_mode(scenario.plant_schedule, t), active_mode(scenario.controller_schedule, t))
+    sigma_c = active_mode(scenario.controller_schedule, t)
+    if not CONTROLLERS[config.controller].switched:
+        sigma_c = jnp.zeros_like(sigma_c)
+    return Record(t, state, e, active_mode(scenario.plant_schedule, t), sigma_c)
+
+
+def initial_state(scenario: Scenario, config: SimConfig) -> ClosedLoopState:
+    """The closed-loop state at t = 0 for ``config``: the controller's initial state, an empty q''
+    delay line of ``accel_delay`` steps, and rotors at the hover thrust of the first phase."""
+    v = scenario.vehicle
+    hover = v.mass[active_mode(scenario.plant_schedule, 0.0)] * v.gravity / 4.0
+    return init_state(scenario.initial, CONTROLLERS[config.controller].init(scenario), config.accel_delay,
+                      jnp.full(4, hover))
 
 
 def rollout(scenario: Scenario, config: SimConfig, observer: Observer = STANDARD) -> RolloutResult:
@@ -178,7 +238,7 @@ def rollout(scenario: Scenario, config: SimConfig, observer: Observer = STANDARD
     saves, not of steps. Use :func:`simulate` for a validated, jitted call.
     """
     derived = derive(scenario, config.dt)
-    state0 = init_state(scenario.initial, scenario.adaptive_init)
+    state0 = initial_state(scenario, config)
     carry = (state0, observer.init(scenario, config))
 
     def one(c, _):
@@ -224,4 +284,5 @@ def simulate(scenario: Scenario, config: SimConfig, observer: Observer = STANDAR
     """Validate ``scenario`` and ``config`` (clear ``ValueError`` before tracing), then run ``rollout_jit``."""
     validate_config(config)
     validate_scenario(scenario)
+    validate_options(scenario, config)
     return rollout_jit(scenario, config, observer)

@@ -23,7 +23,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from quadswitch_jax.params import DisturbanceParams, GainParams, ReferenceParams, Scenario, SimConfig, VehicleParams
+from quadswitch_jax.params import (DisturbanceParams, GainParams, ReferenceParams, Scenario, SensorParams, SimConfig,
+                                   VehicleParams)
 from quadswitch_jax.state import AdaptiveState, PlantState
 from quadswitch_jax.switching import make_schedule
 
@@ -112,3 +113,18 @@ def paper_scenario(boundary_layer: float = 0.1) -> Scenario:
 def paper_config(**overrides) -> SimConfig:
     """The default ``SimConfig`` (60 s, RK4 at 1 ms, zero-order hold), with keyword overrides."""
     return SimConfig(**overrides)
+
+
+def realistic_sensors(seed: int = 0) -> SensorParams:
+    """A small-quadrotor sensor suite (a stated choice, not from the paper), for ``sensors = "noisy"``.
+
+    Per control step: q'' noise 0.05 m/s^2 on z and 0.05 rad/s^2 on the angles (gyro-differentiated
+    angular acceleration), a bias of (0.02 m/s^2, 0.005 rad/s^2 each); state noise 1 cm on position,
+    0.1 deg on attitude, 2 cm/s on velocity, 0.3 deg/s on the Euler rates.
+    """
+    return SensorParams(
+        accel_noise_std=jnp.full(4, 0.05),
+        accel_bias=jnp.asarray([0.02, 0.005, 0.005, 0.005]),
+        state_noise_std=jnp.asarray([0.01] * 3 + [np.radians(0.1)] * 3 + [0.02] * 3 + [np.radians(0.3)] * 3),
+        seed=jnp.asarray(seed, jnp.int32),
+    )

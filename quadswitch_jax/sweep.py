@@ -82,18 +82,22 @@ import jax.numpy as jnp
 import numpy as np
 
 from quadswitch_jax.metrics import Observer, Sample
-from quadswitch_jax.params import Scenario, SimConfig, validate_config, validate_scenario
+from quadswitch_jax.params import Scenario, SimConfig, validate_config, validate_options, validate_scenario
 from quadswitch_jax.rollout import rollout
 from quadswitch_jax.switching import DEFAULT_CHATTER_BOUND, Schedule, adt_threshold
 
 MANIFEST = "sweep_manifest.json"
 FORMAT_VERSION = 1
-GROUPS = ("vehicle", "gains", "adaptive_init", "disturbance", "reference", "initial")
+GROUPS = ("vehicle", "gains", "adaptive_init", "disturbance", "reference", "initial", "baseline", "sensor",
+          "actuator", "lateral")
 # leaves that must stay > 0 (validated from the distribution's support before anything runs)
 POSITIVE = {"vehicle.mass", "vehicle.inertia", "vehicle.arm", "gains.k1", "gains.k2", "gains.q", "gains.d",
             "gains.alpha", "gains.eps", "gains.eps_bar", "gains.boundary_layer", "adaptive_init.theta_hat",
             "adaptive_init.zeta", "adaptive_init.gamma", "gains.kappa_fraction"}
-NONNEGATIVE = {"vehicle.gravity", "disturbance.pulse_width"}
+NONNEGATIVE = {"vehicle.gravity", "disturbance.pulse_width", "sensor.accel_noise_std", "sensor.state_noise_std",
+               "actuator.motor_time_constant", "baseline.ki"}
+POSITIVE |= {"baseline.kp", "baseline.kd", "baseline.integral_limit", "actuator.torque_max", "actuator.yaw_coefficient",
+             "lateral.kp", "lateral.kd", "lateral.max_tilt"}
 COORDS = ("z", "phi", "theta", "psi")
 UNITS = ("m", "rad", "rad", "rad")
 DEFAULT_SETTLE_BAND = (0.005, math.radians(0.5), math.radians(0.5), math.radians(0.5))
@@ -424,6 +428,7 @@ def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: 
             "lower the transient or lengthen the run"
         )
     validate_scenario(base)
+    validate_options(base, config)
     n_sub = base.n_subsystems
     seen = set()
     for path, d in spec.params:
@@ -503,6 +508,7 @@ def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: 
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", PhysicalPlausibilityWarning)
                 validate_scenario(batch)
+                validate_options(batch, config)
         except ValueError as err:
             raise ValueError(f"sampled variants are invalid: {err}") from None
     return spec
@@ -625,6 +631,9 @@ def sample_variant(spec: SweepSpec, base: Scenario, key, index) -> Scenario:
             delay = _draw(s.controller_delay, jax.random.fold_in(vkey, _stable_id("controller_delay")), (), dtype)
             ctrl = Schedule(plant.switch_times + delay, plant.modes)
         scn = dataclasses.replace(scn, plant_schedule=plant, controller_schedule=ctrl)
+    # Each variant its own sensor-noise realisation (read only when config.sensors == "noisy").
+    seed = jax.random.randint(jax.random.fold_in(vkey, _stable_id("sensor_seed")), (), 0, jnp.iinfo(jnp.int32).max)
+    scn = dataclasses.replace(scn, sensor=dataclasses.replace(scn.sensor, seed=seed.astype(jnp.int32)))
     return scn
 
 
@@ -679,10 +688,22 @@ def _init(scenario, config) -> SweepMetrics:
                         jnp.full((), -1, jnp.int32))
 
 
-def settle_reference(scenario: Scenario, plant_mode, controller_mode) -> jax.Array:
-    """e* = (-m g / (D_z K1_z), 0, 0, 0): the static error of (5a) with rho ~ 0 (PAPER_NOTES)."""
-    v, g = scenario.vehicle, scenario.gains
-    ez = -v.mass[plant_mode] * v.gravity / (g.d[controller_mode, 0] * g.k1[controller_mode, 0])
+def settle_reference(scenario: Scenario, plant_mode, controller_mode, controller: str = "switched_adaptive") -> jax.Array:
+    """The static error e* = (e_z*, 0, 0, 0) each controller settles to under a constant payload:
+
+    * adaptive (5a) with rho ~ 0: e_z* = -m g / (D_z K1_z) (PAPER_NOTES);
+    * inverse-dynamics PD on the phase-1 model: e_z* = g (1 - m / m_1) / Kp_z;
+    * PID: 0 (the integral removes it).
+    """
+    v = scenario.vehicle
+    m = v.mass[plant_mode]
+    if controller == "pd":
+        ez = v.gravity * (1.0 - m / v.mass[0]) / scenario.baseline.kp[0]
+    elif controller == "pid":
+        ez = jnp.zeros_like(m)
+    else:
+        g = scenario.gains
+        ez = -m * v.gravity / (g.d[controller_mode, 0] * g.k1[controller_mode, 0])
     return jnp.zeros(4, ez.dtype).at[0].set(ez)
 
 
@@ -702,7 +723,7 @@ def make_observer(settle_band: tuple = DEFAULT_SETTLE_BAND) -> Observer:
         seg = jnp.searchsorted(times, s.t, side="right")
         # segment 0 (the initial transient) counts from t = 0, later segments only after the transient window
         here = (jnp.arange(times.shape[-1] + 1) == seg) & live & (use | (seg == 0))
-        dev = jnp.abs(e - settle_reference(scenario, s.plant_mode, s.controller_mode))
+        dev = jnp.abs(e - settle_reference(scenario, s.plant_mode, s.controller_mode, config.controller))
         out = jnp.any(dev > jnp.asarray(band, dev.dtype))
         lateral = jnp.sqrt(jnp.sum(s.position[:2] ** 2))
         return SweepMetrics(

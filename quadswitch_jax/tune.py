@@ -541,6 +541,10 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     """
     s = settings
     leaves = _check_leaves(s.leaves)
+    if config.controller in ("pd", "pid"):
+        raise ValueError(f"SimConfig.controller={config.controller!r}: tune optimises the adaptive law's gains "
+                         f"({', '.join(leaves)}), which the {config.controller} baseline does not use; tune the "
+                         "'switched_adaptive' or 'single_mode_adaptive' controller (every other model option is accepted)")
     if not 1 <= s.batch_size <= s.n_train:
         raise ValueError(f"batch_size must lie in [1, n_train={s.n_train}]; got {s.batch_size}")
     if s.n_test < 1 or s.steps < 0:

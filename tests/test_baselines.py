@@ -1,0 +1,113 @@
+"""Baseline controllers under the common (init, step) interface: hover, hand-derived static errors,
+exact model inversion, and the single-mode adaptive law equal to the switched one on a plant that
+never switches."""
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import quadswitch_jax as qs
+from quadswitch_jax.controllers import CONTROLLERS, inverse_dynamics
+from quadswitch_jax.plant import actuated_acceleration, phase_body
+from quadswitch_jax.rollout import derive
+from quadswitch_jax.switching import make_schedule
+
+
+def constant_phase(phase: int, z: float = 2.0):
+    """Paper vehicle held in one payload phase (1-based), hovering at z with zero attitude and no disturbance."""
+    s = qs.paper_scenario()
+    sched = make_schedule([], [phase])
+    zero4 = jnp.zeros(4)
+    return dataclasses.replace(
+        s,
+        plant_schedule=sched,
+        controller_schedule=sched,
+        disturbance=dataclasses.replace(s.disturbance, sine_amplitude=zero4, pulse_height=zero4),
+        reference=qs.ReferenceParams(offset=jnp.asarray([z, 0.0, 0.0, 0.0]), amplitude=zero4, frequency=zero4),
+        initial=qs.PlantState(jnp.asarray([0.0, 0.0, z]), jnp.zeros(3), jnp.zeros(3), jnp.zeros(3)),
+    )
+
+
+def final_error(scn, controller, t_final=20.0):
+    cfg = qs.paper_config(t_final=t_final, save_every=500, controller=controller, metrics_start=t_final / 2)
+    res = qs.simulate(scn, cfg)
+    assert not bool(res.final.diverged)
+    return np.asarray(res.trajectory.error[-1]), res
+
+
+def test_inverse_dynamics_is_exact_on_the_nominal_body(paper):
+    rng = np.random.default_rng(0)
+    body = phase_body(paper.vehicle, 0)
+    for _ in range(5):
+        euler = jnp.asarray(rng.uniform(-0.3, 0.3, 3))
+        rates = jnp.asarray(rng.uniform(-1.0, 1.0, 3))
+        state = qs.PlantState(jnp.zeros(3), euler, jnp.zeros(3), rates)
+        v = jnp.asarray(rng.normal(size=4))
+        q = jnp.concatenate([jnp.zeros(1), euler])
+        q_dot = jnp.concatenate([jnp.zeros(1), rates])
+        tau = inverse_dynamics(v, q, q_dot, paper)
+        np.testing.assert_allclose(actuated_acceleration(state, tau, body, jnp.zeros(4)), v, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("controller", ["pd", "pid", "switched_adaptive", "single_mode_adaptive"])
+def test_every_controller_holds_hover_with_the_nominal_mass(controller):
+    e, res = final_error(constant_phase(1), controller)
+    m, g = 1.5, 9.81
+    if controller in ("pd", "pid"):
+        expected_z = 0.0  # the nominal model is exact: no static error
+    else:
+        expected_z = -m * g / (2.0 * 120.0)  # (5a) has no gravity term: e_z* = -m g / (D_z K1_z)
+    assert abs(e[0] - expected_z) < 2e-3, (controller, e)
+    assert np.max(np.abs(e[1:])) < 1e-6
+    assert np.max(np.abs(np.asarray(res.final.plant.velocity))) < 1e-3
+
+
+def test_pd_static_error_with_a_heavier_payload_is_hand_derived():
+    # inverse dynamics with m_1 on a body of mass m: 0 = (m_1/m)(g - Kp e) - g  =>  e = g (1 - m/m_1) / Kp
+    e, _ = final_error(constant_phase(3), "pd")
+    expected = 9.81 * (1.0 - 1.7 / 1.5) / 120.0
+    np.testing.assert_allclose(e[0], expected, rtol=2e-3)
+
+
+def test_pid_removes_the_static_error_of_a_heavier_payload():
+    e_pd, _ = final_error(constant_phase(3), "pd")
+    e_pid, _ = final_error(constant_phase(3), "pid", t_final=40.0)
+    assert abs(e_pd[0]) > 0.01
+    assert abs(e_pid[0]) < 1e-3 * abs(e_pd[0]) * 10
+
+
+def test_single_mode_equals_switched_on_a_plant_that_never_switches():
+    s = qs.paper_scenario()
+    sched = make_schedule([], [1])
+    scn = dataclasses.replace(s, plant_schedule=sched, controller_schedule=sched)
+    cfg = qs.paper_config(t_final=10.0, save_every=50)
+    a = qs.simulate(scn, cfg)
+    b = qs.simulate(scn, dataclasses.replace(cfg, controller="single_mode_adaptive"))
+    for x, y in zip(np.asarray(a.trajectory.state.plant.position), np.asarray(b.trajectory.state.plant.position)):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(a.trajectory.error, b.trajectory.error)
+    np.testing.assert_array_equal(a.final.adaptive.theta_hat, b.final.adaptive.theta_hat)
+    np.testing.assert_array_equal(a.metrics.max_abs_error, b.metrics.max_abs_error)
+
+
+def test_single_mode_ignores_the_switching_signal(paper):
+    cfg = qs.paper_config(t_final=15.0, save_every=100, controller="single_mode_adaptive")
+    res = qs.simulate(paper, cfg)
+    assert np.all(np.asarray(res.trajectory.controller_mode) == 0)
+    assert np.max(np.asarray(res.trajectory.plant_mode)) == 2  # the plant did switch
+    # only subsystem 1's theta_hat and zeta ever moved
+    np.testing.assert_array_equal(res.final.adaptive.theta_hat[1:], paper.adaptive_init.theta_hat[1:])
+    assert not np.allclose(res.final.adaptive.theta_hat[0], paper.adaptive_init.theta_hat[0])
+
+
+def test_controllers_share_one_interface(paper):
+    derived = derive(paper, 1e-3)
+    m = qs.Measurement(*(jnp.zeros(4) for _ in range(6)))
+    for name, c in CONTROLLERS.items():
+        assert c.name == name
+        state = c.init(paper)
+        out, new = c.step(state, m, paper, derived, 0, 1e-3)
+        assert out.tau.shape == (4,) and np.all(np.isfinite(out.tau))
+        assert type(new) is type(state)

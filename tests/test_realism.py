@@ -1,0 +1,240 @@
+"""Realism options in the closed loop: sensors (noise, bias, delay), actuation (limits, rotors),
+the lateral outer loop, the full rigid-body plant, and their validation before anything runs."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import quadswitch_jax as qs
+from quadswitch_jax.actuation import mix
+from quadswitch_jax.lateral import tilt_reference
+from quadswitch_jax.scenarios import realistic_sensors
+
+
+def run(scn, t_final=8.0, save_every=20, **options):
+    return qs.simulate(scn, qs.paper_config(t_final=t_final, save_every=save_every, **options))
+
+
+def leaves_equal(a, b):
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+# ------------------------------------------------------------------------------------------ sensors
+
+
+def test_zero_noise_is_bit_identical_to_ideal_sensors(paper):
+    ideal = run(paper)
+    noisy = run(paper, sensors="noisy")  # the default SensorParams: zero std, zero bias
+    a, b = ideal.trajectory, noisy.trajectory
+    leaves_equal((a.state.plant, a.state.controller, a.error, a.t), (b.state.plant, b.state.controller, b.error, b.t))
+    leaves_equal(ideal.metrics, noisy.metrics)
+    leaves_equal(ideal.final, noisy.final)
+    # The saved copies of tau and q'' may differ in the last bit: XLA recomputes them for the output in
+    # another fusion of the two (different) programs; the values the loop used are the same (states equal).
+    np.testing.assert_allclose(a.state.control, b.state.control, rtol=1e-15, atol=1e-300)
+    np.testing.assert_allclose(a.state.accel_meas, b.state.accel_meas, rtol=1e-15, atol=1e-300)
+
+
+def test_noise_is_reproducible_from_its_seed_and_changes_with_it(paper):
+    scn = dataclasses.replace(paper, sensor=realistic_sensors(seed=3))
+    a, b = run(scn, sensors="noisy"), run(scn, sensors="noisy")
+    leaves_equal(a.trajectory, b.trajectory)
+    c = run(dataclasses.replace(paper, sensor=realistic_sensors(seed=4)), sensors="noisy")
+    ideal = run(paper)
+    assert not np.array_equal(np.asarray(a.trajectory.error), np.asarray(c.trajectory.error))
+    assert not np.array_equal(np.asarray(a.trajectory.error), np.asarray(ideal.trajectory.error))
+    # realistic noise degrades tracking but does not destabilise it
+    assert not bool(a.final.diverged)
+    assert float(qs.rms_error(a.metrics)[0]) < 2.0 * float(qs.rms_error(ideal.metrics)[0])
+
+
+def test_vmapped_noise_seeds_equal_single_runs(paper):
+    cfg = qs.paper_config(t_final=3.0, save_every=50, sensors="noisy")
+    seeds = jnp.asarray([0, 7, 11], jnp.int32)
+    sens = realistic_sensors()
+    batch = dataclasses.replace(paper, sensor=dataclasses.replace(sens, seed=seeds))
+    out = jax.jit(lambda b: qs.rollout_batch(b, cfg, paper))(batch)
+    for i, s in enumerate(np.asarray(seeds)):
+        one = qs.simulate(dataclasses.replace(paper, sensor=realistic_sensors(int(s))), cfg)
+        np.testing.assert_allclose(out.trajectory.error[i], one.trajectory.error, rtol=1e-12, atol=1e-15)
+
+
+def test_measurement_statistics_match_the_sensor_params(paper):
+    from quadswitch_jax.sensing import measure
+
+    sens = dataclasses.replace(realistic_sensors(seed=5), accel_bias=jnp.asarray([0.3, -0.2, 0.1, 0.0]))
+    steps = jnp.arange(4000)
+    meas, accel = jax.vmap(lambda k: measure(paper.initial, jnp.zeros(4), sens, k))(steps)
+    err = np.asarray(meas.euler - paper.initial.euler)
+    np.testing.assert_allclose(err.std(axis=0), np.asarray(sens.state_noise_std[3:6]), rtol=0.05)
+    np.testing.assert_allclose(np.asarray(accel).mean(axis=0), np.asarray(sens.accel_bias), atol=4 * 0.05 / np.sqrt(4000))
+    np.testing.assert_allclose(np.asarray(accel).std(axis=0), np.asarray(sens.accel_noise_std), rtol=0.05)
+
+
+def test_accel_delay_line_holds_the_previous_measurements(paper):
+    d = 3
+    res = run(paper, t_final=0.05, save_every=1, accel_delay=d)
+    hist = np.asarray(res.trajectory.state.accel_history)  # (T, d, 4)
+    acc = np.asarray(res.trajectory.state.accel_meas)  # (T, 4)
+    assert hist.shape[1:] == (d, 4)
+    for k in range(d + 1, acc.shape[0]):
+        np.testing.assert_array_equal(hist[k], acc[k - d:k])  # oldest first: q'' of steps k-d .. k-1
+    # a delayed q'' changes the loop (theta_3 and rho see it) but keeps it stable
+    base = run(paper, t_final=0.05, save_every=1)
+    assert not np.array_equal(np.asarray(base.trajectory.state.plant.euler), np.asarray(res.trajectory.state.plant.euler))
+
+
+# ---------------------------------------------------------------------------------------- actuation
+
+
+def test_thrust_and_torque_limits_are_never_exceeded(paper):
+    weight = 1.7 * 9.81
+    act = dataclasses.replace(paper.actuator, thrust_min=jnp.asarray(14.0), thrust_max=jnp.asarray(1.02 * weight),
+                              torque_max=jnp.asarray([1e-4, 1e-4, 2e-5]))
+    scn = dataclasses.replace(paper, actuator=act)
+    res = run(scn, t_final=15.0, save_every=1, actuation="limits")
+    tau = np.asarray(res.trajectory.state.control)[1:]
+    assert tau[:, 0].min() >= 14.0 and tau[:, 0].max() <= 1.02 * weight
+    assert np.all(np.abs(tau[:, 1:]) <= np.asarray(act.torque_max))
+    assert np.isclose(tau[:, 0].max(), 1.02 * weight) or np.isclose(tau[:, 0].min(), 14.0)  # a limit did bind
+    assert np.any(np.isclose(np.abs(tau[:, 1:]), np.asarray(act.torque_max)))
+
+
+def test_rotor_thrusts_stay_in_range_and_give_the_applied_wrench(paper):
+    act = dataclasses.replace(paper.actuator, rotor_thrust_max=jnp.asarray(4.45))  # just above 1.7 g / 4
+    scn = dataclasses.replace(paper, actuator=act)
+    res = run(scn, t_final=15.0, save_every=1, actuation="rotors")
+    f = np.asarray(res.trajectory.state.rotor_thrust)
+    assert f.min() >= 0.0 and f.max() <= 4.45
+    assert np.isclose(f.max(), 4.45, atol=1e-6)  # saturation did bind
+    tau = np.asarray(res.trajectory.state.control)[1:]
+    np.testing.assert_allclose(tau, np.asarray(jax.vmap(lambda x: mix(x, act))(f[1:])), rtol=1e-12, atol=1e-12)
+
+
+def test_rotors_without_lag_or_saturation_equal_ideal_actuation(paper):
+    act = dataclasses.replace(paper.actuator, rotor_thrust_max=jnp.asarray(1e3), motor_time_constant=jnp.asarray(0.0))
+    scn = dataclasses.replace(paper, actuator=act)
+    a, b = run(scn), run(scn, actuation="rotors")
+    np.testing.assert_allclose(a.trajectory.error, b.trajectory.error, rtol=1e-9, atol=1e-11)
+
+
+def test_gradient_through_noise_and_rotors_is_finite(paper):
+    cfg = qs.paper_config(t_final=1.0, save_every=100, sensors="noisy", actuation="rotors", metrics_start=0.0)
+    scn = dataclasses.replace(paper, sensor=realistic_sensors(1))
+
+    def loss(k1):
+        s = dataclasses.replace(scn, gains=dataclasses.replace(scn.gains, k1=k1))
+        return jnp.sum(qs.rollout(s, cfg).metrics.sum_sq_error)
+
+    g = jax.grad(loss)(scn.gains.k1)
+    assert np.all(np.isfinite(np.asarray(g))) and np.any(np.asarray(g) != 0)
+
+
+# ---------------------------------------------------------------------------------------- lateral
+
+
+def test_tilt_reference_hand_values(paper):
+    lat = dataclasses.replace(paper.lateral, kp=jnp.asarray([0.5, 0.5]), kd=jnp.asarray([0.0, 0.0]), max_tilt=jnp.asarray(1.0))
+    g = 9.81
+    at = lambda x, y, psi: qs.PlantState(jnp.asarray([x, y, 2.0]), jnp.asarray([0.0, 0.0, psi]), jnp.zeros(3), jnp.zeros(3))  # noqa: E731
+    # +1 m in x at psi = 0 wants a_x = -0.5: pitch theta_d = atan(-0.5 / g), no roll
+    np.testing.assert_allclose(tilt_reference(at(1.0, 0.0, 0.0), lat, g), [0.0, np.arctan(-0.5 / g)], atol=1e-12)
+    # +1 m in y at psi = 0 wants a_y = -0.5: a positive roll tilts the thrust towards -y
+    np.testing.assert_allclose(tilt_reference(at(0.0, 1.0, 0.0), lat, g), [np.arctan(0.5 / g), 0.0], atol=1e-12)
+    # yawed by 90 deg, an x error is a sideways error
+    np.testing.assert_allclose(tilt_reference(at(1.0, 0.0, np.pi / 2), lat, g), [np.arctan(-0.5 / g), 0.0], atol=1e-12)
+    # the tilt bound holds for absurd errors
+    small = dataclasses.replace(lat, max_tilt=jnp.asarray(0.1))
+    assert np.all(np.abs(np.asarray(tilt_reference(at(1e3, -1e3, 0.3), small, g))) <= 0.1 + 1e-15)
+
+
+def test_tilt_reference_gives_the_commanded_horizontal_acceleration(paper):
+    # the thrust that holds height, T = m g / (cos phi cos theta), along the commanded tilt gives a = (a_x, a_y)
+    from quadswitch_jax.plant import thrust_direction
+
+    lat = dataclasses.replace(paper.lateral, kp=jnp.asarray([0.3, 0.7]), kd=jnp.asarray([0.0, 0.0]), max_tilt=jnp.asarray(1.4))
+    g = 9.81
+    for x, y, psi in ((0.5, -0.2, 0.4), (-1.0, 2.0, -2.0)):
+        st = qs.PlantState(jnp.asarray([x, y, 1.0]), jnp.asarray([0.0, 0.0, psi]), jnp.zeros(3), jnp.zeros(3))
+        phi, theta = np.asarray(tilt_reference(st, lat, g))
+        b = np.asarray(thrust_direction(jnp.asarray([phi, theta, psi])))
+        accel = g / b[2] * b[:2]
+        np.testing.assert_allclose(accel, [-0.3 * x, -0.7 * y], rtol=1e-10)
+
+
+def test_outer_loop_holds_position_where_the_paper_design_drifts(paper):
+    free = run(paper, t_final=60.0, save_every=500)
+    held = run(paper, t_final=60.0, save_every=500, lateral=True)
+    drift_free = float(jnp.max(jnp.linalg.norm(free.trajectory.state.plant.position[:, :2], axis=-1)))
+    drift_held = float(jnp.max(jnp.linalg.norm(held.trajectory.state.plant.position[:, :2], axis=-1)))
+    assert drift_free > 40.0 and drift_held < 8.0, (drift_free, drift_held)
+    assert float(jnp.linalg.norm(held.final.plant.position[:2])) < 1.0
+    assert float(jnp.max(jnp.abs(held.trajectory.state.plant.euler[:, :2]))) < 0.25  # tilt bounded (0.2 rad + inner error)
+    assert float(qs.rms_error(held.metrics)[0]) < 1.05 * float(qs.rms_error(free.metrics)[0])  # height unaffected
+
+
+# ---------------------------------------------------------------------------------------- rigid body
+
+
+def test_rigid_body_plant_agrees_with_the_paper_plant_at_small_angles(paper):
+    small = dataclasses.replace(paper, initial=dataclasses.replace(paper.initial, euler=jnp.full(3, 1e-3)))
+    a = run(small, t_final=10.0)
+    b = run(small, t_final=10.0, plant="rigid_body")
+    ea, eb = np.asarray(a.trajectory.state.plant.euler), np.asarray(b.trajectory.state.plant.euler)
+    scale = np.max(np.abs(ea))
+    assert np.max(np.abs(ea - eb)) < 1e-3 * scale
+    np.testing.assert_allclose(a.trajectory.state.plant.position[:, 2], b.trajectory.state.plant.position[:, 2], atol=1e-8)
+    # at the paper's 0.1 rad initial attitude the two differ more (second order), still below 1e-2 relative
+    c, d = run(paper, t_final=10.0), run(paper, t_final=10.0, plant="rigid_body")
+    ec, ed = np.asarray(c.trajectory.state.plant.euler), np.asarray(d.trajectory.state.plant.euler)
+    rel_small = np.max(np.abs(ea - eb)) / scale
+    rel_paper = np.max(np.abs(ec - ed)) / np.max(np.abs(ec))
+    assert rel_paper > rel_small
+
+
+# ---------------------------------------------------------------------------------------- validation
+
+
+@pytest.mark.parametrize(
+    "change, options, match",
+    [
+        (lambda s: dataclasses.replace(s, sensor=dataclasses.replace(s.sensor, accel_noise_std=jnp.full(4, -0.1))),
+         {"sensors": "noisy"}, "sensor.accel_noise_std"),
+        (lambda s: dataclasses.replace(s, sensor=realistic_sensors()), {}, "sensors='ideal' would ignore"),
+        (lambda s: dataclasses.replace(s, actuator=dataclasses.replace(s.actuator, thrust_max=jnp.asarray(15.0))),
+         {"actuation": "limits"}, "actuator.thrust_max must exceed the hover thrust"),
+        (lambda s: dataclasses.replace(s, actuator=dataclasses.replace(s.actuator, rotor_thrust_max=jnp.asarray(4.0))),
+         {"actuation": "rotors"}, "rotor_thrust_max"),
+        (lambda s: dataclasses.replace(s, baseline=dataclasses.replace(s.baseline, kp=jnp.zeros(4))),
+         {"controller": "pd"}, "baseline.kp"),
+        (lambda s: dataclasses.replace(s, lateral=dataclasses.replace(s.lateral, max_tilt=jnp.asarray(2.0))),
+         {"lateral": True}, "lateral.max_tilt"),
+    ],
+)
+def test_bad_options_are_refused_before_tracing(paper, change, options, match, monkeypatch):
+    import sys
+
+    ro = sys.modules["quadswitch_jax.rollout"]  # the package's ``rollout`` attribute is the function
+
+    def no_trace(*a, **k):
+        raise AssertionError("traced before validation")
+
+    monkeypatch.setattr(ro, "rollout_jit", no_trace)
+    with pytest.raises(ValueError, match=match):
+        qs.simulate(change(paper), qs.paper_config(t_final=1.0, **options))
+
+
+@pytest.mark.parametrize("field, value", [("controller", "lqr"), ("plant", "quaternion"), ("actuation", "none"),
+                                          ("sensors", "perfect"), ("accel_delay", -1)])
+def test_unknown_option_names_are_refused(field, value):
+    with pytest.raises(ValueError, match=f"SimConfig.{field}"):
+        qs.validate_config(qs.paper_config(**{field: value}))
+
+
+def test_continuous_timing_refuses_the_sampled_data_options():
+    with pytest.raises(ValueError, match="timing='continuous'"):
+        qs.validate_config(qs.paper_config(timing="continuous", controller="pd"))
