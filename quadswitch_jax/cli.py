@@ -33,7 +33,9 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--gains", type=Path, default=None, help="JSON of controller gains (the tuner's format)")
     sim.add_argument("--chatter-bound", type=float, default=None, help="N0 of Definition 1 (default 2)")
     sim.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-    from quadswitch_jax import cli_sweep, cli_tune
+    from quadswitch_jax import cli_options, cli_sweep, cli_tune
+
+    cli_options.add_model_arguments(sim)
 
     cli_sweep.add_parser(sub)
     cli_tune.add_parser(sub)
@@ -56,17 +58,19 @@ def simulate_main(args, argv) -> dict:
     import numpy as np
 
     import quadswitch_jax as qs
-    from quadswitch_jax import io, plotting
+    from quadswitch_jax import cli_options, io, plotting
 
     scenario, config = io.load_scenario(args.scenario, args.gains)
     overrides = {k: v for k, v in (("t_final", args.t_final), ("dt", args.dt), ("save_every", args.save_every)) if v is not None}
     config = dataclasses.replace(config, **overrides)
+    scenario, config = cli_options.apply_model_arguments(args, scenario, config)
     chatter = qs.DEFAULT_CHATTER_BOUND if args.chatter_bound is None else args.chatter_bound
 
     qs.validate_config(config)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", qs.PhysicalPlausibilityWarning)
         qs.validate_scenario(scenario)
+    qs.validate_options(scenario, config)
     notes = [str(w.message) for w in caught if issubclass(w.category, qs.PhysicalPlausibilityWarning)]
     if config.metrics_start >= config.t_final:
         notes.append(f"the transient window ({config.metrics_start:g} s) covers the whole run ({config.t_final:g} s): "
@@ -77,7 +81,9 @@ def simulate_main(args, argv) -> dict:
 
     out = args.out or Path("runs") / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
-    print(f"quadswitch simulate: {config.n_steps} steps of {config.dt:g} s ({config.t_final:g} s), "
+    print(f"quadswitch simulate: {config.controller} controller, {config.plant} plant, {config.actuation} actuation, "
+          f"{config.sensors} sensors{', lateral loop' if config.lateral else ''}; "
+          f"{config.n_steps} steps of {config.dt:g} s ({config.t_final:g} s), "
           f"{'float64' if args.x64 else 'float32'}, output in {out}", file=sys.stderr)
 
     t0 = time.perf_counter()
@@ -104,13 +110,15 @@ def simulate_main(args, argv) -> dict:
         "rms_error": _per_coordinate(qs.rms_error(m), int(m.n_samples) > 0),
         "max_abs_error": _per_coordinate(m.max_abs_error, int(m.n_samples) > 0),
         "diverged": bool(m.diverged),
+        "controller": config.controller,
+        "lateral_loop": config.lateral,
         "lateral_drift": {"max_abs_x_m": float(m.max_abs_lateral[0]), "max_abs_y_m": float(m.max_abs_lateral[1]),
                           "final_x_m": float(result.final.plant.position[0]),
                           "final_y_m": float(result.final.plant.position[1])},
         "max_thrust_N": float(m.max_thrust),
-        "final_gains": {f"subsystem_{k + 1}": {"theta_hat": np.asarray(final.theta_hat[k]).tolist(),
-                                              "zeta": float(final.zeta[k]), "gamma": float(final.gamma[k])}
-                        for k in range(final.zeta.shape[0])},
+        "final_gains": None if final is None else {
+            f"subsystem_{k + 1}": {"theta_hat": np.asarray(final.theta_hat[k]).tolist(), "zeta": float(final.zeta[k]),
+                                   "gamma": float(final.gamma[k])} for k in range(final.zeta.shape[0])},
         "wall_time_s": wall_s,
         "compile_time_s": compile_s,
         "warnings": notes,
@@ -135,7 +143,7 @@ def simulate_main(args, argv) -> dict:
     if r["z_m"] is not None:
         print(f"after {config.metrics_start:g} s: RMS e_z {r['z_m'] * 100:.2f} cm, max |e_z| {mx['z_m'] * 100:.2f} cm; "
               f"max |e_att| {max(mx['phi_deg'], mx['theta_deg'], mx['psi_deg']):.3f} deg; diverged: {summary['diverged']}")
-    print(f"lateral drift (uncontrolled): max |x| {summary['lateral_drift']['max_abs_x_m']:.1f} m, "
+    print(f"lateral {'position (outer loop on)' if config.lateral else 'drift (uncontrolled)'}: max |x| {summary['lateral_drift']['max_abs_x_m']:.1f} m, "
           f"max |y| {summary['lateral_drift']['max_abs_y_m']:.1f} m")
     print(f"compile {compile_s:.2f} s, run {wall_s:.3f} s; wrote {out}/summary.json, trajectory.npz"
           + ("" if args.no_plots else ", figures"))

@@ -39,7 +39,9 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     ap.add_argument("--worst-metric", default="max_e_z_m", help="column that ranks the worst variants (diverged first)")
     ap.add_argument("--no-plots", action="store_true", help="skip the figures")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
-    return ap
+    from quadswitch_jax.cli_options import add_model_arguments
+
+    return add_model_arguments(ap, several_controllers=True)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -48,26 +50,67 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def sweep_main(args, argv) -> dict:
+    """Run the sweep; with several ``--controller`` names, one sweep each (same variants, same seed)
+    into ``--out/<name>/`` and a comparison table (``comparison.md``, ``comparison.json``) and figure."""
     import jax
 
     if args.x64:
         jax.config.update("jax_enable_x64", True)
+    from quadswitch_jax.cli_options import controller_names
+
+    names = controller_names(args.controller)
+    if args.worst < 0:
+        raise ValueError(f"--worst must be >= 0; got {args.worst}")
+    out = args.out or Path("runs") / _dt.datetime.now().strftime("sweep-%Y%m%d-%H%M%S")
+    if len(names) == 1:
+        return _one_sweep(args, argv, names[0], out)
+    prepared = [_prepare(args, name) for name in names]  # every controller's options checked before any runs
+    summaries = {name: _one_sweep(args, argv, name, out / name, prepared=p) for name, p in zip(names, prepared)}
+    from quadswitch_jax import compare
+
+    rows = compare.comparison_rows(summaries)
+    table = compare.markdown_table(rows)
+    if jax.process_index() == 0:
+        (out / "comparison.json").write_text(json.dumps(rows, indent=1))
+        (out / "comparison.md").write_text(table)
+        if not args.no_plots:
+            import numpy as np
+
+            from quadswitch_jax import sweep_plots
+
+            columns = {name: dict(np.load(out / name / "metrics.npz")) for name in names}
+            sweep_plots.save_comparison_figure(columns, out / "comparison.png")
+    print(table)
+    return {"comparison": rows, "summaries": summaries}
+
+
+def _prepare(args, controller):
     import quadswitch_jax as qs
     from quadswitch_jax import io, sweep
+    from quadswitch_jax.cli_options import apply_model_arguments
 
     base, config = io.load_scenario(args.scenario, args.gains)
     over = {k: v for k, v in (("t_final", args.t_final), ("dt", args.dt), ("metrics_start", args.transient),
                               ("divergence_bound", args.divergence_bound)) if v is not None}
     config = dataclasses.replace(config, **over)
+    base, config = apply_model_arguments(args, base, config, controller)
     spec = sweep.load_spec(args.spec) if args.spec is not None else sweep.spec_from_dict(sweep.DEFAULT_SPEC)
-    if args.worst < 0:
-        raise ValueError(f"--worst must be >= 0; got {args.worst}")
-    out = args.out or Path("runs") / _dt.datetime.now().strftime("sweep-%Y%m%d-%H%M%S")
-    budget = None if args.memory_budget_gb is None else int(args.memory_budget_gb * (1 << 30))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)  # the paper's base; reported in the summary
         spec = sweep.validate_spec(spec, base, config)
-    print(f"quadswitch sweep: {args.n} variants, seed {args.seed}, {config.n_steps} steps of {config.dt:g} s, "
+    return base, config, spec
+
+
+def _one_sweep(args, argv, controller, out, prepared=None) -> dict:
+    import jax
+
+    from quadswitch_jax import sweep
+
+    base, config, spec = prepared if prepared is not None else _prepare(args, controller)
+    budget = None if args.memory_budget_gb is None else int(args.memory_budget_gb * (1 << 30))
+    print(f"quadswitch sweep: {args.n} variants, seed {args.seed}, {config.controller} controller, {config.plant} plant, "
+          f"{config.actuation} actuation, {config.sensors} sensors{', lateral loop' if config.lateral else ''}; "
+          f"{config.n_steps} steps of {config.dt:g} s, "
           f"{'float64' if args.x64 else 'float32'}, {len(jax.devices())} device(s), output in {out}", file=sys.stderr)
     result = sweep.run_sweep(spec, args.n, args.seed, config, base, out=out, chunk_size=args.chunk_size,
                              memory_budget=budget, resume=args.resume, progress=not args.no_progress)
@@ -86,7 +129,7 @@ def sweep_main(args, argv) -> dict:
             summary["worst_variants"] = worst
             (out / "summary.json").write_text(json.dumps(sweep._jsonable(summary), indent=1))
     lo, hi = summary["failure_rate_ci95"]
-    print(f"diverged {summary['n_diverged']}/{summary['n_variants']} = {summary['failure_rate']:.4f} "
+    print(f"[{config.controller}] diverged {summary['n_diverged']}/{summary['n_variants']} = {summary['failure_rate']:.4f} "
           f"(95 % CI {lo:.4f} - {hi:.4f}); chunk {summary['chunk_size']}, compile {summary['compile_time_s'] or 0:.1f} s, "
           f"wall {summary['wall_time_s']:.1f} s, {summary['variants_per_s'] or 0:.1f} variants/s")
     q = summary["metrics"].get("max_e_z_m", {})

@@ -65,11 +65,13 @@ class ControlOutput(NamedTuple):
         tau: ``(4,)`` commanded (T, tau_phi, tau_theta, tau_psi), held over the control period.
         r_norm: ``()`` ||r_sigma|| of (4) (0 for the baselines).
         rho: ``()`` rho_sigma of (8) (0 for the baselines).
+        xi_norm: ``()`` ||xi|| = ||(e, e')|| of the measured error.
     """
 
     tau: jax.Array
     r_norm: jax.Array
     rho: jax.Array
+    xi_norm: jax.Array
 
 
 class Controller(NamedTuple):
@@ -105,7 +107,7 @@ def _adaptive_step(state, m: Measurement, scenario, derived, sigma, dt):
     terms = control_law(m.error, m.error_rate, m.qdd_desired, m.accel, gains, derived.blocks, state, sigma)
     new = adaptive_update(state, sigma, terms.r_norm, terms.regressor, gains, derived.varrho_sigma, dt,
                           derived.theta_blend)
-    return ControlOutput(terms.tau, terms.r_norm, terms.rho), new
+    return ControlOutput(terms.tau, terms.r_norm, terms.rho, terms.regressor[1]), new
 
 
 def _nominal(scenario):
@@ -114,9 +116,9 @@ def _nominal(scenario):
     return v.mass[0], v.inertia[0], v.arm, v.gravity
 
 
-def _zero_info(tau):
+def _zero_info(tau, m: Measurement):
     zero = jnp.zeros((), tau.dtype)
-    return ControlOutput(tau, zero, zero)
+    return ControlOutput(tau, zero, zero, xi_norm(m))
 
 
 def inverse_dynamics(v, q, q_dot, scenario):
@@ -141,7 +143,7 @@ def _pd_step(state, m: Measurement, scenario, derived, sigma, dt):
     del derived, sigma, dt
     b = scenario.baseline
     v = m.qdd_desired - b.kp * m.error - b.kd * m.error_rate
-    return _zero_info(inverse_dynamics(v, m.q, m.q_dot, scenario)), state
+    return _zero_info(inverse_dynamics(v, m.q, m.q_dot, scenario), m), state
 
 
 def _pid_init(scenario):
@@ -155,7 +157,7 @@ def _pid_step(state: PIDState, m: Measurement, scenario, derived, sigma, dt):
     u = -b.kp * m.error - b.ki * state.integral - b.kd * m.error_rate
     tau = jnp.stack([mass * (gravity + u[0]), inertia[0] * u[1] / arm, inertia[1] * u[2] / arm, inertia[2] * u[3]])
     integral = jnp.clip(state.integral + m.error * dt, -b.integral_limit, b.integral_limit)
-    return _zero_info(tau), PIDState(integral)
+    return _zero_info(tau, m), PIDState(integral)
 
 
 CONTROLLERS = {
@@ -167,5 +169,5 @@ CONTROLLERS = {
 
 
 def xi_norm(m: Measurement):
-    """||xi|| = ||(e, e')||, for the divergence test of every controller."""
+    """||xi|| = ||(e, e')|| of a measurement."""
     return safe_norm(jnp.concatenate([m.error, m.error_rate]))

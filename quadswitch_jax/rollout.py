@@ -179,7 +179,7 @@ def step(carry, scenario: Scenario, derived: Derived, config: SimConfig, observe
                                                                  derived.varrho_sigma)
 
         terms = law(live.plant, live.controller, 0.0)
-        out = ControlOutput(terms.tau, terms.r_norm, terms.rho)
+        out = ControlOutput(terms.tau, terms.r_norm, terms.rho, terms.regressor[1])
         plant, ctrl = integrate(closed_loop_rhs, (live.plant, live.controller), dt)
         tau_start, tau_end = out.tau, law(plant, ctrl, dt).tau
         rotor = live.rotor_thrust
@@ -190,7 +190,8 @@ def step(carry, scenario: Scenario, derived: Derived, config: SimConfig, observe
         accel = jnp.zeros_like(live.accel_meas)
     history = push(live.accel_history, live.accel_meas)
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree.leaves((plant, ctrl, accel, rotor))]))
-    xi_norm = safe_norm(jnp.concatenate([e, e_dot]))
+    # ||xi|| of the true error; with ideal sensors the controller's measured one is the same number
+    xi_norm = out.xi_norm if config.sensors == "ideal" else safe_norm(jnp.concatenate([e, e_dot]))
     diverged_now = ~state.diverged & (~finite | (xi_norm > config.divergence_bound))
     diverged = state.diverged | diverged_now
     sample = Sample(state.step, t, e, e_dot, state.plant.position, state.plant.velocity, tau_start, out.rho,

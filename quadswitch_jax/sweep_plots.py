@@ -109,3 +109,44 @@ def save_worst_cases(spec, seed, indices, config, base, out_dir, columns=None) -
             plt.close(f)
             paths.append(out / name)
     return paths
+
+
+def fig_comparison(columns_by_controller: dict):
+    """Box plots of the error metrics per controller (non-diverged variants) and the failure rates."""
+    from quadswitch_jax.compare import COLUMNS
+
+    names = list(columns_by_controller)
+    present = [c for c in COLUMNS if all(c[0] in cols for cols in columns_by_controller.values())]
+    n = len(present) + 1
+    ncol = 4
+    nrow = -(-n // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.4 * ncol, 2.9 * nrow), squeeze=False)
+    axes = axes.ravel()
+    for ax, (col, head, scale, unit) in zip(axes, present):
+        data = []
+        for name in names:
+            cols = columns_by_controller[name]
+            x = np.asarray(cols[col], float)[_ok(cols)] * scale
+            data.append(x[np.isfinite(x)])
+        ax.boxplot(data, whis=(1, 99), showfliers=False)
+        ax.set_xticks(range(1, len(names) + 1), names, rotation=25, fontsize=7)
+        ax.set_title(f"{head} ({unit})", fontsize=9)
+        ax.set_yscale("log" if all(d.size and d.min() > 0 for d in data) else "linear")
+        ax.grid(alpha=0.3)
+    ax = axes[len(present)]
+    rates = [100.0 * np.mean(np.asarray(columns_by_controller[k]["diverged"], bool)) for k in names]
+    ax.bar(range(len(names)), rates, color="C3")
+    ax.set_xticks(range(len(names)), names, rotation=25, fontsize=7)
+    ax.set_title("diverged (%)", fontsize=9)
+    for ax in axes[n:]:
+        ax.set_visible(False)
+    fig.suptitle("Controllers compared on the same variants (boxes: quartiles, whiskers 1-99 %)")
+    fig.tight_layout()
+    return fig
+
+
+def save_comparison_figure(columns_by_controller: dict, path) -> Path:
+    fig = fig_comparison(columns_by_controller)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return Path(path)
