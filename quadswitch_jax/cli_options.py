@@ -1,0 +1,78 @@
+"""Command-line options shared by ``simulate``, ``sweep`` and ``tune``: controller, plant, sensors,
+actuation, outer loop and controller rate (:class:`~quadswitch_jax.params.SimConfig` fields)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+from quadswitch_jax.params import ACTUATIONS, CONTROLLERS, PLANTS
+
+
+def add_model_arguments(ap: argparse.ArgumentParser, *, several_controllers: bool = False) -> argparse.ArgumentParser:
+    g = ap.add_argument_group("model options (default: the paper's setting)")
+    if several_controllers:
+        g.add_argument("--controller", default=None,
+                       help=f"controller, or a comma-separated list run one after another and compared: {', '.join(CONTROLLERS)}"
+                            " (default switched_adaptive)")
+    else:
+        g.add_argument("--controller", default=None, choices=CONTROLLERS, help="controller (default switched_adaptive)")
+    g.add_argument("--plant", default=None, choices=PLANTS, help="plant model: paper (A1) or rigid_body (Newton-Euler)")
+    g.add_argument("--actuation", default=None, choices=ACTUATIONS,
+                   help="ideal, limits (clip T and torques) or rotors (mixer, per-rotor saturation, motor lag)")
+    g.add_argument("--sensors", default=None, choices=("ideal", "noisy", "realistic"),
+                   help="ideal; noisy (the scenario's sensor noise/bias); realistic (the preset of scenarios.realistic_sensors)")
+    g.add_argument("--accel-delay", type=int, default=None, help="extra delay of the measured q'' in control steps")
+    g.add_argument("--lateral", action="store_true", help="close the outer x, y station-keeping loop")
+    g.add_argument("--control-rate", type=float, default=None,
+                   help="controller rate in Hz (zero-order hold); the plant is integrated at --dt (or the default step)")
+    return ap
+
+
+def controller_names(value) -> list[str]:
+    """The controller names of a ``--controller`` value (comma-separated); unknown names raise."""
+    if value is None:
+        return [None]
+    names = [v.strip() for v in str(value).split(",") if v.strip()]
+    bad = [n for n in names if n not in CONTROLLERS]
+    if bad or not names:
+        raise ValueError(f"--controller: unknown controller(s) {bad or [value]}; known: {list(CONTROLLERS)}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"--controller lists a controller twice: {names}")
+    return names
+
+
+def apply_model_arguments(args, scenario, config, controller: str | None = None):
+    """(scenario, config) with the model options of ``args`` applied; ``controller`` overrides ``args.controller``."""
+    from quadswitch_jax.scenarios import realistic_sensors
+
+    over = {}
+    name = controller if controller is not None else (None if getattr(args, "controller", None) is None
+                                                      else controller_names(args.controller)[0])
+    if name is not None:
+        over["controller"] = name
+    for field in ("plant", "actuation", "accel_delay"):
+        value = getattr(args, field, None)
+        if value is not None:
+            over[field] = value
+    if getattr(args, "lateral", False):
+        over["lateral"] = True
+    sensors = getattr(args, "sensors", None)
+    if sensors == "realistic":
+        seed = int(scenario.sensor.seed) if scenario.sensor.seed.ndim == 0 else 0
+        scenario = dataclasses.replace(scenario, sensor=realistic_sensors(seed))
+        over["sensors"] = "noisy"
+    elif sensors is not None:
+        over["sensors"] = sensors
+    rate = getattr(args, "control_rate", None)
+    if rate is not None:
+        if not rate > 0:
+            raise ValueError(f"--control-rate must be > 0 (Hz); got {rate}")
+        step = config.dt / config.substeps  # the integration step (already set from --dt)
+        period = 1.0 / rate
+        substeps = round(period / step)
+        if substeps < 1 or abs(substeps * step - period) > 1e-9 * period:
+            raise ValueError(f"--control-rate {rate:g} Hz: the control period {period:g} s must be a whole number "
+                             f"of integration steps dt = {step:g} s")
+        over.update(dt=period, substeps=substeps)
+    return scenario, dataclasses.replace(config, **over)

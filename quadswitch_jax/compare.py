@@ -1,0 +1,49 @@
+"""Side-by-side comparison of sweeps of several controllers (``quadswitch sweep --controller a,b,...``).
+
+A table of failure rates (Wilson 95 % interval) and quantiles of the error metrics per controller,
+from each sweep's ``summary.json``; as Markdown for the terminal and README, and JSON.
+"""
+
+from __future__ import annotations
+
+import math
+
+# (column of the sweep, header, scale, unit)
+COLUMNS = (
+    ("rms_e_z_m", "RMS e_z", 100.0, "cm"),
+    ("max_e_z_m", "max |e_z|", 100.0, "cm"),
+    ("rms_e_phi_rad", "RMS e_phi", math.degrees(1.0), "deg"),
+    ("max_e_att_rad", "max |e_att|", math.degrees(1.0), "deg"),
+    ("switch_peak_e_z_m", "switch peak e_z", 100.0, "cm"),
+    ("switch_peak_e_att_rad", "switch peak e_att", math.degrees(1.0), "deg"),
+    ("max_lateral_m", "max lateral", 1.0, "m"),
+)
+
+
+def comparison_rows(summaries: dict, quantiles=("q50", "q99")) -> list[dict]:
+    """One row per controller: n, failures, failure rate and CI, and the chosen quantiles of :data:`COLUMNS`."""
+    rows = []
+    for name, s in summaries.items():
+        row = {"controller": name, "n_variants": s["n_variants"], "n_diverged": s["n_diverged"],
+               "failure_rate": s["failure_rate"], "failure_rate_ci95": list(s["failure_rate_ci95"])}
+        for col, _, scale, unit in COLUMNS:
+            stats = s["metrics"].get(col, {})
+            for q in quantiles:
+                value = stats.get(q)
+                row[f"{col}_{q}"] = None if value is None else value * scale
+        rows.append(row)
+    return rows
+
+
+def markdown_table(rows: list[dict], quantiles=("q50", "q99")) -> str:
+    """The rows as a Markdown table (metrics as 'median / 99 %' over the non-diverged variants)."""
+    head = ["controller", "diverged (95 % CI)"] + [f"{h} ({u})" for _, h, _, u in COLUMNS]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        lo, hi = r["failure_rate_ci95"]
+        cells = [r["controller"], f"{r['n_diverged']}/{r['n_variants']} ({100 * lo:.2f}-{100 * hi:.2f} %)"]
+        for col, _, _, _ in COLUMNS:
+            vals = [r.get(f"{col}_{q}") for q in quantiles]
+            cells.append(" / ".join("-" if v is None else f"{v:.3g}" for v in vals))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + f"\n\nmetrics: {' / '.join(quantiles)} quantiles over the non-diverged variants\n"

@@ -1,0 +1,55 @@
+"""The model options on the command line: simulate with every realism option, a sweep comparing
+controllers on the same variants, and bad options refused with exit status 2 before anything runs."""
+
+import json
+
+import numpy as np
+
+from tests.test_cli_io import _cli
+
+
+def test_simulate_with_every_model_option(tmp_path):
+    out = tmp_path / "run"
+    proc = _cli("simulate", "--t-final", "3", "--controller", "pid", "--plant", "rigid_body", "--actuation", "rotors",
+                "--sensors", "realistic", "--accel-delay", "2", "--lateral", "--control-rate", "500", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads((out / "summary.json").read_text())
+    cfg = s["provenance"]["scenario"]["config"]
+    assert (cfg["controller"], cfg["plant"], cfg["actuation"], cfg["sensors"], cfg["accel_delay"], cfg["lateral"]) == \
+        ("pid", "rigid_body", "rotors", "noisy", 2, True)
+    assert cfg["dt"] == 2e-3 and cfg["substeps"] == 2 and s["steps"] == 1500
+    np.testing.assert_allclose(s["provenance"]["scenario"]["sensor"]["accel_noise_std"], [0.05] * 4, rtol=1e-6)  # float32
+    assert s["final_gains"] is None and s["controller"] == "pid"  # a baseline has no adaptive gains
+    traj = np.load(out / "trajectory.npz")
+    assert "theta_hat" not in traj and traj["rotor_thrust"].shape == (traj["t"].shape[0], 4)
+    assert (out / "fig5_tracking_errors.png").exists() and not (out / "fig6_gains_subsystem1.png").exists()
+
+
+def test_sweep_compares_controllers_on_the_same_variants(tmp_path):
+    out = tmp_path / "cmp"
+    proc = _cli("sweep", "--n", "8", "--t-final", "6", "--controller", "switched_adaptive,pd", "--no-plots",
+                "--no-progress", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    rows = json.loads((out / "comparison.json").read_text())
+    assert [r["controller"] for r in rows] == ["switched_adaptive", "pd"]
+    table = (out / "comparison.md").read_text()
+    assert "| switched_adaptive |" in table and "| pd |" in table
+    a, b = np.load(out / "switched_adaptive" / "metrics.npz"), np.load(out / "pd" / "metrics.npz")
+    np.testing.assert_array_equal(a["mass_3_kg"], b["mass_3_kg"])  # paired: the same payload variants
+    # the PD's model knows gravity: its height error is far below the paper law's gravity offset
+    assert np.median(b["rms_e_z_m"]) < 0.5 * np.median(a["rms_e_z_m"])
+    summary = json.loads((out / "pd" / "summary.json").read_text())
+    assert summary["n_variants"] == 8 and summary["provenance"]["config"]["controller"] == "pd"
+
+
+def test_bad_model_options_exit_2_with_a_named_error(tmp_path):
+    cases = [
+        (("sweep", "--n", "4", "--controller", "switched_adaptive,lqr"), "--controller: unknown controller"),
+        (("simulate", "--control-rate", "300"), "--control-rate 300 Hz"),
+        (("simulate", "--accel-delay", "-1"), "SimConfig.accel_delay"),
+    ]
+    for args, match in cases:
+        proc = _cli(*args, "--out", str(tmp_path / "o"), "--no-plots")
+        assert proc.returncode == 2, (args, proc.stderr)
+        assert match in proc.stderr and "Traceback" not in proc.stderr
+        assert not (tmp_path / "o" / "summary.json").exists()
