@@ -58,6 +58,9 @@ def _arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     ap.add_argument("--no-step-check", action="store_true", help="skip the dt vs dt/2 re-check of the tuned gains")
     ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    from quadswitch_jax.cli_options import add_model_arguments
+
+    add_model_arguments(ap)
 
 
 def run(args, argv) -> int:
@@ -76,6 +79,7 @@ def tune_main(args, argv) -> dict:
 
     import quadswitch_jax as qs
     from quadswitch_jax import io, tune
+    from quadswitch_jax.cli_options import apply_model_arguments
 
     warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
     paper = qs.paper_scenario() if args.boundary_layer is None else qs.paper_scenario(args.boundary_layer)
@@ -85,8 +89,10 @@ def tune_main(args, argv) -> dict:
     sched = qs.make_schedule(np.asarray(qs.scenarios.PAPER_SWITCH_TIMES) * scale, qs.scenarios.PAPER_SUBSYSTEMS)
     train_base = dataclasses.replace(paper, plant_schedule=sched, controller_schedule=sched)
     config = tune.tune_config(t_final=args.t_final, dt=args.dt)
+    train_base, config = apply_model_arguments(args, train_base, config)
     qs.validate_config(config)
     qs.validate_scenario(train_base)
+    qs.validate_options(train_base, config)
     settings = tune.TuneSettings(
         leaves=tuple(args.leaves) if args.leaves else tune.DEFAULT_LEAVES, n_train=args.n_train, n_test=args.n_test,
         batch_size=min(args.batch_size, args.n_train), steps=args.steps, learning_rate=args.lr, clip_norm=args.clip,
@@ -109,6 +115,7 @@ def tune_main(args, argv) -> dict:
     # The paper scenario (its own 60 s schedule) before and after, at the training step.
     check_cfg = qs.paper_config(t_final=args.check_t_final, dt=args.dt,
                                 save_every=max(1, int(round(args.check_t_final / args.dt / 600))))
+    paper, check_cfg = apply_model_arguments(args, paper, check_cfg)
     before = qs.simulate(paper, check_cfg)
     after = qs.simulate(dataclasses.replace(paper, gains=result.gains), check_cfg)
     summary["paper_scenario"] = {
