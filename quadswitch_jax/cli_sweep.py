@@ -96,7 +96,7 @@ def _prepare(args, controller):
     base, config = apply_model_arguments(args, base, config, controller)
     spec = sweep.load_spec(args.spec) if args.spec is not None else sweep.spec_from_dict(sweep.DEFAULT_SPEC)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)  # the paper's base; reported in the summary
+        warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)  # warned once, and kept, by the sweep itself
         spec = sweep.validate_spec(spec, base, config)
     return base, config, spec
 
@@ -112,10 +112,17 @@ def _one_sweep(args, argv, controller, out, prepared=None) -> dict:
           f"{config.actuation} actuation, {config.sensors} sensors{', lateral loop' if config.lateral else ''}; "
           f"{config.n_steps} steps of {config.dt:g} s, "
           f"{'float64' if args.x64 else 'float32'}, {len(jax.devices())} device(s), output in {out}", file=sys.stderr)
-    result = sweep.run_sweep(spec, args.n, args.seed, config, base, out=out, chunk_size=args.chunk_size,
-                             memory_budget=budget, resume=args.resume, progress=not args.no_progress)
+    import quadswitch_jax as qs
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", qs.PhysicalPlausibilityWarning)  # e.g. the paper's base: kept in the summary
+        result = sweep.run_sweep(spec, args.n, args.seed, config, base, out=out, chunk_size=args.chunk_size,
+                                 memory_budget=budget, resume=args.resume, progress=not args.no_progress)
     summary = result.summary
     summary["provenance"]["command"] = [Path(sys.argv[0]).name] + list(argv)
+    summary["warnings"] = sorted({str(w.message) for w in caught if issubclass(w.category, qs.PhysicalPlausibilityWarning)})
+    for note in summary["warnings"]:
+        print(f"warning: {note}", file=sys.stderr)
     if jax.process_index() == 0:
         sweep.write_outputs(result, out)
         if not args.no_plots:
