@@ -111,3 +111,15 @@ def test_controllers_share_one_interface(paper):
         out, new = c.step(state, m, paper, derived, 0, 1e-3)
         assert out.tau.shape == (4,) and np.all(np.isfinite(out.tau))
         assert type(new) is type(state)
+
+
+def test_pd_yaw_offset_under_a_constant_torque_is_hand_derived():
+    # tau_psi = Izz_1 (-Kp e) must balance d on the left of (A1b) at rest: e_psi = -d / (Izz_1 Kp),
+    # whatever the plant's own inertia (phase 3 here)
+    d = 2e-4
+    scn = constant_phase(3)
+    scn = dataclasses.replace(scn, disturbance=dataclasses.replace(
+        scn.disturbance, pulse_height=jnp.asarray([0.0, 0.0, 0.0, d]), pulse_start=jnp.asarray(0.0),
+        pulse_width=jnp.asarray(1e9)))
+    e, _ = final_error(scn, "pd")
+    np.testing.assert_allclose(e[3], -d / (3.38e-5 * 120.0), rtol=2e-3)
