@@ -35,6 +35,9 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     ap.add_argument("--scenario", type=Path, default=None, help="JSON overriding the base scenario (as `simulate --scenario`)")
     ap.add_argument("--gains", type=Path, default=None, help="JSON of base controller gains (the tuner's format)")
     ap.add_argument("--x64", action="store_true", help="run in float64 (default float32)")
+    ap.add_argument("--host-devices", type=int, default=None,
+                    help="split the CPU into this many JAX devices and shard the variants over them (e.g. the number "
+                         "of cores: XLA runs one small-batch loop per device; default: JAX's device count)")
     ap.add_argument("--worst", type=int, default=3, help="re-simulate and plot this many worst variants (default 3)")
     ap.add_argument("--worst-metric", default="max_e_z_m", help="column that ranks the worst variants (diverged first)")
     ap.add_argument("--no-plots", action="store_true", help="skip the figures")
@@ -56,6 +59,10 @@ def sweep_main(args, argv) -> dict:
 
     if args.x64:
         jax.config.update("jax_enable_x64", True)
+    if args.host_devices is not None:
+        if not args.host_devices >= 1:
+            raise ValueError(f"--host-devices must be >= 1; got {args.host_devices}")
+        jax.config.update("jax_num_cpu_devices", args.host_devices)  # before any computation creates the backend
     from quadswitch_jax.cli_options import controller_names
 
     names = controller_names(args.controller)

@@ -54,3 +54,16 @@ def test_bad_model_options_exit_2_with_a_named_error(tmp_path):
         assert proc.returncode == 2, (args, proc.stderr)
         assert match in proc.stderr and "Traceback" not in proc.stderr
         assert not (tmp_path / "o" / "summary.json").exists()
+
+
+def test_sweep_on_two_host_devices_equals_one(tmp_path):
+    runs = {}
+    for k in (1, 2):
+        out = tmp_path / f"d{k}"
+        proc = _cli("sweep", "--n", "6", "--t-final", "6", "--host-devices", str(k), "--no-plots", "--no-progress",
+                    "--out", str(out))
+        assert proc.returncode == 0, proc.stderr
+        assert f"{k} device(s)" in proc.stderr
+        runs[k] = np.load(out / "metrics.npz")
+    for name in ("rms_e_z_m", "max_e_att_rad", "switch_peak_e_z_m", "mass_2_kg"):
+        np.testing.assert_allclose(runs[2][name], runs[1][name], rtol=1e-6)
