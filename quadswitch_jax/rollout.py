@@ -2,13 +2,19 @@
 
 Default timing (``SimConfig.timing = "zoh"``), as on a flight computer running at 1/dt:
 
-1. at t_k = k dt sample the state; sigma_c (controller) and sigma_p (plant phase) from their schedules;
-2. evaluate the law (4), (5), (8) once, with the measured q'' held from the previous step;
-3. advance the adaptive gains (9) over the step with their inputs held (exact, see ``adaptive``);
-4. integrate the plant (A1) over [t_k, t_k + dt] with tau held (RK4 by default), the disturbance
-   evaluated at every stage time;
+1. at t_k = k dt sample the state (through the sensor model when ``sensors = "noisy"``: noise,
+   bias, the delay line of q''); sigma_c (controller) and sigma_p (plant phase) from their schedules;
+   the reference q_d(t_k), with roll/pitch from the outer loop when ``lateral`` is on;
+2. evaluate the controller once (the paper's law (4), (5), (8) by default; ``SimConfig.controller``);
+3. advance its state over the step with its inputs held (the adaptive gains (9): exact, see ``adaptive``);
+4. integrate the plant ((A1), or the rigid body) over [t_k, t_k + dt] with the command held and passed
+   through the actuator model (clipping, or rotors with saturation and lag), the disturbance evaluated
+   at every stage time;
 5. measure q'' of the plant at the end of the step, with the tau just applied: that is what the
    next step's law uses (``accel = "previous_step"``; the algebraic loop of q'' in rho is broken here).
+
+Observers see the true tracking error against the inner loop's reference (the outer loop's tilt
+commands when ``lateral``); the saved ``Record.error`` is against the paper's q_d.
 
 ``timing = "continuous"`` instead evaluates the law and the adaptive rates in every integrator
 stage (the continuous-time reading of the paper); q'' stays the sampled one.

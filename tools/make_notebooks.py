@@ -1,5 +1,5 @@
-"""Regenerate the committed notebooks (without outputs): 01 from the cell sources below, 02 and 03
-from ``make_notebook_02.py`` and ``make_notebook_03.py``.
+"""Regenerate the committed notebooks (without outputs): 01 from the cell sources below, 02, 03 and 04
+from ``make_notebook_02.py``, ``make_notebook_03.py`` and ``make_notebook_04.py``.
 
 Run ``python tools/make_notebooks.py``; the test suite executes the notebooks.
 """
@@ -105,7 +105,9 @@ if __name__ == "__main__":
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import make_notebook_02
     import make_notebook_03
+    import make_notebook_04
 
     write("01_paper_reproduction.ipynb", PAPER)
     write("02_monte_carlo.ipynb", make_notebook_02.CELLS)
     write("03_gain_tuning.ipynb", make_notebook_03.CELLS)
+    write("04_baselines.ipynb", make_notebook_04.CELLS)
