@@ -238,3 +238,25 @@ def test_unknown_option_names_are_refused(field, value):
 def test_continuous_timing_refuses_the_sampled_data_options():
     with pytest.raises(ValueError, match="timing='continuous'"):
         qs.validate_config(qs.paper_config(timing="continuous", controller="pd"))
+
+
+# ---------------------------------------------------------------------------------------- sweeps
+
+
+def test_sweeps_sample_the_realism_parameters_and_give_each_variant_its_noise(paper):
+    from quadswitch_jax import sweep as sw
+
+    spec = sw.spec_from_dict({"params": {
+        "sensor.accel_noise_std": {"dist": "uniform", "low": 0.0, "high": 0.1},
+        "actuator.motor_time_constant": {"dist": "uniform", "low": 0.0, "high": 0.03}}})
+    cfg = qs.paper_config(t_final=6.0, sensors="noisy", actuation="rotors")
+    a = sw.run_sweep(spec, 6, 0, cfg, paper, progress=False)
+    b = sw.run_sweep(spec, 6, 0, cfg, paper, progress=False)
+    np.testing.assert_array_equal(a.columns["rms_e_z_m"], b.columns["rms_e_z_m"])  # reproducible
+    std = a.columns["sensor.accel_noise_std[0]"]
+    assert np.all((std >= 0) & (std <= 0.1)) and np.unique(std).size == 6
+    variants = sw.sample_variants(spec, paper, jax.random.key(0), jnp.arange(6))
+    assert np.unique(np.asarray(variants.sensor.seed)).size == 6  # independent noise per variant
+    bad = sw.spec_from_dict({"params": {"sensor.state_noise_std": {"dist": "normal", "mean": 0.0, "std": 0.01}}})
+    with pytest.raises(ValueError, match="sensor.state_noise_std"):
+        sw.validate_spec(bad, paper, cfg)
