@@ -138,6 +138,7 @@ def fig_comparison(columns_by_controller: dict):
     ax.bar(range(len(names)), rates, color="C3")
     ax.set_xticks(range(len(names)), names, rotation=25, fontsize=7)
     ax.set_title("diverged (%)", fontsize=9)
+    ax.set_ylim(0.0, max(1.0, 1.1 * max(rates)))
     for ax in axes[n:]:
         ax.set_visible(False)
     fig.suptitle("Controllers compared on the same variants (boxes: quartiles, whiskers 1-99 %)")
