@@ -23,7 +23,8 @@ def add_model_arguments(ap: argparse.ArgumentParser, *, several_controllers: boo
     g.add_argument("--sensors", default=None, choices=("ideal", "noisy", "realistic"),
                    help="ideal; noisy (the scenario's sensor noise/bias); realistic (the preset of scenarios.realistic_sensors)")
     g.add_argument("--accel-delay", type=int, default=None, help="extra delay of the measured q'' in control steps")
-    g.add_argument("--lateral", action="store_true", help="close the outer x, y station-keeping loop")
+    g.add_argument("--lateral", action=argparse.BooleanOptionalAction, default=None,
+                   help="close (--lateral) or open (--no-lateral) the outer x, y station-keeping loop")
     g.add_argument("--control-rate", type=float, default=None,
                    help="controller rate in Hz (zero-order hold); the plant is integrated at --dt (or the default step)")
     return ap
@@ -44,6 +45,7 @@ def controller_names(value) -> list[str]:
 
 def apply_model_arguments(args, scenario, config, controller: str | None = None):
     """(scenario, config) with the model options of ``args`` applied; ``controller`` overrides ``args.controller``."""
+    from quadswitch_jax.params import _differs_from_default
     from quadswitch_jax.scenarios import realistic_sensors
 
     over = {}
@@ -55,15 +57,24 @@ def apply_model_arguments(args, scenario, config, controller: str | None = None)
         value = getattr(args, field, None)
         if value is not None:
             over[field] = value
-    if getattr(args, "lateral", False):
-        over["lateral"] = True
+    if getattr(args, "lateral", None) is not None:
+        over["lateral"] = bool(args.lateral)
     sensors = getattr(args, "sensors", None)
     if sensors == "realistic":
+        changed = _differs_from_default(scenario.sensor, skip=("seed",))
+        if changed:
+            raise ValueError(f"--sensors realistic replaces the sensor parameters, but the scenario sets sensor {changed}; "
+                             "use --sensors noisy to keep them")
         seed = int(scenario.sensor.seed) if scenario.sensor.seed.ndim == 0 else 0
         scenario = dataclasses.replace(scenario, sensor=realistic_sensors(seed))
         over["sensors"] = "noisy"
     elif sensors is not None:
         over["sensors"] = sensors
+        if sensors == "noisy" and not _differs_from_default(scenario.sensor, skip=("seed",)):
+            import warnings
+
+            warnings.warn("--sensors noisy with zero noise and bias: the run equals ideal sensors; set the sensor "
+                          "group in --scenario, or use --sensors realistic", UserWarning, stacklevel=2)
     rate = getattr(args, "control_rate", None)
     if rate is not None:
         if not rate > 0:

@@ -14,16 +14,18 @@ of them by name (``SimConfig.controller``):
 ``pd``
     Fixed-gain inverse-dynamics PD with the nominal (phase-1) mass and inertia of (A1): the
     commanded acceleration v = q_d'' - Kp e - Kd e' is inverted through the nominal model,
-    T = m_1 (v_z + g) / (cos phi cos theta), tau_phi = (Ixx_1 v_phi + (Izz_1 - Iyy_1) theta' psi') / l, ...
-    With a heavier payload its steady height error is e_z = g (1 - m / m_1) / Kp_z.
+    T = m_1 (v_z + g) / max(cos phi cos theta, 0.1), tau_phi = (Ixx_1 v_phi + (Izz_1 - Iyy_1) theta' psi') / l, ...
+    With a heavier payload its steady height error is e_z = g (1 - m / m_1) / Kp_z. It does not feed
+    back the measured q''.
 ``pid``
     PID on z and attitude with gravity feed-forward and no model inversion: u = -Kp e - Ki int(e) - Kd e',
     T = m_1 (g + u_z), tau_phi = Ixx_1 u_phi / l, tau_theta = Iyy_1 u_theta / l, tau_psi = Izz_1 u_psi;
     int(e) by forward Euler, clamped to +-``integral_limit`` (anti-windup). No steady error under a
-    constant payload.
+    constant payload within the integral's authority, |g (m / m_1 - 1)| <= Ki_z * limit_z; beyond it
+    e_z = -sign(u*) (|u*| - Ki_z limit_z) / Kp_z with u* = g (m / m_1 - 1). It does not feed back q''.
 
-The baselines read ``scenario.baseline`` (:class:`~quadswitch_jax.params.BaselineGains`); the
-adaptive ones ``scenario.gains`` and ``scenario.adaptive_init``.
+The baselines read ``scenario.baseline`` (:class:`~quadswitch_jax.params.BaselineGains`: gains and
+the fixed nominal body m_1, I_1 they assume); the adaptive ones ``scenario.gains`` and ``scenario.adaptive_init``.
 """
 
 from __future__ import annotations
@@ -111,14 +113,19 @@ def _adaptive_step(state, m: Measurement, scenario, derived, sigma, dt):
 
 
 def _nominal(scenario):
-    """The nominal (phase-1) body the baselines were designed for: m_1, (Ixx_1, Iyy_1, Izz_1), l, g."""
-    v = scenario.vehicle
-    return v.mass[0], v.inertia[0], v.arm, v.gravity
+    """The body the baselines were designed for: m_1, (Ixx_1, Iyy_1, Izz_1) of ``scenario.baseline`` (the
+    paper's phase 1 by default; not the variant's true body), and the vehicle's l, g."""
+    b, v = scenario.baseline, scenario.vehicle
+    return b.nominal_mass, b.nominal_inertia, v.arm, v.gravity
 
 
 def _zero_info(tau, m: Measurement):
     zero = jnp.zeros((), tau.dtype)
     return ControlOutput(tau, zero, zero, xi_norm(m))
+
+
+TILT_FLOOR = 0.1
+"""Lower bound on cos(phi) cos(theta) in the PD's thrust (its tilt compensation saturates there)."""
 
 
 def inverse_dynamics(v, q, q_dot, scenario):
@@ -127,7 +134,8 @@ def inverse_dynamics(v, q, q_dot, scenario):
     ixx, iyy, izz = inertia[0], inertia[1], inertia[2]
     phi, theta = q[1], q[2]
     p, t, y = q_dot[1], q_dot[2], q_dot[3]
-    thrust = mass * (v[0] + gravity) / (jnp.cos(phi) * jnp.cos(theta))
+    # the tilt compensation is capped at 1 / TILT_FLOOR (about 84 deg of tilt): T stays finite and positive
+    thrust = mass * (v[0] + gravity) / jnp.maximum(jnp.cos(phi) * jnp.cos(theta), TILT_FLOOR)
     tau_phi = (ixx * v[1] + (izz - iyy) * t * y) / arm
     tau_theta = (iyy * v[2] + (ixx - izz) * p * y) / arm
     tau_psi = izz * v[3] + (iyy - ixx) * p * t

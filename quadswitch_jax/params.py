@@ -124,21 +124,28 @@ def _zeros(*shape):
 
 @_pytree
 class BaselineGains:
-    """Gains of the baseline controllers (``SimConfig.controller`` = ``"pd"`` or ``"pid"``), in
-    acceleration units per actuated coordinate q = (z, phi, theta, psi). Defaults: the PD part of the
-    paper's phase-1 design (K1 = 120, K2 = 100) and a small integral gain.
+    """Design of the baseline controllers (``SimConfig.controller`` = ``"pd"`` or ``"pid"``): gains in
+    acceleration units per actuated coordinate q = (z, phi, theta, psi), and the nominal body they were
+    designed for (fixed: sweeps that perturb the vehicle leave it alone). Defaults: the PD part of the
+    paper's phase-1 design (K1 = 120, K2 = 100), a small integral gain, and the paper's phase-1 body.
 
     Attributes:
         kp: ``(4,)`` 1/s^2, proportional gain.
         kd: ``(4,)`` 1/s, derivative gain.
         ki: ``(4,)`` 1/s^3, integral gain (PID only).
-        integral_limit: ``(4,)`` anti-windup clamp on |integral of e| (m s for z, rad s for angles), > 0.
+        integral_limit: ``(4,)`` anti-windup clamp on |integral of e| (m s for z, rad s for angles), > 0:
+            the integral's authority is ki * integral_limit (5 m/s^2 on z by default, so the PID removes
+            the static error of payloads within 0.49-1.51 x the nominal mass).
+        nominal_mass: ``()`` kg, the mass the baselines assume (paper phase 1: 1.5).
+        nominal_inertia: ``(3,)`` kg m^2, the (Ixx, Iyy, Izz) they assume (paper phase 1).
     """
 
     kp: jax.Array = dataclasses.field(default_factory=lambda: jnp.full(4, 120.0))
     kd: jax.Array = dataclasses.field(default_factory=lambda: jnp.full(4, 100.0))
     ki: jax.Array = dataclasses.field(default_factory=lambda: jnp.full(4, 50.0))
-    integral_limit: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray([0.05, 0.01, 0.01, 0.01]))
+    integral_limit: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray([0.1, 0.01, 0.01, 0.01]))
+    nominal_mass: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(1.5))
+    nominal_inertia: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray([1.69e-5, 1.69e-5, 3.38e-5]))
 
 
 @_pytree
@@ -483,13 +490,23 @@ def as_dtype(tree, dtype):
     return jax.tree.map(cast, tree)
 
 
+def _differs_from_default(group, skip=()) -> list[str]:
+    default = type(group)()
+    return [f.name for f in dataclasses.fields(group) if f.name not in skip
+            and not np.allclose(_arr(getattr(group, f.name)), _arr(getattr(default, f.name)), rtol=1e-6, atol=0.0)]
+
+
 def validate_options(scenario: Scenario, config: SimConfig) -> None:
     """Check the baseline, sensor, actuator and lateral parameters against the options that read them.
 
     Raises:
-        ValueError: a negative noise scale; sensor noise or bias given while ``config.sensors`` is
-            ``"ideal"`` (it would be silently ignored); actuator limits below the hover thrust of the
-            heaviest phase; non-positive baseline or outer-loop gains; a tilt bound outside (0, pi/2).
+        ValueError: a negative noise scale; sensor, actuator or outer-loop parameters changed from
+            their defaults while the option that reads them is off (they would be silently ignored);
+            actuator limits below the hover thrust of the heaviest phase; non-positive baseline or
+            outer-loop gains or nominal body; a tilt bound outside (0, pi/2).
+
+    Warns:
+        UserWarning: q'' noise, bias or delay with the PD or PID baseline, which do not feed back q''.
     """
     s = scenario.sensor
     accel_std = _check_shape("sensor.accel_noise_std", s.accel_noise_std, (4,))
@@ -498,9 +515,18 @@ def validate_options(scenario: Scenario, config: SimConfig) -> None:
     for name, a in (("sensor.accel_noise_std", accel_std), ("sensor.state_noise_std", state_std)):
         if not np.all(a >= 0):
             raise ValueError(f"{name} (a noise standard deviation) must be >= 0; got min {a.min():.6g}")
-    if config.sensors == "ideal" and (np.any(accel_std) or np.any(bias) or np.any(state_std)):
-        raise ValueError("scenario.sensor has non-zero noise or bias but SimConfig.sensors='ideal' would ignore it; "
-                         "set sensors='noisy' (or zero the sensor parameters)")
+    for group, option, off in (("sensor", "sensors", "ideal"), ("actuator", "actuation", "ideal"), ("lateral", "lateral", False)):
+        if getattr(config, option) == off:
+            changed = _differs_from_default(getattr(scenario, group), skip=("seed",))
+            if changed:
+                raise ValueError(f"scenario.{group} sets {changed} but SimConfig.{option}={off!r} would ignore them; "
+                                 f"turn the option on (or leave scenario.{group} at its defaults)")
+    if config.controller in ("pd", "pid"):
+        ignored = ([f"accel_delay = {config.accel_delay}"] if config.accel_delay else []) + (
+            ["sensor.accel_noise_std / accel_bias"] if config.sensors == "noisy" and (np.any(accel_std) or np.any(bias)) else [])
+        if ignored:
+            warnings.warn(f"the {config.controller} controller does not feed back the measured q'': {', '.join(ignored)} "
+                          "change nothing for it (the state noise still applies)", UserWarning, stacklevel=2)
 
     weight = float(np.max(_arr(scenario.vehicle.mass) * _arr(scenario.vehicle.gravity)[..., None]))
     a = scenario.actuator
@@ -535,6 +561,8 @@ def validate_options(scenario: Scenario, config: SimConfig) -> None:
         if not np.all(ki >= 0):
             raise ValueError(f"baseline.ki must be >= 0; got {ki}")
         _check_positive("baseline.integral_limit", _check_shape("baseline.integral_limit", b.integral_limit, (4,)))
+        _check_positive("baseline.nominal_mass (kg)", _check_shape("baseline.nominal_mass", b.nominal_mass, ()))
+        _check_positive("baseline.nominal_inertia (kg m^2)", _check_shape("baseline.nominal_inertia", b.nominal_inertia, (3,)))
     if config.lateral:
         lat = scenario.lateral
         _check_shape("lateral.position_ref", lat.position_ref, (2,))

@@ -446,6 +446,9 @@ def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: 
         except IndexError:
             raise ValueError(f"parameter {path!r}: index out of range for shape {leaf.shape}") from None
         key = f"{group}.{field}"
+        if key == "sensor.seed":
+            raise ValueError("parameter 'sensor.seed' cannot be sampled: each variant's noise seed is drawn from the "
+                             "base scenario's sensor.seed and the variant index; set sensor.seed in the base scenario")
         if key in seen and idx is None:
             raise ValueError(f"parameter {key!r} is given twice")
         seen.add(key)
@@ -631,8 +634,9 @@ def sample_variant(spec: SweepSpec, base: Scenario, key, index) -> Scenario:
             delay = _draw(s.controller_delay, jax.random.fold_in(vkey, _stable_id("controller_delay")), (), dtype)
             ctrl = Schedule(plant.switch_times + delay, plant.modes)
         scn = dataclasses.replace(scn, plant_schedule=plant, controller_schedule=ctrl)
-    # Each variant its own sensor-noise realisation (read only when config.sensors == "noisy").
-    seed = jax.random.randint(jax.random.fold_in(vkey, _stable_id("sensor_seed")), (), 0, jnp.iinfo(jnp.int32).max)
+    # Each variant its own sensor-noise realisation (read only when config.sensors == "noisy"), drawn
+    # from the base scenario's sensor.seed and the variant index: another base seed, other noise.
+    seed = jax.random.randint(jax.random.fold_in(jax.random.key(base.sensor.seed), index), (), 0, jnp.iinfo(jnp.int32).max)
     scn = dataclasses.replace(scn, sensor=dataclasses.replace(scn.sensor, seed=seed.astype(jnp.int32)))
     return scn
 
@@ -660,7 +664,7 @@ class SweepMetrics(NamedTuple):
         segment_out_now: ``(K+1,)`` bool, the segment's latest sample was outside the band.
         sum_sq_control: ``(4,)`` sum of tau_i^2 (times dt: the effort integral).
         max_thrust: ``()`` N.
-        max_lateral: ``()`` m, max sqrt(x^2 + y^2) (x_d = y_d = 0).
+        max_lateral: ``()`` m, max horizontal distance from ``lateral.position_ref`` ((0, 0) by default).
         diverged: ``()`` bool.
         diverged_step: ``()`` int32, -1 if none.
     """
@@ -689,18 +693,20 @@ def _init(scenario, config) -> SweepMetrics:
 
 
 def settle_reference(scenario: Scenario, plant_mode, controller_mode, controller: str = "switched_adaptive") -> jax.Array:
-    """The static error e* = (e_z*, 0, 0, 0) each controller settles to under a constant payload:
+    """The static error e* = (e_z*, 0, 0, 0) each controller settles to under a constant payload of mass m:
 
     * adaptive (5a) with rho ~ 0: e_z* = -m g / (D_z K1_z) (PAPER_NOTES);
-    * inverse-dynamics PD on the phase-1 model: e_z* = g (1 - m / m_1) / Kp_z;
-    * PID: 0 (the integral removes it).
+    * inverse-dynamics PD on the nominal model m_1: e_z* = g (1 - m / m_1) / Kp_z;
+    * PID: 0 while the clamped integral can supply u* = g (m / m_1 - 1), i.e. |u*| <= Ki_z L_z, and
+      -sign(u*) (|u*| - Ki_z L_z) / Kp_z beyond (L_z the integral limit).
     """
-    v = scenario.vehicle
+    v, b = scenario.vehicle, scenario.baseline
     m = v.mass[plant_mode]
     if controller == "pd":
-        ez = v.gravity * (1.0 - m / v.mass[0]) / scenario.baseline.kp[0]
+        ez = v.gravity * (1.0 - m / b.nominal_mass) / b.kp[0]
     elif controller == "pid":
-        ez = jnp.zeros_like(m)
+        u = v.gravity * (m / b.nominal_mass - 1.0)
+        ez = -jnp.sign(u) * jnp.maximum(jnp.abs(u) - b.ki[0] * b.integral_limit[0], 0.0) / b.kp[0]
     else:
         g = scenario.gains
         ez = -m * v.gravity / (g.d[controller_mode, 0] * g.k1[controller_mode, 0])
@@ -725,7 +731,7 @@ def make_observer(settle_band: tuple = DEFAULT_SETTLE_BAND) -> Observer:
         here = (jnp.arange(times.shape[-1] + 1) == seg) & live & (use | (seg == 0))
         dev = jnp.abs(e - settle_reference(scenario, s.plant_mode, s.controller_mode, config.controller))
         out = jnp.any(dev > jnp.asarray(band, dev.dtype))
-        lateral = jnp.sqrt(jnp.sum(s.position[:2] ** 2))
+        lateral = jnp.sqrt(jnp.sum((s.position[:2] - scenario.lateral.position_ref) ** 2))
         return SweepMetrics(
             sum_sq_error=c.sum_sq_error + jnp.where(use, e * e, 0.0),
             n_samples=c.n_samples + use.astype(jnp.int32),
@@ -1109,7 +1115,7 @@ def run_sweep(spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scena
         "t_final_s": config.t_final, "dt_s": config.dt, "steps": config.n_steps,
         "transient_window_s": [0.0, config.metrics_start], "divergence_bound_xi": config.divergence_bound,
         "settle_band": {"z_m": spec.settle_band[0], "phi_rad": spec.settle_band[1], "theta_rad": spec.settle_band[2],
-                        "psi_rad": spec.settle_band[3], "reference": "e* = (-m g / (D_z K1_z), 0, 0, 0)"},
+                        "psi_rad": spec.settle_band[3], "reference": "e* = (e_z*, 0, 0, 0), e_z* the controller's static height error (sweep.settle_reference)"},
         "adt_threshold_base_s": float(adt_threshold(base.gains).threshold),
         "provenance": {**_manifest(spec, seed, n, config, base, cs), "python": platform.python_version(),
                        "platform": platform.platform(), "backend": jax.default_backend()},

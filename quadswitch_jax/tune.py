@@ -46,6 +46,7 @@ import json
 import math
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import NamedTuple
 
@@ -56,7 +57,8 @@ import optax
 
 from quadswitch_jax.linalg import lyapunov_bounds, safe_norm
 from quadswitch_jax.metrics import STANDARD, Observer, Sample
-from quadswitch_jax.params import GainParams, Scenario, SimConfig, VehicleParams
+from quadswitch_jax.params import (GainParams, PhysicalPlausibilityWarning, Scenario, SimConfig, VehicleParams,
+                                   validate_config, validate_options, validate_scenario)
 from quadswitch_jax.rollout import batch_in_axes, rollout
 from quadswitch_jax.switching import (
     DEFAULT_CHATTER_BOUND,
@@ -541,6 +543,11 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     """
     s = settings
     leaves = _check_leaves(s.leaves)
+    validate_config(config)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", PhysicalPlausibilityWarning)  # e.g. the paper's phases 2 and 3
+        validate_scenario(base)
+    validate_options(base, config)
     if config.controller in ("pd", "pid"):
         raise ValueError(f"SimConfig.controller={config.controller!r}: tune optimises the adaptive law's gains "
                          f"({', '.join(leaves)}), which the {config.controller} baseline does not use; tune the "

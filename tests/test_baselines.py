@@ -99,6 +99,8 @@ def test_single_mode_ignores_the_switching_signal(paper):
     assert np.max(np.asarray(res.trajectory.plant_mode)) == 2  # the plant did switch
     # only subsystem 1's theta_hat and zeta ever moved
     np.testing.assert_array_equal(res.final.adaptive.theta_hat[1:], paper.adaptive_init.theta_hat[1:])
+    np.testing.assert_array_equal(res.final.adaptive.zeta[1:], paper.adaptive_init.zeta[1:])
+    assert res.final.adaptive.zeta[0] != paper.adaptive_init.zeta[0]
     assert not np.allclose(res.final.adaptive.theta_hat[0], paper.adaptive_init.theta_hat[0])
 
 
@@ -123,3 +125,25 @@ def test_pd_yaw_offset_under_a_constant_torque_is_hand_derived():
         pulse_width=jnp.asarray(1e9)))
     e, _ = final_error(scn, "pd")
     np.testing.assert_allclose(e[3], -d / (3.38e-5 * 120.0), rtol=2e-3)
+
+
+def test_baselines_keep_their_nominal_model_when_the_vehicle_changes():
+    # a variant whose phase-1 mass is 1.8 kg: the PD still assumes m_1 = 1.5 (its design), so e = g (1 - 1.8/1.5) / Kp
+    scn = constant_phase(1)
+    scn = dataclasses.replace(scn, vehicle=dataclasses.replace(scn.vehicle, mass=jnp.asarray([1.8, 1.6, 1.7])))
+    e, _ = final_error(scn, "pd")
+    np.testing.assert_allclose(e[0], 9.81 * (1.0 - 1.8 / 1.5) / 120.0, rtol=2e-3)
+
+
+def test_pid_beyond_its_integral_authority_keeps_the_clamped_remainder():
+    # u* = g (m/m_1 - 1) = 9.81 (2.4/1.5 - 1) = 5.886 m/s^2 > Ki L = 50 * 0.1 = 5: e_z = -(u* - Ki L) / Kp
+    from quadswitch_jax.sweep import settle_reference
+
+    scn = constant_phase(3)
+    scn = dataclasses.replace(scn, vehicle=dataclasses.replace(scn.vehicle, mass=jnp.asarray([1.5, 1.6, 2.4])))
+    e, _ = final_error(scn, "pid", t_final=40.0)
+    expected = -(9.81 * (2.4 / 1.5 - 1.0) - 50.0 * 0.1) / 120.0
+    np.testing.assert_allclose(e[0], expected, rtol=5e-3)
+    np.testing.assert_allclose(settle_reference(scn, 2, 0, "pid")[0], expected, rtol=1e-12)
+    inside = dataclasses.replace(scn, vehicle=dataclasses.replace(scn.vehicle, mass=jnp.asarray([1.5, 1.6, 1.9])))
+    assert float(settle_reference(inside, 2, 0, "pid")[0]) == 0.0

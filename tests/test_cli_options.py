@@ -22,6 +22,9 @@ def test_simulate_with_every_model_option(tmp_path):
     assert s["final_gains"] is None and s["controller"] == "pid"  # a baseline has no adaptive gains
     traj = np.load(out / "trajectory.npz")
     assert "theta_hat" not in traj and traj["rotor_thrust"].shape == (traj["t"].shape[0], 4)
+    f = traj["rotor_thrust"]
+    assert f.min() >= 0.0 and f.max() <= 10.0 and f.std(axis=0).min() > 0.01  # the rotor model was flown
+    assert "does not feed back the measured q''" in proc.stderr  # pid ignores --accel-delay: said, not silent
     assert (out / "fig5_tracking_errors.png").exists() and not (out / "fig6_gains_subsystem1.png").exists()
 
 
@@ -43,7 +46,11 @@ def test_sweep_compares_controllers_on_the_same_variants(tmp_path):
 
 
 def test_bad_model_options_exit_2_with_a_named_error(tmp_path):
+    sensor_file = tmp_path / "sensor.json"
+    sensor_file.write_text(json.dumps({"sensor": {"accel_noise_std": 0.3}}))
     cases = [
+        (("simulate", "--sensors", "realistic", "--scenario", str(sensor_file)), "--sensors realistic replaces"),
+        (("simulate", "--scenario", str(sensor_file)), "SimConfig.sensors='ideal' would ignore"),
         (("sweep", "--n", "4", "--controller", "switched_adaptive,lqr"), "--controller: unknown controller"),
         (("simulate", "--control-rate", "300"), "--control-rate 300 Hz"),
         (("simulate", "--accel-delay", "-1"), "SimConfig.accel_delay"),
@@ -67,3 +74,15 @@ def test_sweep_on_two_host_devices_equals_one(tmp_path):
         runs[k] = np.load(out / "metrics.npz")
     for name in ("rms_e_z_m", "max_e_att_rad", "switch_peak_e_z_m", "mass_2_kg"):
         np.testing.assert_allclose(runs[2][name], runs[1][name], rtol=1e-6)
+
+
+def test_no_lateral_turns_off_a_scenario_files_outer_loop(tmp_path):
+    f = tmp_path / "lat.json"
+    f.write_text(json.dumps({"config": {"lateral": True}}))
+    out = {}
+    for flag in ("--lateral", "--no-lateral"):
+        o = tmp_path / flag.strip("-")
+        proc = _cli("simulate", "--t-final", "1", "--scenario", str(f), flag, "--no-plots", "--out", str(o))
+        assert proc.returncode == 0, proc.stderr
+        out[flag] = json.loads((o / "summary.json").read_text())["lateral_loop"]
+    assert out == {"--lateral": True, "--no-lateral": False}

@@ -88,6 +88,24 @@ def test_accel_delay_line_holds_the_previous_measurements(paper):
     assert not np.array_equal(np.asarray(base.trajectory.state.plant.euler), np.asarray(res.trajectory.state.plant.euler))
 
 
+def test_the_controller_reads_the_oldest_entry_of_the_delay_line(paper):
+    from quadswitch_jax.rollout import derive, initial_state, step
+
+    cfg = qs.paper_config(accel_delay=2)
+    derived = derive(paper, cfg.dt)
+    state0 = initial_state(paper, cfg)
+
+    def after_one_step(history, latest):
+        st = dataclasses.replace(state0, accel_history=jnp.asarray(history), accel_meas=jnp.asarray(latest))
+        new, _ = step((st, qs.STANDARD.init(paper, cfg)), paper, derived, cfg)
+        return np.asarray(new.controller.theta_hat)
+
+    oldest, newer, latest = [3.0, 1.0, 1.0, 1.0], [0.0, 0.0, 0.0, 0.0], [9.0, 9.0, 9.0, 9.0]
+    ref = after_one_step([oldest, newer], latest)
+    np.testing.assert_array_equal(after_one_step([oldest, [5.0, 5.0, 5.0, 5.0]], [-7.0, 1.0, 2.0, 3.0]), ref)
+    assert not np.array_equal(after_one_step([[0.1, 0.0, 0.0, 0.0], newer], latest), ref)  # theta_3 sees ||q''||
+
+
 # ---------------------------------------------------------------------------------------- actuation
 
 
@@ -117,8 +135,7 @@ def test_rotor_thrusts_stay_in_range_and_give_the_applied_wrench(paper):
 
 def test_rotors_without_lag_or_saturation_equal_ideal_actuation(paper):
     act = dataclasses.replace(paper.actuator, rotor_thrust_max=jnp.asarray(1e3), motor_time_constant=jnp.asarray(0.0))
-    scn = dataclasses.replace(paper, actuator=act)
-    a, b = run(scn), run(scn, actuation="rotors")
+    a, b = run(paper), run(dataclasses.replace(paper, actuator=act), actuation="rotors")
     np.testing.assert_allclose(a.trajectory.error, b.trajectory.error, rtol=1e-9, atol=1e-11)
 
 
@@ -213,6 +230,12 @@ def test_rigid_body_plant_agrees_with_the_paper_plant_at_small_angles(paper):
          {"controller": "pd"}, "baseline.kp"),
         (lambda s: dataclasses.replace(s, lateral=dataclasses.replace(s.lateral, max_tilt=jnp.asarray(2.0))),
          {"lateral": True}, "lateral.max_tilt"),
+        (lambda s: dataclasses.replace(s, actuator=dataclasses.replace(s.actuator, thrust_max=jnp.asarray(20.0))),
+         {}, "SimConfig.actuation='ideal' would ignore"),
+        (lambda s: dataclasses.replace(s, lateral=dataclasses.replace(s.lateral, kp=jnp.asarray([0.1, 0.1]))),
+         {}, "SimConfig.lateral=False would ignore"),
+        (lambda s: dataclasses.replace(s, baseline=dataclasses.replace(s.baseline, nominal_mass=jnp.asarray(0.0))),
+         {"controller": "pid"}, "baseline.nominal_mass"),
     ],
 )
 def test_bad_options_are_refused_before_tracing(paper, change, options, match, monkeypatch):
@@ -226,6 +249,14 @@ def test_bad_options_are_refused_before_tracing(paper, change, options, match, m
     monkeypatch.setattr(ro, "rollout_jit", no_trace)
     with pytest.raises(ValueError, match=match):
         qs.simulate(change(paper), qs.paper_config(t_final=1.0, **options))
+
+
+def test_baselines_warn_that_they_ignore_the_measured_acceleration(paper):
+    with pytest.warns(UserWarning, match="does not feed back the measured q''"):
+        qs.validate_options(paper, qs.paper_config(controller="pd", accel_delay=2))
+    noisy = dataclasses.replace(paper, sensor=realistic_sensors())
+    with pytest.warns(UserWarning, match="accel_noise_std"):
+        qs.validate_options(noisy, qs.paper_config(controller="pid", sensors="noisy"))
 
 
 @pytest.mark.parametrize("field, value", [("controller", "lqr"), ("plant", "quaternion"), ("actuation", "none"),
@@ -260,3 +291,9 @@ def test_sweeps_sample_the_realism_parameters_and_give_each_variant_its_noise(pa
     bad = sw.spec_from_dict({"params": {"sensor.state_noise_std": {"dist": "normal", "mean": 0.0, "std": 0.01}}})
     with pytest.raises(ValueError, match="sensor.state_noise_std"):
         sw.validate_spec(bad, paper, cfg)
+    with pytest.raises(ValueError, match="'sensor.seed' cannot be sampled"):
+        sw.validate_spec(sw.spec_from_dict({"params": {"sensor.seed": {"dist": "choice", "values": [1, 2]}}}), paper, cfg)
+    # another base seed gives other noise for the same variant indices
+    other = dataclasses.replace(paper, sensor=dataclasses.replace(paper.sensor, seed=jnp.asarray(5, jnp.int32)))
+    seeds_other = sw.sample_variants(spec, other, jax.random.key(0), jnp.arange(6)).sensor.seed
+    assert not np.any(np.asarray(seeds_other) == np.asarray(variants.sensor.seed))
