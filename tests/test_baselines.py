@@ -147,3 +147,12 @@ def test_pid_beyond_its_integral_authority_keeps_the_clamped_remainder():
     np.testing.assert_allclose(settle_reference(scn, 2, 0, "pid")[0], expected, rtol=1e-12)
     inside = dataclasses.replace(scn, vehicle=dataclasses.replace(scn.vehicle, mass=jnp.asarray([1.5, 1.6, 1.9])))
     assert float(settle_reference(inside, 2, 0, "pid")[0]) == 0.0
+
+
+def test_pd_thrust_stays_finite_and_positive_at_extreme_tilt(paper):
+    from quadswitch_jax.controllers import TILT_FLOOR
+
+    v = jnp.asarray([0.0, 0.0, 0.0, 0.0])
+    for phi in (1.5, np.pi / 2, 2.0):
+        tau = inverse_dynamics(v, jnp.asarray([0.0, phi, 0.0, 0.0]), jnp.zeros(4), paper)
+        np.testing.assert_allclose(tau[0], 1.5 * 9.81 / TILT_FLOOR, rtol=1e-12)
