@@ -152,7 +152,7 @@ class BaselineGains:
 class SensorParams:
     """Measurement model (``SimConfig.sensors = "noisy"``): what the controller sees is the truth plus
     a constant bias and white Gaussian noise, drawn from ``jax.random.key(seed)`` folded with the step.
-    Defaults are zero (a noisy run with these defaults is bit-identical to the ideal one).
+    Defaults are zero (a noisy run with these defaults has the ideal run's states, bit for bit).
 
     Attributes:
         accel_noise_std: ``(4,)`` std of the noise on the measured q'' (m/s^2, rad/s^2), >= 0.
@@ -174,6 +174,8 @@ class ActuatorParams:
 
     Rotors in a + configuration: 1 on +x, 2 on +y, 3 on -x, 4 on -y; T = sum f_i, tau_phi = f2 - f4,
     tau_theta = f3 - f1 (forces at the arm, as in (A1b)), tau_psi = c (f1 - f2 + f3 - f4).
+    The two models are separate: the box of ``"limits"`` admits wrenches four rotors cannot make (full
+    thrust with full torque; |tau_psi| up to 0.5 N m where the rotors give at most c T).
 
     Attributes:
         thrust_min: ``()`` N, lower limit of T (``"limits"``), >= 0.
