@@ -85,12 +85,15 @@ class Controller(NamedTuple):
         step: ``(state, measurement, scenario, derived, sigma, dt) -> (ControlOutput, state)``.
         switched: True when the law follows the controller's switching signal; False when it
             always uses subsystem 1 (``sigma`` is then 0 for it and in the recorded modes).
+        static_error: ``(scenario, plant_mode, controller_mode) -> e_z*``, the height error the law
+            settles to under a constant payload (what sweeps measure re-settling around).
     """
 
     name: str
     init: Callable[[Any], Any]
     step: Callable[..., tuple[ControlOutput, Any]]
     switched: bool
+    static_error: Callable[..., jax.Array]
 
 
 class PIDState(NamedTuple):
@@ -121,7 +124,7 @@ def _nominal(scenario):
 
 def _zero_info(tau, m: Measurement):
     zero = jnp.zeros((), tau.dtype)
-    return ControlOutput(tau, zero, zero, xi_norm(m))
+    return ControlOutput(tau, zero, zero, xi_norm(m.error, m.error_rate))
 
 
 TILT_FLOOR = 0.1
@@ -168,14 +171,36 @@ def _pid_step(state: PIDState, m: Measurement, scenario, derived, sigma, dt):
     return _zero_info(tau, m), PIDState(integral)
 
 
+def _adaptive_static_error(scenario, plant_mode, controller_mode):
+    """(5a) with rho ~ 0: e_z* = -m g / (D_z K1_z) (PAPER_NOTES)."""
+    v, g = scenario.vehicle, scenario.gains
+    return -v.mass[plant_mode] * v.gravity / (g.d[controller_mode, 0] * g.k1[controller_mode, 0])
+
+
+def _pd_static_error(scenario, plant_mode, controller_mode):
+    """Inverse dynamics on the nominal model m_1: e_z* = g (1 - m / m_1) / Kp_z."""
+    del controller_mode
+    v, b = scenario.vehicle, scenario.baseline
+    return v.gravity * (1.0 - v.mass[plant_mode] / b.nominal_mass) / b.kp[0]
+
+
+def _pid_static_error(scenario, plant_mode, controller_mode):
+    """0 while the clamped integral can supply u* = g (m / m_1 - 1), i.e. |u*| <= Ki_z L_z, and
+    -sign(u*) (|u*| - Ki_z L_z) / Kp_z beyond (L_z the integral limit)."""
+    del controller_mode
+    v, b = scenario.vehicle, scenario.baseline
+    u = v.gravity * (v.mass[plant_mode] / b.nominal_mass - 1.0)
+    return -jnp.sign(u) * jnp.maximum(jnp.abs(u) - b.ki[0] * b.integral_limit[0], 0.0) / b.kp[0]
+
+
 CONTROLLERS = {
-    "switched_adaptive": Controller("switched_adaptive", _adaptive_init, _adaptive_step, switched=True),
-    "single_mode_adaptive": Controller("single_mode_adaptive", _adaptive_init, _adaptive_step, switched=False),
-    "pd": Controller("pd", _pd_init, _pd_step, switched=False),
-    "pid": Controller("pid", _pid_init, _pid_step, switched=False),
+    "switched_adaptive": Controller("switched_adaptive", _adaptive_init, _adaptive_step, True, _adaptive_static_error),
+    "single_mode_adaptive": Controller("single_mode_adaptive", _adaptive_init, _adaptive_step, False, _adaptive_static_error),
+    "pd": Controller("pd", _pd_init, _pd_step, False, _pd_static_error),
+    "pid": Controller("pid", _pid_init, _pid_step, False, _pid_static_error),
 }
 
 
-def xi_norm(m: Measurement):
-    """||xi|| = ||(e, e')|| of a measurement."""
-    return safe_norm(jnp.concatenate([m.error, m.error_rate]))
+def xi_norm(error, error_rate):
+    """||xi|| = ||(e, e')||."""
+    return safe_norm(jnp.concatenate([error, error_rate]))

@@ -36,11 +36,11 @@ from jax import lax
 from quadswitch_jax.actuation import clip_wrench, mix, motor_response, rotor_command
 from quadswitch_jax.adaptive import adaptive_rates
 from quadswitch_jax.controller import control_law
-from quadswitch_jax.controllers import CONTROLLERS, ControlOutput, Measurement
+from quadswitch_jax.controllers import CONTROLLERS, ControlOutput, Measurement, xi_norm
 from quadswitch_jax.disturbance import disturbance, reference
 from quadswitch_jax.integrators import INTEGRATORS
 from quadswitch_jax.lateral import tilt_reference, with_tilt
-from quadswitch_jax.linalg import LyapunovBlocks, bounds_from_blocks, lyapunov_blocks, safe_norm
+from quadswitch_jax.linalg import LyapunovBlocks, bounds_from_blocks, lyapunov_blocks
 from quadswitch_jax.metrics import STANDARD, Observer, Sample
 from quadswitch_jax.params import Scenario, SimConfig, validate_config, validate_options, validate_scenario
 from quadswitch_jax.plant import actuated_acceleration, phase_body, plant_rhs
@@ -104,6 +104,12 @@ def _tracking(plant, scenario: Scenario, t):
     return q - q_d, q_dot - qd_d, qdd_d
 
 
+def _controller_mode(scenario: Scenario, config: SimConfig, t):
+    """sigma_c(t): the controller schedule's subsystem, or 0 for a controller that does not switch."""
+    sigma_c = active_mode(scenario.controller_schedule, t)
+    return sigma_c if CONTROLLERS[config.controller].switched else jnp.zeros_like(sigma_c)
+
+
 PLANTS = {"paper": (plant_rhs, actuated_acceleration), "rigid_body": (rigid_body_rhs, rigid_body_acceleration)}
 
 
@@ -152,9 +158,7 @@ def step(carry, scenario: Scenario, derived: Derived, config: SimConfig, observe
         accel_meas=fresh(state.accel_meas, jnp.zeros_like(state.accel_meas)),
         accel_history=fresh(state.accel_history, jnp.zeros_like(state.accel_history)),
     )
-    sigma_c = active_mode(scenario.controller_schedule, t)
-    if not controller.switched:
-        sigma_c = jnp.zeros_like(sigma_c)
+    sigma_c = _controller_mode(scenario, config, t)
     sigma_p = active_mode(scenario.plant_schedule, t)
     body = phase_body(scenario.vehicle, sigma_p)
 
@@ -195,10 +199,11 @@ def step(carry, scenario: Scenario, derived: Derived, config: SimConfig, observe
     else:
         accel = jnp.zeros_like(live.accel_meas)
     history = push(live.accel_history, live.accel_meas)
-    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree.leaves((plant, ctrl, accel, rotor))]))
+    moved = (plant, ctrl, accel, rotor) if config.actuation == "rotors" else (plant, ctrl, accel)  # rotors only move there
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree.leaves(moved)]))
     # ||xi|| of the true error; with ideal sensors the controller's measured one is the same number
-    xi_norm = out.xi_norm if config.sensors == "ideal" else safe_norm(jnp.concatenate([e, e_dot]))
-    diverged_now = ~state.diverged & (~finite | (xi_norm > config.divergence_bound))
+    xi = out.xi_norm if config.sensors == "ideal" else xi_norm(e, e_dot)
+    diverged_now = ~state.diverged & (~finite | (xi > config.divergence_bound))
     diverged = state.diverged | diverged_now
     sample = Sample(state.step, t, e, e_dot, state.plant.position, state.plant.velocity, tau_start, out.rho,
                     out.r_norm, sigma_p, sigma_c, ~diverged, diverged_now)
@@ -222,10 +227,7 @@ def record(state: ClosedLoopState, scenario: Scenario, config: SimConfig) -> Rec
     """The saved sample at the state's time; e is against the paper's reference q_d (before any outer loop)."""
     t = _time(state, config.dt)
     e, _, _ = _tracking(state.plant, scenario, t)
-    sigma_c = active_mode(scenario.controller_schedule, t)
-    if not CONTROLLERS[config.controller].switched:
-        sigma_c = jnp.zeros_like(sigma_c)
-    return Record(t, state, e, active_mode(scenario.plant_schedule, t), sigma_c)
+    return Record(t, state, e, active_mode(scenario.plant_schedule, t), _controller_mode(scenario, config, t))
 
 
 def initial_state(scenario: Scenario, config: SimConfig) -> ClosedLoopState:

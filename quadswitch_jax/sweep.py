@@ -82,6 +82,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from quadswitch_jax.metrics import Observer, Sample
+from quadswitch_jax.controllers import CONTROLLERS
 from quadswitch_jax.params import Scenario, SimConfig, validate_config, validate_options, validate_scenario
 from quadswitch_jax.rollout import rollout
 from quadswitch_jax.switching import DEFAULT_CHATTER_BOUND, Schedule, adt_threshold
@@ -693,23 +694,10 @@ def _init(scenario, config) -> SweepMetrics:
 
 
 def settle_reference(scenario: Scenario, plant_mode, controller_mode, controller: str = "switched_adaptive") -> jax.Array:
-    """The static error e* = (e_z*, 0, 0, 0) each controller settles to under a constant payload of mass m:
-
-    * adaptive (5a) with rho ~ 0: e_z* = -m g / (D_z K1_z) (PAPER_NOTES);
-    * inverse-dynamics PD on the nominal model m_1: e_z* = g (1 - m / m_1) / Kp_z;
-    * PID: 0 while the clamped integral can supply u* = g (m / m_1 - 1), i.e. |u*| <= Ki_z L_z, and
-      -sign(u*) (|u*| - Ki_z L_z) / Kp_z beyond (L_z the integral limit).
-    """
-    v, b = scenario.vehicle, scenario.baseline
-    m = v.mass[plant_mode]
-    if controller == "pd":
-        ez = v.gravity * (1.0 - m / b.nominal_mass) / b.kp[0]
-    elif controller == "pid":
-        u = v.gravity * (m / b.nominal_mass - 1.0)
-        ez = -jnp.sign(u) * jnp.maximum(jnp.abs(u) - b.ki[0] * b.integral_limit[0], 0.0) / b.kp[0]
-    else:
-        g = scenario.gains
-        ez = -m * v.gravity / (g.d[controller_mode, 0] * g.k1[controller_mode, 0])
+    """e* = (e_z*, 0, 0, 0), the static error the controller settles to under a constant payload
+    (``Controller.static_error``: -m g / (D_z K1_z) for the adaptive law, g (1 - m / m_1) / Kp for the PD,
+    0 or the clamped integral's remainder for the PID)."""
+    ez = CONTROLLERS[controller].static_error(scenario, plant_mode, controller_mode)
     return jnp.zeros(4, ez.dtype).at[0].set(ez)
 
 
