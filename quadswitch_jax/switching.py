@@ -91,8 +91,13 @@ def validate_schedule(schedule: Schedule, n_subsystems: int, name: str = "schedu
 
 
 def active_mode(schedule: Schedule, t) -> jax.Array:
-    """sigma(t), 0-based, inside jit: the mode of the last switch at or before t."""
-    idx = jnp.searchsorted(schedule.switch_times, t, side="right")
+    """sigma(t), 0-based, inside jit: the mode of the last switch at or before t.
+
+    The index is the count #{k : switch_times[k] <= t}, written as a compare and a sum (one fused
+    elementwise kernel) rather than ``searchsorted``, whose binary search lowers to a while loop of
+    small kernels in every step; K is a handful of switches, so the O(K) count costs nothing.
+    """
+    idx = jnp.sum(schedule.switch_times <= t, axis=-1)
     return schedule.modes[idx]
 
 
