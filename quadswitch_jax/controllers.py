@@ -37,6 +37,7 @@ import jax.numpy as jnp
 
 from quadswitch_jax.adaptive import adaptive_update
 from quadswitch_jax.controller import control_law
+from quadswitch_jax.fastmath import sincos
 from quadswitch_jax.linalg import safe_norm
 
 
@@ -138,7 +139,8 @@ def inverse_dynamics(v, q, q_dot, scenario):
     phi, theta = q[1], q[2]
     p, t, y = q_dot[1], q_dot[2], q_dot[3]
     # the tilt compensation is capped at 1 / TILT_FLOOR (about 84 deg of tilt): T stays finite and positive
-    thrust = mass * (v[0] + gravity) / jnp.maximum(jnp.cos(phi) * jnp.cos(theta), TILT_FLOOR)
+    (_, cf), (_, ct) = sincos(phi), sincos(theta)
+    thrust = mass * (v[0] + gravity) / jnp.maximum(cf * ct, TILT_FLOOR)
     tau_phi = (ixx * v[1] + (izz - iyy) * t * y) / arm
     tau_theta = (iyy * v[2] + (ixx - izz) * p * y) / arm
     tau_psi = izz * v[3] + (iyy - ixx) * p * t

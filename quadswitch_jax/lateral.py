@@ -17,6 +17,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from quadswitch_jax.fastmath import sincos
 from quadswitch_jax.params import LateralParams
 from quadswitch_jax.state import PlantState
 
@@ -25,7 +26,7 @@ def tilt_reference(measured: PlantState, lateral: LateralParams, gravity) -> jax
     """``(2,)`` (phi_d, theta_d) in rad from the measured position, velocity and yaw."""
     accel = -lateral.kp * (measured.position[:2] - lateral.position_ref) - lateral.kd * measured.velocity[:2]
     psi = measured.euler[2]
-    c, s = jnp.cos(psi), jnp.sin(psi)
+    s, c = sincos(psi)
     forward = c * accel[0] + s * accel[1]
     left = -s * accel[0] + c * accel[1]
     theta_d = jnp.clip(jnp.arctan2(forward, gravity), -lateral.max_tilt, lateral.max_tilt)

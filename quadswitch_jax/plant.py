@@ -7,6 +7,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from quadswitch_jax.fastmath import sincos
 from quadswitch_jax.state import PlantState
 
 
@@ -30,9 +31,9 @@ def phase_body(vehicle, phase) -> RigidBody:
 def rotation_matrix(euler) -> jax.Array:
     """R of (A1) (world-to-body, ZYX Euler angles); R^T maps body vectors to the world frame."""
     phi, theta, psi = euler[0], euler[1], euler[2]
-    cf, sf = jnp.cos(phi), jnp.sin(phi)
-    ct, st = jnp.cos(theta), jnp.sin(theta)
-    cp, sp = jnp.cos(psi), jnp.sin(psi)
+    sf, cf = sincos(phi)
+    st, ct = sincos(theta)
+    sp, cp = sincos(psi)
     return jnp.array(
         [
             [cp * ct, sp * ct, -st],
@@ -45,9 +46,9 @@ def rotation_matrix(euler) -> jax.Array:
 def thrust_direction(euler) -> jax.Array:
     """R^T e3: the body z-axis in the world frame (third row of R)."""
     phi, theta, psi = euler[0], euler[1], euler[2]
-    cf, sf = jnp.cos(phi), jnp.sin(phi)
-    ct, st = jnp.cos(theta), jnp.sin(theta)
-    cp, sp = jnp.cos(psi), jnp.sin(psi)
+    sf, cf = sincos(phi)
+    st, ct = sincos(theta)
+    sp, cp = sincos(psi)
     return jnp.stack([cp * st * cf + sp * sf, sp * st * cf - cp * sf, ct * cf])
 
 
@@ -87,5 +88,6 @@ def plant_rhs(state: PlantState, tau, body: RigidBody, d) -> PlantState:
 def actuated_acceleration(state: PlantState, tau, body: RigidBody, d) -> jax.Array:
     """q'' = (z'', phi'', theta'', psi'') of the plant, as an accelerometer/gyro pair would measure it."""
     phi, theta = state.euler[0], state.euler[1]
-    z_dd = (tau[0] - d[0]) / body.mass * jnp.cos(theta) * jnp.cos(phi) - body.gravity
+    (_, cf), (_, ct) = sincos(phi), sincos(theta)
+    z_dd = (tau[0] - d[0]) / body.mass * ct * cf - body.gravity
     return jnp.concatenate([z_dd[None], attitude_acceleration(state.euler_rates, tau, body, d)])

@@ -24,6 +24,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from quadswitch_jax.fastmath import sincos
 from quadswitch_jax.plant import RigidBody, thrust_direction
 from quadswitch_jax.state import PlantState
 
@@ -31,8 +32,8 @@ from quadswitch_jax.state import PlantState
 def euler_rate_matrix(euler) -> jax.Array:
     """W(eta) of omega = W eta' (ZYX angles, omega in the body frame)."""
     phi, theta = euler[0], euler[1]
-    cf, sf = jnp.cos(phi), jnp.sin(phi)
-    ct, st = jnp.cos(theta), jnp.sin(theta)
+    sf, cf = sincos(phi)
+    st, ct = sincos(theta)
     one, zero = jnp.ones_like(phi), jnp.zeros_like(phi)
     return jnp.array(
         [
@@ -46,8 +47,10 @@ def euler_rate_matrix(euler) -> jax.Array:
 def inverse_euler_rate_matrix(euler) -> jax.Array:
     """W(eta)^{-1} in closed form: eta' = W^{-1} omega. Singular at cos(theta) = 0."""
     phi, theta = euler[0], euler[1]
-    cf, sf = jnp.cos(phi), jnp.sin(phi)
-    sec, tt = 1.0 / jnp.cos(theta), jnp.tan(theta)
+    sf, cf = sincos(phi)
+    st, ct = sincos(theta)
+    sec = 1.0 / ct
+    tt = st * sec
     one, zero = jnp.ones_like(phi), jnp.zeros_like(phi)
     return jnp.array(
         [
@@ -66,8 +69,8 @@ def body_rates(euler, euler_rates) -> jax.Array:
     """
     phi, theta = euler[0], euler[1]
     phi_d, theta_d, psi_d = euler_rates[0], euler_rates[1], euler_rates[2]
-    cf, sf = jnp.cos(phi), jnp.sin(phi)
-    ct, st = jnp.cos(theta), jnp.sin(theta)
+    sf, cf = sincos(phi)
+    st, ct = sincos(theta)
     return jnp.stack([phi_d - psi_d * st, theta_d * cf + psi_d * ct * sf, -theta_d * sf + psi_d * ct * cf])
 
 
@@ -75,8 +78,8 @@ def _euler_rate_matrix_derivative_times_rates(euler, euler_rates) -> jax.Array:
     """W'(eta, eta') eta', the part of omega' = W eta'' + W' eta' not involving eta''."""
     phi, theta = euler[0], euler[1]
     phi_d, theta_d, psi_d = euler_rates[0], euler_rates[1], euler_rates[2]
-    cf, sf = jnp.cos(phi), jnp.sin(phi)
-    ct, st = jnp.cos(theta), jnp.sin(theta)
+    sf, cf = sincos(phi)
+    st, ct = sincos(theta)
     return jnp.stack(
         [
             -ct * theta_d * psi_d,
@@ -131,5 +134,6 @@ def rigid_body_rhs(state: PlantState, tau, body: RigidBody, d) -> PlantState:
 def rigid_body_acceleration(state: PlantState, tau, body: RigidBody, d) -> jax.Array:
     """q'' = (z'', phi'', theta'', psi'') of the rigid-body plant (cf. ``plant.actuated_acceleration``)."""
     phi, theta = state.euler[0], state.euler[1]
-    z_dd = (tau[0] - d[0]) / body.mass * jnp.cos(theta) * jnp.cos(phi) - body.gravity
+    (_, cf), (_, ct) = sincos(phi), sincos(theta)
+    z_dd = (tau[0] - d[0]) / body.mass * ct * cf - body.gravity
     return jnp.concatenate([z_dd[None], _attitude_acceleration(state, tau, body, d)])

@@ -46,7 +46,7 @@ def test_float32_close_to_float64(paper, paper_run):
     result32 = qs.simulate(qs.as_dtype(paper, jnp.float32), config)
     assert result32.trajectory.error.dtype == jnp.float32
     e32, e64 = np.asarray(result32.trajectory.error), np.asarray(result64.trajectory.error)
-    # Measured max deviation over 60 s: 3.2e-6 m on z, 1e-7 rad on attitude. Tolerance 10x that:
+    # Measured max deviation over 60 s: 3.5e-6 m on z, 1e-7 rad on attitude. Tolerance ~10x that:
     np.testing.assert_allclose(e32[:, 0], e64[:, 0], atol=3e-5)
     np.testing.assert_allclose(e32[:, 1:], e64[:, 1:], atol=1e-6)
     th32, th64 = np.asarray(result32.trajectory.state.adaptive.theta_hat), np.asarray(result64.trajectory.state.adaptive.theta_hat)

@@ -1,0 +1,42 @@
+"""sin and cos of the attitude angles, as polynomials XLA can vectorise.
+
+On CPU, XLA lowers ``jnp.sin``/``jnp.cos`` to an accurate routine that costs ~2.3 ns per element even
+in a contiguous vector, and several times that inside the step's fused kernels, whose arrays have a
+minor axis of 3 (one column per Euler angle) that the loop emitter cannot vectorise. Six of them per
+plant evaluation made them the largest single cost of an RK4 step (``benchmarks/ablation.py``).
+
+``sincos`` evaluates both from one argument reduction and two short polynomials, plain multiply-adds:
+x = j pi/2 + r with |r| <= pi/4 (Cody-Waite: pi/2 split in three parts, so j pi/2 is exact for
+|x| < 2**13 pi/2), then the minimax polynomials of Cephes' ``sinf``/``cosf`` on [-pi/4, pi/4] and the
+quadrant swap. Error against float64 ``numpy.sin``: < 1e-7 absolute (about 1.5 ulp near 1) for
+|x| <= 1e4, tested; ``jnp.sin`` in float32 is within 0.5 ulp. Its derivative is the polynomial's.
+
+Float64 arrays (``jax_enable_x64``, the reference and gradient checks) take ``jnp.sin``/``jnp.cos``:
+the polynomials are accurate to float32 only.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+_TWO_OVER_PI = 0.6366197723675814
+_PI_OVER_2 = (1.5703125, 4.837512969970703125e-4, 7.54978995489188216e-8)  # sums to pi/2, first two exact in float32
+_SIN = (-1.6666654611e-1, 8.3321608736e-3, -1.9515295891e-4)  # r + r^3 (s0 + s1 r^2 + s2 r^4)
+_COS = (4.166664568298827e-2, -1.388731625493765e-3, 2.443315711809948e-5)  # 1 - r^2/2 + r^4 (c0 + c1 r^2 + c2 r^4)
+
+
+def sincos(x):
+    """(sin x, cos x), elementwise; polynomial in float32 (see the module docstring), exact in float64."""
+    x = jnp.asarray(x)
+    if x.dtype == jnp.float64:
+        return jnp.sin(x), jnp.cos(x)
+    j = jnp.round(x * _TWO_OVER_PI)
+    r = ((x - j * _PI_OVER_2[0]) - j * _PI_OVER_2[1]) - j * _PI_OVER_2[2]
+    r2 = r * r
+    s = r + r * r2 * (_SIN[0] + r2 * (_SIN[1] + r2 * _SIN[2]))
+    c = 1.0 - 0.5 * r2 + r2 * r2 * (_COS[0] + r2 * (_COS[1] + r2 * _COS[2]))
+    quadrant = j - 4.0 * jnp.floor(0.25 * j)  # j mod 4, in {0, 1, 2, 3}
+    odd = (quadrant == 1.0) | (quadrant == 3.0)
+    sin = jnp.where(odd, c, s)
+    cos = jnp.where(odd, s, c)
+    return jnp.where(quadrant >= 2.0, -sin, sin), jnp.where((quadrant == 1.0) | (quadrant == 2.0), -cos, cos)
