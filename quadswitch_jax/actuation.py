@@ -32,17 +32,19 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from quadswitch_jax.fastmath import stack
+
 
 def mixer_matrix(yaw_coefficient) -> jax.Array:
     """The ``(4, 4)`` matrix A with tau = A f (rows T, tau_phi, tau_theta, tau_psi; columns rotors 1..4)."""
     c = jnp.asarray(yaw_coefficient)
     one, zero = jnp.ones_like(c), jnp.zeros_like(c)
-    return jnp.stack(
+    return stack(
         [
-            jnp.stack([one, one, one, one]),
-            jnp.stack([zero, one, zero, -one]),
-            jnp.stack([-one, zero, one, zero]),
-            jnp.stack([c, -c, c, -c]),
+            stack([one, one, one, one]),
+            stack([zero, one, zero, -one]),
+            stack([-one, zero, one, zero]),
+            stack([c, -c, c, -c]),
         ]
     )
 
@@ -51,7 +53,7 @@ def mix(f, actuator) -> jax.Array:
     """The wrench tau ``(4,)`` produced by rotor thrusts f ``(4,)`` (N)."""
     c = actuator.yaw_coefficient
     f1, f2, f3, f4 = f[0], f[1], f[2], f[3]
-    return jnp.stack([f1 + f2 + f3 + f4, f2 - f4, f3 - f1, c * (f1 - f2 + f3 - f4)])
+    return stack([f1 + f2 + f3 + f4, f2 - f4, f3 - f1, c * (f1 - f2 + f3 - f4)])
 
 
 def unmix(tau, actuator) -> jax.Array:
@@ -60,7 +62,7 @@ def unmix(tau, actuator) -> jax.Array:
     t, roll, pitch, yaw = tau[0], tau[1], tau[2], tau[3]
     base = t / 4.0
     yaw_part = yaw / (4.0 * c)
-    return jnp.stack(
+    return stack(
         [
             base - pitch / 2.0 + yaw_part,
             base + roll / 2.0 - yaw_part,

@@ -7,6 +7,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from quadswitch_jax.fastmath import stack
 from quadswitch_jax.linalg import LyapunovBlocks, safe_norm
 
 
@@ -55,7 +56,7 @@ def control_law(e, e_dot, qdd_desired, accel_meas, gains, blocks: LyapunovBlocks
     """
     xi_norm = safe_norm(jnp.concatenate([e, e_dot]))
     accel_norm = safe_norm(accel_meas)
-    regressor = jnp.stack([jnp.ones_like(xi_norm), xi_norm, xi_norm * xi_norm, accel_norm])
+    regressor = stack([jnp.ones_like(xi_norm), xi_norm, xi_norm * xi_norm, accel_norm])
     rho = regressor @ adaptive.theta_hat[sigma] + adaptive.zeta[sigma] + adaptive.gamma[sigma]
     r = filtered_error(e, e_dot, blocks, sigma)
     r_norm = safe_norm(r)

@@ -37,7 +37,7 @@ import jax.numpy as jnp
 
 from quadswitch_jax.adaptive import adaptive_update
 from quadswitch_jax.controller import control_law
-from quadswitch_jax.fastmath import sincos
+from quadswitch_jax.fastmath import sincos, stack
 from quadswitch_jax.linalg import safe_norm
 
 
@@ -144,7 +144,7 @@ def inverse_dynamics(v, q, q_dot, scenario):
     tau_phi = (ixx * v[1] + (izz - iyy) * t * y) / arm
     tau_theta = (iyy * v[2] + (ixx - izz) * p * y) / arm
     tau_psi = izz * v[3] + (iyy - ixx) * p * t
-    return jnp.stack([thrust, tau_phi, tau_theta, tau_psi])
+    return stack([thrust, tau_phi, tau_theta, tau_psi])
 
 
 def _pd_init(scenario):
@@ -168,7 +168,7 @@ def _pid_step(state: PIDState, m: Measurement, scenario, derived, sigma, dt):
     b = scenario.baseline
     mass, inertia, arm, gravity = _nominal(scenario)
     u = -b.kp * m.error - b.ki * state.integral - b.kd * m.error_rate
-    tau = jnp.stack([mass * (gravity + u[0]), inertia[0] * u[1] / arm, inertia[1] * u[2] / arm, inertia[2] * u[3]])
+    tau = stack([mass * (gravity + u[0]), inertia[0] * u[1] / arm, inertia[1] * u[2] / arm, inertia[2] * u[3]])
     integral = jnp.clip(state.integral + m.error * dt, -b.integral_limit, b.integral_limit)
     return _zero_info(tau, m), PIDState(integral)
 

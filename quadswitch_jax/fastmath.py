@@ -40,3 +40,13 @@ def sincos(x):
     sin = jnp.where(odd, c, s)
     cos = jnp.where(odd, s, c)
     return jnp.where(quadrant >= 2.0, -sin, sin), jnp.where((quadrant == 1.0) | (quadrant == 2.0), -cos, cos)
+
+
+def stack(values):
+    """``jnp.stack(values)`` along a new leading axis, built as a concatenate of expanded values.
+
+    Same result; under ``vmap`` it keeps the batch axis in front (``jnp.stack`` is batched with the
+    batch axis last, then transposed back: a strided copy in every use inside the step), which is
+    worth ~10 % of the RK4 step's time at batch 4096 (``benchmarks/ablation.py``).
+    """
+    return jnp.concatenate([jnp.expand_dims(jnp.asarray(v), 0) for v in values])

@@ -17,7 +17,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from quadswitch_jax.fastmath import sincos
+from quadswitch_jax.fastmath import sincos, stack
 from quadswitch_jax.params import LateralParams
 from quadswitch_jax.state import PlantState
 
@@ -31,7 +31,7 @@ def tilt_reference(measured: PlantState, lateral: LateralParams, gravity) -> jax
     left = -s * accel[0] + c * accel[1]
     theta_d = jnp.clip(jnp.arctan2(forward, gravity), -lateral.max_tilt, lateral.max_tilt)
     phi_d = jnp.clip(jnp.arctan2(-left * jnp.cos(theta_d), gravity), -lateral.max_tilt, lateral.max_tilt)
-    return jnp.stack([phi_d, theta_d])
+    return stack([phi_d, theta_d])
 
 
 def with_tilt(q_d, qd_d, qdd_d, tilt):

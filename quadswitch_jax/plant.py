@@ -7,7 +7,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from quadswitch_jax.fastmath import sincos
+from quadswitch_jax.fastmath import sincos, stack
 from quadswitch_jax.state import PlantState
 
 
@@ -49,7 +49,7 @@ def thrust_direction(euler) -> jax.Array:
     sf, cf = sincos(phi)
     st, ct = sincos(theta)
     sp, cp = sincos(psi)
-    return jnp.stack([cp * st * cf + sp * sf, sp * st * cf - cp * sf, ct * cf])
+    return stack([cp * st * cf + sp * sf, sp * st * cf - cp * sf, ct * cf])
 
 
 def attitude_acceleration(euler_rates, tau, body: RigidBody, d) -> jax.Array:
@@ -61,7 +61,7 @@ def attitude_acceleration(euler_rates, tau, body: RigidBody, d) -> jax.Array:
     phi_dd = (body.arm * (tau[1] - d[1]) - (body.izz - body.iyy) * t * y) / body.ixx
     theta_dd = (body.arm * (tau[2] - d[2]) - (body.ixx - body.izz) * p * y) / body.iyy
     psi_dd = (tau[3] - d[3] - (body.iyy - body.ixx) * p * t) / body.izz
-    return jnp.stack([phi_dd, theta_dd, psi_dd])
+    return stack([phi_dd, theta_dd, psi_dd])
 
 
 def plant_rhs(state: PlantState, tau, body: RigidBody, d) -> PlantState:

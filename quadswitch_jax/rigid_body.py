@@ -24,7 +24,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from quadswitch_jax.fastmath import sincos
+from quadswitch_jax.fastmath import sincos, stack
 from quadswitch_jax.plant import RigidBody, thrust_direction
 from quadswitch_jax.state import PlantState
 
@@ -71,7 +71,7 @@ def body_rates(euler, euler_rates) -> jax.Array:
     phi_d, theta_d, psi_d = euler_rates[0], euler_rates[1], euler_rates[2]
     sf, cf = sincos(phi)
     st, ct = sincos(theta)
-    return jnp.stack([phi_d - psi_d * st, theta_d * cf + psi_d * ct * sf, -theta_d * sf + psi_d * ct * cf])
+    return stack([phi_d - psi_d * st, theta_d * cf + psi_d * ct * sf, -theta_d * sf + psi_d * ct * cf])
 
 
 def _euler_rate_matrix_derivative_times_rates(euler, euler_rates) -> jax.Array:
@@ -80,7 +80,7 @@ def _euler_rate_matrix_derivative_times_rates(euler, euler_rates) -> jax.Array:
     phi_d, theta_d, psi_d = euler_rates[0], euler_rates[1], euler_rates[2]
     sf, cf = sincos(phi)
     st, ct = sincos(theta)
-    return jnp.stack(
+    return stack(
         [
             -ct * theta_d * psi_d,
             -sf * phi_d * theta_d + (cf * ct * phi_d - sf * st * theta_d) * psi_d,
@@ -108,11 +108,11 @@ def euler_accelerations(euler, euler_rates, body_torque, inertia) -> jax.Array:
 
 def body_torque(tau, body: RigidBody, d) -> jax.Array:
     """M = (l (tau_phi - d_phi), l (tau_theta - d_theta), tau_psi - d_psi) of (A1b)."""
-    return jnp.stack([body.arm * (tau[1] - d[1]), body.arm * (tau[2] - d[2]), tau[3] - d[3]])
+    return stack([body.arm * (tau[1] - d[1]), body.arm * (tau[2] - d[2]), tau[3] - d[3]])
 
 
 def _attitude_acceleration(state: PlantState, tau, body: RigidBody, d) -> jax.Array:
-    inertia = jnp.stack([body.ixx, body.iyy, body.izz])
+    inertia = stack([body.ixx, body.iyy, body.izz])
     return euler_accelerations(state.euler, state.euler_rates, body_torque(tau, body, d), inertia)
 
 
