@@ -30,7 +30,11 @@ def _laws(adaptive: AdaptiveState, sigma, r_norm, regressor, gains, varrho_sigma
     active = jnp.arange(n) == sigma
     theta_source = r_norm * regressor  # (4,), the active subsystem's drive
     zeta_decay = 1.0 + adaptive.theta_hat[:, 3] * regressor[3] * r_norm  # (N,), used where active
-    gamma_decay = 1.0 + 0.5 * varrho_sigma * jnp.sum(adaptive.theta_hat**2, axis=-1)  # (N,), inactive
+    # sum_i theta_i^2 over the 4 regressor terms, written out: as a reduction over that short axis it
+    # was one of the step's slowest kernels on CPU (13-21 % of the throughput at batch 4096)
+    th = adaptive.theta_hat
+    theta_sq = th[:, 0] ** 2 + th[:, 1] ** 2 + th[:, 2] ** 2 + th[:, 3] ** 2
+    gamma_decay = 1.0 + 0.5 * varrho_sigma * theta_sq  # (N,), used where inactive
     return active, theta_source, zeta_decay, gamma_decay
 
 
