@@ -1,15 +1,18 @@
-"""sin and cos of the attitude angles, as polynomials XLA can vectorise.
+"""Numerics for the step on CPU: float32 sin/cos of the attitude angles as polynomials, and a stack
+that vmap batches with the batch axis in front. Both found with a kernel-level profile of the RK4 step
+(``jax.profiler.trace``; gains in the README's benchmark section).
 
 On CPU, XLA lowers ``jnp.sin``/``jnp.cos`` to an accurate routine that costs ~2.3 ns per element even
 in a contiguous vector, and several times that inside the step's fused kernels, whose arrays have a
 minor axis of 3 (one column per Euler angle) that the loop emitter cannot vectorise. Six of them per
-plant evaluation made them the largest single cost of an RK4 step (``benchmarks/ablation.py``).
+plant evaluation made them the largest single cost of an RK4 step.
 
 ``sincos`` evaluates both from one argument reduction and two short polynomials, plain multiply-adds:
 x = j pi/2 + r with |r| <= pi/4 (Cody-Waite: pi/2 split in three parts, so j pi/2 is exact for
 |x| < 2**13 pi/2), then the minimax polynomials of Cephes' ``sinf``/``cosf`` on [-pi/4, pi/4] and the
-quadrant swap. Error against float64 ``numpy.sin``: < 1e-7 absolute (about 1.5 ulp near 1) for
-|x| <= 1e4, tested; ``jnp.sin`` in float32 is within 0.5 ulp. Its derivative is the polynomial's.
+quadrant swap. Error against float64 ``numpy.sin``: < 1.2e-7 absolute (about 1.5 ulp near 1) for
+|x| <= 1e4, tested (``jnp.sin`` in float32: 3e-8). Its derivative is the polynomial's (within 5e-6 of
+cos x, tested).
 
 Float64 arrays (``jax_enable_x64``, the reference and gradient checks) take ``jnp.sin``/``jnp.cos``:
 the polynomials are accurate to float32 only.
@@ -47,6 +50,6 @@ def stack(values):
 
     Same result; under ``vmap`` it keeps the batch axis in front (``jnp.stack`` is batched with the
     batch axis last, then transposed back: a strided copy in every use inside the step), which is
-    worth ~10 % of the RK4 step's time at batch 4096 (``benchmarks/ablation.py``).
+    worth ~10 % of the RK4 step's throughput at batch 4096.
     """
     return jnp.concatenate([jnp.expand_dims(jnp.asarray(v), 0) for v in values])
