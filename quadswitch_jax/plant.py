@@ -85,9 +85,13 @@ def plant_rhs(state: PlantState, tau, body: RigidBody, d) -> PlantState:
     )
 
 
+def vertical_acceleration(euler, tau, body: RigidBody, d) -> jax.Array:
+    """z'' of (A1a): the vertical part of the thrust (against d_z) over the mass, minus gravity."""
+    (_, cf), (_, ct) = sincos(euler[0]), sincos(euler[1])
+    return (tau[0] - d[0]) / body.mass * ct * cf - body.gravity
+
+
 def actuated_acceleration(state: PlantState, tau, body: RigidBody, d) -> jax.Array:
     """q'' = (z'', phi'', theta'', psi'') of the plant, as an accelerometer/gyro pair would measure it."""
-    phi, theta = state.euler[0], state.euler[1]
-    (_, cf), (_, ct) = sincos(phi), sincos(theta)
-    z_dd = (tau[0] - d[0]) / body.mass * ct * cf - body.gravity
+    z_dd = vertical_acceleration(state.euler, tau, body, d)
     return jnp.concatenate([z_dd[None], attitude_acceleration(state.euler_rates, tau, body, d)])

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from quadswitch_jax.fastmath import sincos, stack
-from quadswitch_jax.plant import RigidBody, thrust_direction
+from quadswitch_jax.plant import RigidBody, thrust_direction, vertical_acceleration
 from quadswitch_jax.state import PlantState
 
 
@@ -133,7 +133,5 @@ def rigid_body_rhs(state: PlantState, tau, body: RigidBody, d) -> PlantState:
 
 def rigid_body_acceleration(state: PlantState, tau, body: RigidBody, d) -> jax.Array:
     """q'' = (z'', phi'', theta'', psi'') of the rigid-body plant (cf. ``plant.actuated_acceleration``)."""
-    phi, theta = state.euler[0], state.euler[1]
-    (_, cf), (_, ct) = sincos(phi), sincos(theta)
-    z_dd = (tau[0] - d[0]) / body.mass * ct * cf - body.gravity
+    z_dd = vertical_acceleration(state.euler, tau, body, d)
     return jnp.concatenate([z_dd[None], _attitude_acceleration(state, tau, body, d)])
