@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from quadswitch_jax.fastmath import sincos, stack
-from quadswitch_jax.plant import RigidBody, thrust_direction, vertical_acceleration
+from quadswitch_jax.plant import RigidBody, translational_acceleration, vertical_acceleration
 from quadswitch_jax.state import PlantState
 
 
@@ -122,11 +122,10 @@ def rigid_body_rhs(state: PlantState, tau, body: RigidBody, d) -> PlantState:
     Inputs as in :func:`quadswitch_jax.plant.plant_rhs`: ``tau`` = (T, tau_phi, tau_theta, tau_psi)
     (tau_phi, tau_theta forces at the arm, tau_psi a torque), ``d`` the disturbance of (1).
     """
-    accel = ((tau[0] - d[0]) / body.mass * thrust_direction(state.euler)).at[2].add(-body.gravity)
     return PlantState(
         position=state.velocity,
         euler=state.euler_rates,
-        velocity=accel,
+        velocity=translational_acceleration(state.euler, tau, body, d),
         euler_rates=_attitude_acceleration(state, tau, body, d),
     )
 
