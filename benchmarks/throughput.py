@@ -5,8 +5,9 @@ One variant-step = plant, controller and adaptive laws of one variant advanced b
 Prints one JSON object with ``variant_steps_per_s`` (at ``--batch``), ``useful_flops_per_variant_step``,
 ``achieved_gflops``, ``peak_gflops`` (the measured practical elementwise peak), ``numpy_speedup``
 (at batch 1024), ``compile_s``; ``--jsonl FILE`` also writes one line per batch size; a table goes to
-stderr and ``--plot FILE`` draws throughput against batch size. Medians of ``--repeats`` runs,
-compile time reported apart.
+stderr and ``--plot FILE`` draws throughput against batch size. ``horizons`` holds the same at
+``--batch`` for several horizons (cost linear in time, memory flat). Memory is XLA's temp allocation
+of the compiled rollout. Medians of ``--repeats`` runs, compile time reported apart.
 
     python benchmarks/throughput.py --batch 4096 --json out.json
     python benchmarks/throughput.py --host-devices 2 --batch 4096   # shard the batch over both cores
@@ -31,6 +32,8 @@ def _parse(argv):
     ap.add_argument("--batches", type=int, nargs="+", default=None,
                     help="batch sizes of the scaling sweep (default 1 16 256 1024 4096 16384 65536)")
     ap.add_argument("--t-final", type=float, default=1.0, help="horizon of the timed batched runs (s)")
+    ap.add_argument("--horizons", type=float, nargs="*", default=None,
+                    help="horizons (s) of the scaling-in-time rows at --batch (default 0.25 1 4; --quick 0.25 0.5)")
     ap.add_argument("--integrator", default="rk4", choices=["rk4", "rk2", "euler"])
     ap.add_argument("--unroll", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=3)
@@ -172,6 +175,7 @@ def theoretical_peak(dtype_bytes):
 
 
 def measure_batch(base, config, batch, repeats, devices):
+    """One batch size: compile apart, median wall time of the metrics-only rollout, XLA's temp memory."""
     scn = shard(batched_variants(base, batch), base, devices)
     fn = jax.jit(lambda s: qs.rollout_batch(s, config, base).metrics)
     t0 = time.perf_counter()
@@ -222,6 +226,16 @@ def main(args):
         rows.append(r)
         print(f"  batch {b}: {r['variant_steps_per_s']:.3e} variant-steps/s", file=sys.stderr)
     out["batches"] = rows
+    # scaling in time at the headline batch: cost linear in the horizon, memory flat (metrics only, no trajectory)
+    horizons = args.horizons if args.horizons is not None else ([0.25, 0.5] if quick else [0.25, 1.0, 4.0])
+    out["horizons"] = []
+    for h in horizons:
+        cfg_h = qs.paper_config(t_final=h, save_every=max(1, int(round(h / 1e-3))), integrator=args.integrator,
+                                unroll=args.unroll)
+        r = measure_batch(base, cfg_h, args.batch, args.repeats, devices)
+        r["t_final_s"] = h
+        out["horizons"].append(r)
+        print(f"  horizon {h:g} s: {r['variant_steps_per_s']:.3e} variant-steps/s", file=sys.stderr)
     head = next(r for r in rows if r["batch"] == args.batch)
     out["variant_steps_per_s"] = head["variant_steps_per_s"]
     out["achieved_gflops"] = head["achieved_gflops"]
@@ -268,10 +282,19 @@ def main(args):
     print(f"compile {out['compile_s']:.2f} s; 60 s paper run (batch 1) {out['paper_60s_single']['median_s']:.3f} s", file=sys.stderr)
     print(f"useful flops / variant-step {out['useful_flops_per_variant_step']:.0f} (transcendental = {flops['transcendental_flops_each']:g}); "
           f"practical peak {out['peak_gflops']:.1f} GFLOP/s", file=sys.stderr)
-    print(f"{'batch':>7} {'median s':>9} {'variant-steps/s':>16} {'GFLOP/s':>8} {'% peak':>7} {'compile s':>9}", file=sys.stderr)
+    print(f"{'batch':>7} {'median s':>9} {'variant-steps/s':>16} {'GFLOP/s':>8} {'% peak':>7} {'compile s':>9} "
+          f"{'XLA temp KiB/variant':>20}", file=sys.stderr)
     for r in rows:
+        temp = "n/a" if r["xla_temp_bytes"] is None else f"{r['xla_temp_bytes'] / 1024 / r['batch']:.2f}"
         print(f"{r['batch']:>7} {r['median_s']:>9.3f} {r['variant_steps_per_s']:>16.3e} {r['achieved_gflops']:>8.2f} "
-              f"{100 * r['achieved_gflops'] / out['peak_gflops']:>6.1f}% {r['compile_s']:>9.2f}", file=sys.stderr)
+              f"{100 * r['achieved_gflops'] / out['peak_gflops']:>6.1f}% {r['compile_s']:>9.2f} {temp:>20}", file=sys.stderr)
+    if out["horizons"]:
+        print(f"\nbatch {args.batch} against the horizon (metrics only, no trajectory kept):", file=sys.stderr)
+        print(f"{'horizon s':>9} {'steps':>7} {'median s':>9} {'variant-steps/s':>16} {'XLA temp MiB':>12}", file=sys.stderr)
+        for r in out["horizons"]:
+            temp = "n/a" if r["xla_temp_bytes"] is None else f"{r['xla_temp_bytes'] / 2**20:.1f}"
+            print(f"{r['t_final_s']:>9g} {r['steps']:>7} {r['median_s']:>9.3f} {r['variant_steps_per_s']:>16.3e} {temp:>12}",
+                  file=sys.stderr)
     if "numpy_speedup" in out:
         print(f"NumPy baseline (batch 1024): {out['numpy_baseline']['variant_steps_per_s']:.3e} variant-steps/s; "
               f"JAX is {out['numpy_speedup']:.1f}x faster", file=sys.stderr)
