@@ -94,7 +94,7 @@ def main(argv=None):
     if args.quick:
         args.batches, args.t_finals, args.repeats = [4, 16], [1.0], 2
     base = qs.paper_scenario()
-    result = {"machine": machine(), "dtype": str(base.vehicle.mass.dtype), "integrator": "rk4",
+    result = {"machine": machine(), "dtype": str(base.vehicle.mass.dtype), "integrator": tune.tune_config().integrator,
               "memory": "XLA memory_analysis of the compiled executable: arguments + outputs + temporaries",
               "runs": [measure(base, b, t, args.dt, args.repeats, args.mem_limit_gib)
                        for t in args.t_finals for b in args.batches]}

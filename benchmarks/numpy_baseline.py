@@ -2,8 +2,8 @@
 in time), written independently of the JAX package, and its throughput.
 
 Same math as ``quadswitch_jax`` with ``SimConfig()`` defaults: zero-order-hold controller (4)-(8),
-adaptive laws (9a)-(9d) solved exactly over the held step, plant (A1) by RK4 with tau held, q''
-measured at the end of the step. Used by ``tests/test_numpy_baseline.py`` to cross-check one
+adaptive laws (9a)-(9d) solved exactly over the held step, plant (A1) by Heun's RK2 (the default) or
+RK4 with tau held, q'' measured at the end of the step. Used by ``tests/test_numpy_baseline.py`` to cross-check one
 trajectory, and by ``benchmarks/throughput.py`` for the speed-up.
 
     python benchmarks/numpy_baseline.py --batch 1024 --t-final 1
@@ -65,8 +65,10 @@ def _deriv(x, thrust_eff, tau_att, m, ixx, iyy, izz, arm, g):
     return out
 
 
-def simulate(prm: dict, dt: float, n_steps: int, record_every: int = 0):
+def simulate(prm: dict, dt: float, n_steps: int, record_every: int = 0, integrator: str = "rk2"):
     """Run the batch; returns the final plant state (B, 12), gains, and optionally recorded errors."""
+    if integrator not in ("rk2", "rk4"):
+        raise ValueError(f"integrator must be 'rk2' or 'rk4', got {integrator!r}")
     B = prm["x0"].shape[0]
     dtype = prm["x0"].dtype
     x = prm["x0"].copy()
@@ -104,7 +106,7 @@ def simulate(prm: dict, dt: float, n_steps: int, record_every: int = 0):
         others = [j for j in range(n) if j != mode]
         c_g = 1 + varrho[others] / 2 * (theta[:, others] ** 2).sum(2)
         gamma[:, others] += (prm["eps"][others] / c_g - gamma[:, others]) * (-np.expm1(-c_g * dt))
-        # plant: RK4 with tau held, disturbance at the stage times
+        # plant: RK2 (Heun) or RK4 with tau held, disturbance at the stage times
         m = prm["mass"][rows, mode]
         ixx, iyy, izz = (prm["inertia"][rows, mode, i] for i in range(3))
 
@@ -116,25 +118,30 @@ def simulate(prm: dict, dt: float, n_steps: int, record_every: int = 0):
             return _deriv(xx, tau[:, 0] - dz, att, m, ixx, iyy, izz, prm["arm"], prm["g"])
 
         k1 = f(x, 0.0)
-        k2 = f(x + 0.5 * dt * k1, 0.5 * dt)
-        k3 = f(x + 0.5 * dt * k2, 0.5 * dt)
-        k4 = f(x + dt * k3, dt)
-        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if integrator == "rk2":
+            x = x + dt / 2 * (k1 + f(x + dt * k1, dt))
+        else:
+            k2 = f(x + 0.5 * dt * k1, 0.5 * dt)
+            k3 = f(x + 0.5 * dt * k2, 0.5 * dt)
+            k4 = f(x + dt * k3, dt)
+            x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         fe = f(x, dt)
         accel = np.stack([fe[:, 8], fe[:, 9], fe[:, 10], fe[:, 11]], axis=1)
     return x, theta, zeta, gamma, (np.stack(errors) if errors else None)
 
 
-def throughput(batch: int, t_final: float, dt: float = 1e-3, repeats: int = 3, dtype=np.float32) -> dict:
+def throughput(batch: int, t_final: float, dt: float = 1e-3, repeats: int = 3, dtype=np.float32,
+               integrator: str = "rk2") -> dict:
     prm = paper_arrays(batch, dtype)
     n_steps = int(round(t_final / dt))
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        simulate(prm, dt, n_steps)
+        simulate(prm, dt, n_steps, integrator=integrator)
         times.append(time.perf_counter() - t0)
     med = statistics.median(times)
-    return {"batch": batch, "steps": n_steps, "dtype": np.dtype(dtype).name, "median_s": med, "runs_s": times,
+    return {"batch": batch, "steps": n_steps, "dtype": np.dtype(dtype).name, "integrator": integrator,
+            "median_s": med, "runs_s": times,
             "variant_steps_per_s": batch * n_steps / med}
 
 
@@ -143,17 +150,18 @@ def main(argv=None):
     ap.add_argument("--batch", type=int, default=1024)
     ap.add_argument("--t-final", type=float, default=1.0)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--integrator", default="rk2", choices=["rk2", "rk4"])
     ap.add_argument("--quick", action="store_true", help="0.2 s horizon")
     ap.add_argument("--json", help="also write the JSON here")
     args = ap.parse_args(argv)
     if args.quick:
         args.t_final = 0.2
-    out = throughput(args.batch, args.t_final, repeats=args.repeats)
+    out = throughput(args.batch, args.t_final, repeats=args.repeats, integrator=args.integrator)
     print(json.dumps(out, indent=1))
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=1)
-    print(f"numpy baseline: batch {out['batch']}, {out['steps']} steps, {out['variant_steps_per_s']:.3e} variant-steps/s",
+    print(f"numpy baseline ({out['integrator']}): batch {out['batch']}, {out['steps']} steps, {out['variant_steps_per_s']:.3e} variant-steps/s",
           file=sys.stderr)
 
 

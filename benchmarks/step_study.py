@@ -2,7 +2,8 @@
 
 Three parts, all on the paper scenario in float64:
 
-1. stability: for each varpi, the largest dt on a grid at which the 60 s run stays bounded;
+1. stability: for each varpi and integrator (RK2, the default, and RK4), the largest dt on a grid at
+   which the 60 s run stays bounded;
 2. accuracy: the tracking error at each dt against dt = 5e-5 (same control law, a 20 kHz controller),
    and the integrators (RK4, RK2, Euler) at dt against RK4 with 16 plant substeps at the same dt
    (same sampled controller, so only the plant integration error remains);
@@ -50,11 +51,13 @@ def main(argv=None):
     stability = {}
     for varpi in varpis:
         s = qs.paper_scenario(boundary_layer=varpi)
-        ok = [dt for dt in grid
-              if not bool(run(s, dt=dt, t_final=t_final, save_every=max(1, round(save_dt / dt))).metrics.diverged)]
-        unstable = [dt for dt in grid if dt not in ok]
-        stability[str(varpi)] = {"largest_stable_dt": max(ok) if ok else None,
-                                 "smallest_unstable_dt": min(unstable) if unstable else None}
+        for integrator in ("rk2", "rk4"):
+            ok = [dt for dt in grid
+                  if not bool(run(s, dt=dt, t_final=t_final, integrator=integrator,
+                                  save_every=max(1, round(save_dt / dt))).metrics.diverged)]
+            unstable = [dt for dt in grid if dt not in ok]
+            stability.setdefault(str(varpi), {})[integrator] = {
+                "largest_stable_dt": max(ok) if ok else None, "smallest_unstable_dt": min(unstable) if unstable else None}
     out["stability"] = stability
 
     s = qs.paper_scenario()
@@ -102,11 +105,12 @@ def main(argv=None):
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=1)
-    print("\nvarpi  largest stable dt  smallest unstable dt  diverged(+-20%)", file=sys.stderr)
+    print("\nvarpi  integrator  largest stable dt  smallest unstable dt  diverged(+-20%, default integrator)", file=sys.stderr)
     for v in varpis:
-        st, rb = stability[str(v)], robust[str(v)]
-        print(f"{v:<6} {st['largest_stable_dt']!s:<18} {st['smallest_unstable_dt']!s:<20} {rb['n_diverged']}/{rb['n_variants']}",
-              file=sys.stderr)
+        rb = robust[str(v)]
+        for integrator, st in stability[str(v)].items():
+            print(f"{v:<6} {integrator:<11} {st['largest_stable_dt']!s:<18} {st['smallest_unstable_dt']!s:<20} "
+                  f"{rb['n_diverged']}/{rb['n_variants']}", file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -34,7 +34,7 @@ def _parse(argv):
     ap.add_argument("--t-final", type=float, default=1.0, help="horizon of the timed batched runs (s)")
     ap.add_argument("--horizons", type=float, nargs="*", default=None,
                     help="horizons (s) of the scaling-in-time rows at --batch (default 0.25 1 4; --quick 0.25 0.5)")
-    ap.add_argument("--integrator", default="rk4", choices=["rk4", "rk2", "euler"])
+    ap.add_argument("--integrator", default="rk2", choices=["rk4", "rk2", "euler"], help="default: SimConfig's")
     ap.add_argument("--unroll", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--host-devices", type=int, default=1, help="shard the batch over this many host devices")
@@ -241,14 +241,16 @@ def main(args):
     out["achieved_gflops"] = head["achieved_gflops"]
     out["fraction_of_practical_peak"] = head["achieved_gflops"] / out["peak_gflops"]
 
-    if not args.no_numpy:
+    if not args.no_numpy and args.integrator == "euler":
+        print("  no NumPy baseline for euler (it implements rk2 and rk4)", file=sys.stderr)
+    elif not args.no_numpy:
         import importlib.util
 
         spec = importlib.util.spec_from_file_location("numpy_baseline", os.path.join(os.path.dirname(__file__), "numpy_baseline.py"))
         nb = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(nb)
         np_res = nb.throughput(1024, 0.1 if quick else 0.5, repeats=args.repeats,
-                               dtype=np.float64 if args.x64 else np.float32)
+                               dtype=np.float64 if args.x64 else np.float32, integrator=args.integrator)
         jax_1024 = next((r for r in rows if r["batch"] == 1024), None) or measure_batch(base, config, 1024, args.repeats, devices)
         out["numpy_baseline"] = np_res
         out["numpy_speedup"] = jax_1024["variant_steps_per_s"] / np_res["variant_steps_per_s"]

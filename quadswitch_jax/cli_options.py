@@ -1,12 +1,12 @@
 """Command-line options shared by ``simulate``, ``sweep`` and ``tune``: controller, plant, sensors,
-actuation, outer loop and controller rate (:class:`~quadswitch_jax.params.SimConfig` fields)."""
+actuation, outer loop, integrator and controller rate (:class:`~quadswitch_jax.params.SimConfig` fields)."""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
 
-from quadswitch_jax.params import ACTUATIONS, CONTROLLERS, PLANTS
+from quadswitch_jax.params import ACTUATIONS, CONTROLLERS, INTEGRATORS, PLANTS
 
 
 def add_model_arguments(ap: argparse.ArgumentParser, *, several_controllers: bool = False) -> argparse.ArgumentParser:
@@ -25,6 +25,8 @@ def add_model_arguments(ap: argparse.ArgumentParser, *, several_controllers: boo
     g.add_argument("--accel-delay", type=int, default=None, help="extra delay of the measured q'' in control steps")
     g.add_argument("--lateral", action=argparse.BooleanOptionalAction, default=None,
                    help="close (--lateral) or open (--no-lateral) the outer x, y station-keeping loop")
+    g.add_argument("--integrator", default=None, choices=INTEGRATORS,
+                   help="plant integrator: rk2 (Heun, the default), rk4 or euler")
     g.add_argument("--control-rate", type=float, default=None,
                    help="controller rate in Hz (zero-order hold); the plant is integrated at --dt (or the default step)")
     return ap
@@ -53,7 +55,7 @@ def apply_model_arguments(args, scenario, config, controller: str | None = None)
                                                       else controller_names(args.controller)[0])
     if name is not None:
         over["controller"] = name
-    for field in ("plant", "actuation", "accel_delay"):
+    for field in ("plant", "actuation", "accel_delay", "integrator"):
         value = getattr(args, field, None)
         if value is not None:
             over[field] = value

@@ -262,7 +262,9 @@ class SimConfig:
             integration step is dt / substeps.
         t_final: horizon in s; the number of steps is ``round(t_final / dt)``.
         save_every: record the state every this many steps (decimated trajectory).
-        integrator: ``"rk4"`` (default), ``"rk2"`` (Heun) or ``"euler"``.
+        integrator: ``"rk2"`` (Heun, the default), ``"rk4"`` or ``"euler"``. At dt = 1 ms RK2 has the
+            same stability edge as RK4 (the sampled controller sets it) and its plant-integration error
+            (1e-8 m) is below float32 rounding; see the README's step study.
         timing: ``"zoh"`` -- controller and adaptive-law rates evaluated once per step from the
             sampled state and held (a digital controller); ``"continuous"`` -- controller and
             adaptive laws evaluated in every integrator stage (the paper's continuous-time reading).
@@ -298,7 +300,7 @@ class SimConfig:
     substeps: int = 1
     t_final: float = 60.0
     save_every: int = 10
-    integrator: str = "rk4"
+    integrator: str = "rk2"
     timing: str = "zoh"
     accel: str = "previous_step"
     metrics_start: float = 5.0

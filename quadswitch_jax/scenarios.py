@@ -15,7 +15,7 @@ Values the paper leaves open, chosen here (each is a field a user may override; 
   ones; with chatter bound N0 = 2 its average dwell time is 18.5 s > vartheta*;
 * the yaw pulse d_p of Fig. 4: 2e-4 N m on [20, 25) s (the yaw authority with D_psi = 1e-4 is small:
   1e-2 N m already gives tens of degrees);
-* horizon 60 s; step and integrator in :class:`~quadswitch_jax.params.SimConfig` (RK4, 1 ms: see the README's step study).
+* horizon 60 s; step and integrator in :class:`~quadswitch_jax.params.SimConfig` (RK2, 1 ms: see the README's step study).
 """
 
 from __future__ import annotations
@@ -111,7 +111,7 @@ def paper_scenario(boundary_layer: float = 0.1) -> Scenario:
 
 
 def paper_config(**overrides) -> SimConfig:
-    """The default ``SimConfig`` (60 s, RK4 at 1 ms, zero-order hold), with keyword overrides."""
+    """The default ``SimConfig`` (60 s, RK2 at 1 ms, zero-order hold), with keyword overrides."""
     return SimConfig(**overrides)
 
 

@@ -11,13 +11,13 @@ from tests.test_cli_io import _cli
 def test_simulate_with_every_model_option(tmp_path):
     out = tmp_path / "run"
     proc = _cli("simulate", "--t-final", "3", "--controller", "pid", "--plant", "rigid_body", "--actuation", "rotors",
-                "--sensors", "realistic", "--accel-delay", "2", "--lateral", "--control-rate", "500", "--out", str(out))
+                "--sensors", "realistic", "--accel-delay", "2", "--lateral", "--control-rate", "500", "--integrator", "rk4", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     s = json.loads((out / "summary.json").read_text())
     cfg = s["provenance"]["scenario"]["config"]
     assert (cfg["controller"], cfg["plant"], cfg["actuation"], cfg["sensors"], cfg["accel_delay"], cfg["lateral"]) == \
         ("pid", "rigid_body", "rotors", "noisy", 2, True)
-    assert cfg["dt"] == 2e-3 and cfg["substeps"] == 2 and s["steps"] == 1500
+    assert cfg["dt"] == 2e-3 and cfg["substeps"] == 2 and s["steps"] == 1500 and cfg["integrator"] == "rk4"
     np.testing.assert_allclose(s["provenance"]["scenario"]["sensor"]["accel_noise_std"], [0.05] * 4, rtol=1e-6)  # float32
     assert s["final_gains"] is None and s["controller"] == "pid"  # a baseline has no adaptive gains
     traj = np.load(out / "trajectory.npz")

@@ -4,6 +4,7 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 import quadswitch_jax as qs
 
@@ -12,11 +13,13 @@ numpy_baseline = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(numpy_baseline)
 
 
-def test_numpy_baseline_matches_jax_rollout_through_a_switch():
+@pytest.mark.parametrize("integrator", ["rk2", "rk4"])
+def test_numpy_baseline_matches_jax_rollout_through_a_switch(integrator):
     dt, t_final = 1e-3, 9.0  # through the first switch at 8 s
     prm = numpy_baseline.paper_arrays(2, np.float64)
-    x, theta, zeta, gamma, errors = numpy_baseline.simulate(prm, dt, int(round(t_final / dt)), record_every=100)
-    res = qs.simulate(qs.paper_scenario(), qs.paper_config(t_final=t_final, save_every=100))
+    x, theta, zeta, gamma, errors = numpy_baseline.simulate(prm, dt, int(round(t_final / dt)), record_every=100,
+                                                            integrator=integrator)
+    res = qs.simulate(qs.paper_scenario(), qs.paper_config(t_final=t_final, save_every=100, integrator=integrator))
     p = res.final.plant
     x_jax = np.concatenate([np.asarray(p.position), np.asarray(p.euler), np.asarray(p.velocity), np.asarray(p.euler_rates)])
     # same discrete algorithm in float64: agreement to accumulated round-off; the unactuated x, y

@@ -31,10 +31,12 @@ def test_zero_noise_is_bit_identical_to_ideal_sensors(paper):
     noisy = run(paper, sensors="noisy")  # the default SensorParams: zero std, zero bias
     a, b = ideal.trajectory, noisy.trajectory
     leaves_equal((a.state.plant, a.state.controller, a.error, a.t), (b.state.plant, b.state.controller, b.error, b.t))
-    leaves_equal(ideal.metrics, noisy.metrics)
+    leaves_equal(ideal.metrics._replace(sum_sq_control=0.0), noisy.metrics._replace(sum_sq_control=0.0))
     leaves_equal(ideal.final, noisy.final)
-    # The saved copies of tau and q'' may differ in the last bit: XLA recomputes them for the output in
-    # another fusion of the two (different) programs; the values the loop used are the same (states equal).
+    # The saved copies of tau and q'' (and the control-effort sum, which squares the saved tau) may differ
+    # in the last bit: XLA recomputes them for the output in another fusion of the two (different)
+    # programs; the values the loop used are the same (states equal).
+    np.testing.assert_allclose(ideal.metrics.sum_sq_control, noisy.metrics.sum_sq_control, rtol=1e-15, atol=1e-300)
     np.testing.assert_allclose(a.state.control, b.state.control, rtol=1e-15, atol=1e-300)
     np.testing.assert_allclose(a.state.accel_meas, b.state.accel_meas, rtol=1e-15, atol=1e-300)
 

@@ -3,6 +3,7 @@
 import dataclasses
 
 import numpy as np
+import pytest
 from scipy.integrate import solve_ivp
 
 import quadswitch_jax as qs
@@ -61,7 +62,8 @@ def test_continuous_timing_without_accel_matches_solve_ivp():
         sol = solve_ivp(_closed_loop_rhs, (t0, t1), v, args=(_mode(t0), np.zeros(4)), method="DOP853", rtol=1e-11, atol=1e-12)
         v, t0 = sol.y[:, -1], t1
     y_ref, th_ref, z_ref, g_ref = _unpack(v)
-    y, ad = _jax_final(qs.paper_config(t_final=T, dt=1e-4, timing="continuous", accel="none", save_every=500))
+    y, ad = _jax_final(qs.paper_config(t_final=T, dt=1e-4, timing="continuous", accel="none", save_every=500,
+                                       integrator="rk4"))
     # RK4 at 0.1 ms with the law re-evaluated per stage; the boundary-layer kink limits the order locally.
     np.testing.assert_allclose(y, y_ref, rtol=1e-6, atol=1e-8)
     np.testing.assert_allclose(ad.theta_hat, th_ref, rtol=1e-6, atol=1e-9)
@@ -83,12 +85,18 @@ def test_continuous_timing_with_sampled_accel_matches_solve_ivp():
         tau, _, _ = ref.law(y, t0 + dt, qdd, th, z, g, s, PRM, P_ALL)
         qdd = ref.qdd_of(y, tau, PRM["m"][s], PRM["I"][s], PRM["l"], PRM["g"], ref.disturbance(t0 + dt))
     y_ref, th_ref, _, _ = _unpack(v)
-    y, ad = _jax_final(qs.paper_config(t_final=T, dt=dt, timing="continuous", save_every=100))
+    y, ad = _jax_final(qs.paper_config(t_final=T, dt=dt, timing="continuous", save_every=100, integrator="rk4"))
     np.testing.assert_allclose(y, y_ref, rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(ad.theta_hat, th_ref, rtol=1e-5, atol=1e-8)
 
 
-def test_default_zoh_timing_matches_stepwise_reference():
+# (integrator, rtol of the plant state): RK4's error within a held step is ~1e-12; RK2's (the default)
+# is O(dt^3) per step, ~1e-5 relative after 750 steps here (measured 1.1e-5 on the x, y drift).
+ZOH_TOLERANCES = [("rk4", 1e-8), ("rk2", 5e-5)]
+
+
+@pytest.mark.parametrize("integrator, rtol", ZOH_TOLERANCES)
+def test_default_zoh_timing_matches_stepwise_reference(integrator, rtol):
     """The default: law sampled once per step, plant by SciPy with tau held, gains by the exact
     solution of their held linear ODE, q'' measured at the end of the step."""
     dt, T = 1e-3, 0.75
@@ -114,9 +122,9 @@ def test_default_zoh_timing_matches_stepwise_reference():
                 g[j] = relax(g[j], PRM["eps"], 1 + VARRHO[j] / 2 * np.sum(th[j] ** 2))
         y = sol.y[:, -1]
         qdd = ref.qdd_of(y, tau, m, inertia, PRM["l"], PRM["g"], ref.disturbance(t0 + dt))
-    y_jax, ad = _jax_final(qs.paper_config(t_final=T, dt=dt, save_every=250))
-    # identical discrete algorithm; RK4 vs DOP853 within each held step (errors ~1e-12)
-    np.testing.assert_allclose(y_jax, y, rtol=1e-8, atol=1e-10)
-    np.testing.assert_allclose(ad.theta_hat, th, rtol=1e-8, atol=1e-12)
-    np.testing.assert_allclose(ad.zeta, z, rtol=1e-8)
-    np.testing.assert_allclose(ad.gamma, g, rtol=1e-8)
+    y_jax, ad = _jax_final(qs.paper_config(t_final=T, dt=dt, save_every=250, integrator=integrator))
+    # identical discrete algorithm; the integrator vs DOP853 within each held step
+    np.testing.assert_allclose(y_jax, y, rtol=rtol, atol=1e-2 * rtol)
+    np.testing.assert_allclose(ad.theta_hat, th, rtol=rtol, atol=1e-4 * rtol)
+    np.testing.assert_allclose(ad.zeta, z, rtol=rtol)
+    np.testing.assert_allclose(ad.gamma, g, rtol=rtol)

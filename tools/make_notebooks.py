@@ -31,7 +31,7 @@ PAPER = [
         "Masses and inertias of the three payload phases, gains, disturbance and initial state are the paper's. "
         "Our choices for the open values: arm length l = 0.2 m, g = 9.81, boundary layer varpi = 0.1, "
         "the switching signal 1 -> 2 -> 3 -> 2 -> 1 at 8, 11, 30, 45 s (Fig. 3's shape), the yaw pulse "
-        "2e-4 N m on [20, 25) s (Fig. 4), RK4 at dt = 1 ms with a zero-order-hold controller, "
+        "2e-4 N m on [20, 25) s (Fig. 4), RK2 (Heun) at dt = 1 ms with a zero-order-hold controller, "
         "and q'' measured at the end of the previous step."
     ),
     new_code_cell(
