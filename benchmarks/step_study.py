@@ -70,7 +70,7 @@ def main(argv=None):
     out["accuracy_vs_dt_5e-5"] = accuracy
 
     dt = 1e-3
-    fine = run(s, dt=dt, substeps=16, t_final=t_final, save_every=40).trajectory.error
+    fine = run(s, dt=dt, substeps=16, integrator="rk4", t_final=t_final, save_every=40).trajectory.error
     integ = []
     for name in ["rk4", "rk2", "euler"]:
         e = run(s, dt=dt, integrator=name, t_final=t_final, save_every=40).trajectory.error
