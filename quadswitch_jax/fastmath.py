@@ -11,8 +11,9 @@ plant evaluation made them the largest single cost of an RK4 step.
 x = j pi/2 + r with |r| <= pi/4 (Cody-Waite: pi/2 split in three parts, so j pi/2 is exact for
 |x| < 2**13 pi/2), then the minimax polynomials of Cephes' ``sinf``/``cosf`` on [-pi/4, pi/4] and the
 quadrant swap. Error against float64 ``numpy.sin``: < 1.2e-7 absolute (about 1.5 ulp near 1) for
-|x| <= 1e4, tested (``jnp.sin`` in float32: 3e-8). Its derivative is the polynomial's (within 5e-6 of
-cos x, tested).
+|x| <= 1e4, tested (``jnp.sin`` in float32: 3e-8). Its derivative is defined (``custom_jvp``) as
+(cos x, -sin x) dx from the same two values, as accurate as they are and free in reverse mode, instead
+of the derivative of the polynomials (tested against the float64 derivative).
 
 Float64 arrays (``jax_enable_x64``, the reference and gradient checks) take ``jnp.sin``/``jnp.cos``:
 the polynomials are accurate to float32 only.
@@ -20,6 +21,7 @@ the polynomials are accurate to float32 only.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 _TWO_OVER_PI = 0.6366197723675814
@@ -33,6 +35,11 @@ def sincos(x):
     x = jnp.asarray(x)
     if x.dtype == jnp.float64:
         return jnp.sin(x), jnp.cos(x)
+    return _sincos_polynomial(x)
+
+
+@jax.custom_jvp
+def _sincos_polynomial(x):
     j = jnp.round(x * _TWO_OVER_PI)
     r = ((x - j * _PI_OVER_2[0]) - j * _PI_OVER_2[1]) - j * _PI_OVER_2[2]
     r2 = r * r
@@ -43,6 +50,13 @@ def sincos(x):
     sin = jnp.where(odd, c, s)
     cos = jnp.where(odd, s, c)
     return jnp.where(quadrant >= 2.0, -sin, sin), jnp.where((quadrant == 1.0) | (quadrant == 2.0), -cos, cos)
+
+
+@_sincos_polynomial.defjvp
+def _sincos_polynomial_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    sin, cos = _sincos_polynomial(x)
+    return (sin, cos), (cos * dx, -sin * dx)
 
 
 def stack(values):

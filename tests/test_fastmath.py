@@ -45,8 +45,12 @@ def test_derivative_is_cos_and_minus_sin():
     x = jnp.linspace(-7.0, 7.0, 1001, dtype=jnp.float32)
     ds = jax.vmap(jax.grad(lambda v: sincos(v)[0]))(x)
     dc = jax.vmap(jax.grad(lambda v: sincos(v)[1]))(x)
-    np.testing.assert_allclose(np.asarray(ds), np.cos(np.asarray(x, np.float64)), atol=5e-6)
-    np.testing.assert_allclose(np.asarray(dc), -np.sin(np.asarray(x, np.float64)), atol=5e-6)
+    # the custom JVP returns (cos, -sin) from the same polynomials: as accurate as the values themselves
+    np.testing.assert_allclose(np.asarray(ds), np.cos(np.asarray(x, np.float64)), atol=1.2e-7)
+    np.testing.assert_allclose(np.asarray(dc), -np.sin(np.asarray(x, np.float64)), atol=1.2e-7)
+    # and it differentiates again (the rule calls the differentiable routine): sin'' = -sin
+    dds = jax.vmap(jax.grad(jax.grad(lambda v: sincos(v)[0])))(x)
+    np.testing.assert_allclose(np.asarray(dds), -np.sin(np.asarray(x, np.float64)), atol=1.2e-7)
 
 
 def test_float64_takes_the_exact_functions():
