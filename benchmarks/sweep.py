@@ -37,7 +37,8 @@ def point(n: int, t_final: float, chunk: int | None, repeats: int) -> dict:
 
     warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
     spec = sw.spec_from_dict(sw.DEFAULT_SPEC)
-    config = qs.paper_config(t_final=t_final)
+    # the default 5 s transient would cover the short horizons of the scaling points (refused by validation)
+    config = qs.paper_config(t_final=t_final, metrics_start=min(5.0, 0.5 * t_final))
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     first = sw.run_sweep(spec, n, 0, config, chunk_size=chunk, progress=False)
     walls = []
@@ -46,7 +47,7 @@ def point(n: int, t_final: float, chunk: int | None, repeats: int) -> dict:
         res = sw.run_sweep(spec, n, r + 1, config, chunk_size=chunk, progress=False)
         walls.append(time.perf_counter() - t0)
     med = statistics.median(walls)
-    return {"n_variants": n, "t_final_s": t_final, "steps": config.n_steps, "chunk_size": first.summary["chunk_size"],
+    return {"n_variants": n, "t_final_s": t_final, "metrics_start_s": config.metrics_start, "steps": config.n_steps, "chunk_size": first.summary["chunk_size"],
             "chunk_size_source": first.summary["chunk_size_source"], "compile_s": first.summary["compile_time_s"],
             "first_wall_s": first.summary["wall_time_s"], "median_wall_s": med, "walls_s": walls,
             "variants_per_s": n / med, "variant_steps_per_s": n * config.n_steps / med,
