@@ -1,8 +1,8 @@
 """Where the closed-loop step's time goes: the same batched run with parts of the loop swapped out.
 
 Each row is the 60 s paper scenario's step at batch 4096 (float32, dt = 1 ms, one device, medians of 3,
-compile apart), with one change against the default: the integrator (RK4 -> RK2 -> Euler: the cost of
-plant stages), the controller (the PD baseline: no adaptive laws, no robust term), the observer (none:
+compile apart), with one change against the default: the integrator (RK2, the default, -> RK4 or
+Euler: the cost of plant stages), the controller (the PD baseline: no adaptive laws, no robust term), the observer (none:
 no streaming metrics), and the realism options (sensor noise, rotors, rigid body, outer loop). Time per
 variant-step differences between rows attribute the cost; they are measured in one run, so ratios are
 comparable.
@@ -33,8 +33,8 @@ NULL = qs.Observer(lambda scenario, config: (), lambda carry, sample, scenario, 
 """An observer that records nothing (what the streaming metrics cost)."""
 
 ROWS = (
-    ("default (RK4, switched adaptive, metrics)", {}, None),
-    ("integrator rk2", {"integrator": "rk2"}, None),
+    ("default (RK2, switched adaptive, metrics)", {}, None),
+    ("integrator rk4", {"integrator": "rk4"}, None),
     ("integrator euler", {"integrator": "euler"}, None),
     ("controller pd", {"controller": "pd"}, None),
     ("no observer", {}, NULL),

@@ -3,8 +3,8 @@ in time), written independently of the JAX package, and its throughput.
 
 Same math as ``quadswitch_jax`` with ``SimConfig()`` defaults: zero-order-hold controller (4)-(8),
 adaptive laws (9a)-(9d) solved exactly over the held step, plant (A1) by Heun's RK2 (the default) or
-RK4 with tau held, q'' measured at the end of the step. Used by ``tests/test_numpy_baseline.py`` to cross-check one
-trajectory, and by ``benchmarks/throughput.py`` for the speed-up.
+RK4 with tau held, q'' measured at the end of the step. Used by ``tests/test_numpy_baseline.py`` to
+cross-check one trajectory per integrator, and by ``benchmarks/throughput.py`` for the speed-up.
 
     python benchmarks/numpy_baseline.py --batch 1024 --t-final 1
 """
