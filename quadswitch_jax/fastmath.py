@@ -1,6 +1,6 @@
 """Numerics for the step on CPU: float32 sin/cos of the attitude angles as polynomials, and a stack
 that vmap batches with the batch axis in front. Both found with a kernel-level profile of the RK4 step
-(``jax.profiler.trace``; gains in the README's benchmark section).
+(``jax.profiler.trace``, when RK4 was the default; gains in the README's benchmark section).
 
 On CPU, XLA lowers ``jnp.sin``/``jnp.cos`` to an accurate routine that costs ~2.3 ns per element even
 in a contiguous vector, and several times that inside the step's fused kernels, whose arrays have a
@@ -12,8 +12,9 @@ x = j pi/2 + r with |r| <= pi/4 (Cody-Waite: pi/2 split in three parts, so j pi/
 |x| < 2**13 pi/2), then the minimax polynomials of Cephes' ``sinf``/``cosf`` on [-pi/4, pi/4] and the
 quadrant swap. Error against float64 ``numpy.sin``: < 1.2e-7 absolute (about 1.5 ulp near 1) for
 |x| <= 1e4, tested (``jnp.sin`` in float32: 3e-8). Its derivative is defined (``custom_jvp``) as
-(cos x, -sin x) dx from the same two values, as accurate as they are and free in reverse mode, instead
-of the derivative of the polynomials (tested against the float64 derivative).
+(cos x, -sin x) dx from the same two values (stored as residuals in reverse mode, no extra
+evaluation), as accurate as they are, instead of the derivative of the polynomials (tested against
+the float64 derivative).
 
 Float64 arrays (``jax_enable_x64``, the reference and gradient checks) take ``jnp.sin``/``jnp.cos``:
 the polynomials are accurate to float32 only.

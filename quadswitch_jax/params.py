@@ -243,7 +243,7 @@ class Scenario:
         return int(np.shape(self.vehicle.mass)[-1])
 
 
-INTEGRATORS = ("rk4", "rk2", "euler")
+INTEGRATORS = ("rk2", "rk4", "euler")
 TIMINGS = ("zoh", "continuous")
 ACCEL_MODELS = ("previous_step", "none")
 CONTROLLERS = ("switched_adaptive", "single_mode_adaptive", "pd", "pid")
@@ -263,8 +263,9 @@ class SimConfig:
         t_final: horizon in s; the number of steps is ``round(t_final / dt)``.
         save_every: record the state every this many steps (decimated trajectory).
         integrator: ``"rk2"`` (Heun, the default), ``"rk4"`` or ``"euler"``. At dt = 1 ms RK2 has the
-            same stability edge as RK4 (the sampled controller sets it) and its plant-integration error
-            (1e-8 m) is below float32 rounding; see the README's step study.
+            same stability edge as RK4 (the sampled controller sets it); its plant-integration error is
+            1e-8 m on z (below float32 rounding) and 4e-4 deg on attitude (6x below what the 1 kHz
+            sampling itself changes); see the README's step study.
         timing: ``"zoh"`` -- controller and adaptive-law rates evaluated once per step from the
             sampled state and held (a digital controller); ``"continuous"`` -- controller and
             adaptive laws evaluated in every integrator stage (the paper's continuous-time reading).

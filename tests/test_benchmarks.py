@@ -1,63 +1,66 @@
 """The benchmark scripts' measuring functions, run at toy sizes, so that an API change or a new
-validation rule cannot break a benchmark unseen (their timings are never asserted)."""
+validation rule cannot break a benchmark unseen (their timings are never asserted).
 
-import dataclasses
-import importlib.util
+They run in a subprocess: the suite enables float64 (conftest), while the benchmarks measure the
+float32 default, whose sin/cos take the polynomial path of ``fastmath``."""
+
+import json
+import subprocess
 import sys
 from pathlib import Path
 
-import jax
-import numpy as np
-
-import quadswitch_jax as qs
-
 BENCH = Path(__file__).resolve().parent.parent / "benchmarks"
 
+SMOKE = r"""
+import dataclasses, importlib.util, json, sys, warnings
+import jax, jax.numpy as jnp, numpy as np
+import quadswitch_jax as qs
+warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
+sys.path.insert(0, sys.argv[1])  # the scripts import their shared helpers (_common, throughput)
 
-def _load(name):
-    if str(BENCH) not in sys.path:
-        sys.path.insert(0, str(BENCH))  # the scripts import their shared helpers (_common, throughput)
-    spec = importlib.util.spec_from_file_location(f"bench_{name}", BENCH / f"{name}.py")
+def load(name):
+    spec = importlib.util.spec_from_file_location(f"bench_{name}", f"{sys.argv[1]}/{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
+base = qs.paper_scenario()
+assert base.vehicle.mass.dtype == jnp.float32
+out = {}
+tp = load("throughput")
+config = qs.paper_config(t_final=0.01, save_every=10)
+out["throughput"] = tp.measure_batch(base, config, 8, 1, jax.devices())
+out["flops"] = tp.useful_flops(base, config, batch=256)  # traced only; shared time-only work / 256
+out["sweep"] = load("sweep").point(8, 0.2, 8, 1)  # T = 0.2 s < the default 5 s transient
+out["gradient"] = load("gradient").measure(base, 2, 0.02, 1e-3, 1, 24.0)
+ablation = load("ablation")
+out["ablation"] = []
+for name, options, observer in ablation.ROWS:
+    cfg = dataclasses.replace(qs.paper_config(t_final=0.005, save_every=5), **options)
+    qs.validate_config(cfg)
+    out["ablation"].append(ablation.measure(base, cfg, observer, 4, 1))
+print(json.dumps(out, default=float))
+"""
+
 
 def _sane(rate):
-    assert np.isfinite(rate) and rate > 0
+    assert rate == rate and 0 < rate < float("inf")
 
 
-def test_throughput_measure_batch_and_flop_count():
-    tp = _load("throughput")
-    base = qs.paper_scenario()
-    config = qs.paper_config(t_final=0.01, save_every=10)
-    row = tp.measure_batch(base, config, 8, 1, jax.devices())
+def test_benchmark_measuring_functions_run_in_float32():
+    proc = subprocess.run([sys.executable, "-c", SMOKE, str(BENCH)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    row = out["throughput"]
     assert row["batch"] == 8 and row["steps"] == 10
     _sane(row["variant_steps_per_s"])
-    flops = tp.useful_flops(base, config, batch=4)
-    # a closed-loop step is hundreds of flops per variant (780 with RK2, 1133 with RK4 on the paper scenario)
-    assert 300 < flops["useful_flops_per_variant_step"] < 3000
-
-
-def test_sweep_point_with_a_horizon_shorter_than_the_default_transient():
-    sweep_bench = _load("sweep")
-    p = sweep_bench.point(8, 0.2, 8, 1)  # T = 0.2 s < the default 5 s transient: the point lowers it
+    # a float32 RK2 closed-loop step of the paper scenario: 780 useful flops per variant at batch 256 (README)
+    assert abs(out["flops"]["useful_flops_per_variant_step"] - 780) < 50
+    p = out["sweep"]
     assert p["n_variants"] == 8 and p["metrics_start_s"] == 0.1 and p["n_diverged"] == 0
     _sane(p["variants_per_s"])
-
-
-def test_gradient_measure():
-    grad = _load("gradient")
-    out = grad.measure(qs.paper_scenario(), 2, 0.02, 1e-3, 1, 24.0)
     for key in ("gradient_no_remat", "gradient_remat"):
-        assert out[key]["ratio_to_forward"] > 0 and out[key]["peak_gib"] > 0
-
-
-def test_ablation_rows_build_and_run():
-    ablation = _load("ablation")
-    base = qs.paper_scenario()
-    for name, options, observer in ablation.ROWS:
-        config = dataclasses.replace(qs.paper_config(t_final=0.005, save_every=5), **options)
-        qs.validate_config(config)
-        row = ablation.measure(base, config, observer, 4, 1)
-        _sane(row["variant_steps_per_s"])
+        assert out["gradient"][key]["ratio_to_forward"] > 0 and out["gradient"][key]["peak_gib"] > 0
+    assert len(out["ablation"]) == 9
+    for r in out["ablation"]:
+        _sane(r["variant_steps_per_s"])
