@@ -20,8 +20,15 @@ COLUMNS = (
 )
 
 
+def row_key(column: str, unit: str, quantile: str) -> str:
+    """The key of a scaled metric in a row: the sweep column with its unit replaced by the shown one
+    (``rms_e_z_m`` in cm -> ``rms_e_z_cm_q50``), so that comparison.json says what its numbers are."""
+    return f"{column.rsplit('_', 1)[0]}_{unit}_{quantile}"
+
+
 def comparison_rows(summaries: dict, quantiles=("q50", "q99")) -> list[dict]:
-    """One row per controller: n, failures, failure rate and CI, and the chosen quantiles of :data:`COLUMNS`."""
+    """One row per controller: n, failures, failure rate and CI, and the chosen quantiles of :data:`COLUMNS`
+    in the units of the table (cm, deg, m; see :func:`row_key`)."""
     rows = []
     for name, s in summaries.items():
         row = {"controller": name, "n_variants": s["n_variants"], "n_diverged": s["n_diverged"],
@@ -30,7 +37,7 @@ def comparison_rows(summaries: dict, quantiles=("q50", "q99")) -> list[dict]:
             stats = s["metrics"].get(col, {})
             for q in quantiles:
                 value = stats.get(q)
-                row[f"{col}_{q}"] = None if value is None else value * scale
+                row[row_key(col, unit, q)] = None if value is None else value * scale
         rows.append(row)
     return rows
 
@@ -42,8 +49,8 @@ def markdown_table(rows: list[dict], quantiles=("q50", "q99")) -> str:
     for r in rows:
         lo, hi = r["failure_rate_ci95"]
         cells = [r["controller"], f"{r['n_diverged']}/{r['n_variants']} ({100 * lo:.2f}-{100 * hi:.2f} %)"]
-        for col, _, _, _ in COLUMNS:
-            vals = [r.get(f"{col}_{q}") for q in quantiles]
+        for col, _, _, unit in COLUMNS:
+            vals = [r.get(row_key(col, unit, q)) for q in quantiles]
             cells.append(" / ".join("-" if v is None else f"{v:.3g}" for v in vals))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + f"\n\nmetrics: {' / '.join(quantiles)} quantiles over the non-diverged variants\n"

@@ -4,6 +4,7 @@ controllers on the same variants, and bad options refused with exit status 2 bef
 import json
 
 import numpy as np
+import pytest
 
 from tests.test_cli_io import _cli
 
@@ -43,6 +44,10 @@ def test_sweep_compares_controllers_on_the_same_variants(tmp_path):
     assert np.median(b["rms_e_z_m"]) < 0.5 * np.median(a["rms_e_z_m"])
     summary = json.loads((out / "pd" / "summary.json").read_text())
     assert summary["n_variants"] == 8 and summary["provenance"]["config"]["controller"] == "pd"
+    # comparison.json's keys name the units of its numbers (the table's cm and deg, not the sweep's m, rad)
+    assert rows[1]["rms_e_z_cm_q50"] == pytest.approx(100 * summary["metrics"]["rms_e_z_m"]["q50"], rel=1e-12)
+    assert rows[1]["max_e_att_deg_q99"] == pytest.approx(np.degrees(summary["metrics"]["max_e_att_rad"]["q99"]), rel=1e-12)
+    assert not any(k.startswith("rms_e_z_m") for k in rows[1])
 
 
 def test_bad_model_options_exit_2_with_a_named_error(tmp_path):
