@@ -34,7 +34,7 @@ def _parse(argv):
     ap.add_argument("--t-final", type=float, default=1.0, help="horizon of the timed batched runs (s)")
     ap.add_argument("--horizons", type=float, nargs="*", default=None,
                     help="horizons (s) of the scaling-in-time rows at --batch (default 0.25 1 4; --quick 0.25 0.5)")
-    ap.add_argument("--integrator", default="rk2", choices=["rk4", "rk2", "euler"], help="default: SimConfig's")
+    ap.add_argument("--integrator", default=None, choices=["rk2", "rk4", "euler"], help="default: SimConfig's")
     ap.add_argument("--unroll", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--host-devices", type=int, default=1, help="shard the batch over this many host devices")
@@ -190,6 +190,8 @@ def measure_batch(base, config, batch, repeats, devices):
 
 
 def main(args):
+    if args.integrator is None:
+        args.integrator = qs.SimConfig().integrator
     quick = args.quick
     batches = args.batches or ([1, 256, 1024, 4096] if quick else [1, 16, 256, 1024, 4096, 16384, 65536])
     if args.batch not in batches:
@@ -230,8 +232,7 @@ def main(args):
     horizons = args.horizons if args.horizons is not None else ([0.25, 0.5] if quick else [0.25, 1.0, 4.0])
     out["horizons"] = []
     for h in horizons:
-        cfg_h = qs.paper_config(t_final=h, save_every=max(1, int(round(h / 1e-3))), integrator=args.integrator,
-                                unroll=args.unroll)
+        cfg_h = dataclasses.replace(config, t_final=h, save_every=max(1, round(h / config.dt)))
         r = measure_batch(base, cfg_h, args.batch, args.repeats, devices)
         r["t_final_s"] = h
         out["horizons"].append(r)

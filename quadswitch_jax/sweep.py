@@ -81,8 +81,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from quadswitch_jax.metrics import Observer, Sample
 from quadswitch_jax.controllers import CONTROLLERS
+from quadswitch_jax.metrics import Observer, Sample
 from quadswitch_jax.params import Scenario, SimConfig, validate_config, validate_options, validate_scenario
 from quadswitch_jax.rollout import rollout
 from quadswitch_jax.switching import DEFAULT_CHATTER_BOUND, Schedule, adt_threshold

@@ -9,6 +9,7 @@ import json
 import subprocess
 import sys
 import warnings
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -228,19 +229,23 @@ def test_resume_continues_exactly(tmp_path):
         tune.tune(base, config, dataclasses.replace(settings, learning_rate=0.2), out_dir=tmp_path / "b", resume=True, **kw)
 
 
+def fixed_pair(base):
+    """Two fixed payload variants of ``base`` (every mass and inertia -15 % and +15 %), drawn without a
+    PRNG so that float32 and float64 runs see the same vehicles."""
+    v = base.vehicle
+    scale = jnp.asarray([0.85, 1.15], v.mass.dtype)
+    return tune.with_vehicles(base, dataclasses.replace(v, mass=v.mass * scale[:, None], inertia=v.inertia * scale[:, None, None]))
+
+
+# the float32 side, in a fresh process (x64 off), from this module's own helpers
 _FLOAT32_GRAD = r"""
-import dataclasses, json, warnings
+import json
 import jax, jax.numpy as jnp, numpy as np
-import quadswitch_jax as qs
 from quadswitch_jax import tune
-warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
-sched = qs.make_schedule([0.2, 0.4], [1, 2, 3], pad_to=4)
-base = dataclasses.replace(qs.paper_scenario(), plant_schedule=sched, controller_schedule=sched)
-v = base.vehicle
-variants = tune.with_vehicles(base, dataclasses.replace(  # two fixed payload variants, -15 % and +15 %
-    v, mass=v.mass * jnp.asarray([[0.85], [1.15]], v.mass.dtype), inertia=v.inertia * jnp.asarray([[[0.85]], [[1.15]]], v.mass.dtype)))
-params = tune.to_unconstrained(base.gains, ("k1", "k2", "q", "d", "alpha"))
-(loss, _), g = tune.value_and_grad_jit(params, variants, base, tune.tune_config(t_final=0.6, dt=2e-3), tune.LossSpec())
+from tests.test_tune import GRAD_CONFIG, GRAD_LEAVES, SPEC, fixed_pair, switching_base
+base = switching_base()
+params = tune.to_unconstrained(base.gains, GRAD_LEAVES)
+(loss, _), g = tune.value_and_grad_jit(params, fixed_pair(base), base, GRAD_CONFIG, SPEC)
 assert base.vehicle.mass.dtype == jnp.float32 and jax.tree.leaves(g)[0].dtype == jnp.float32
 print(json.dumps({"loss": float(loss), "grad": {k: np.asarray(v, np.float64).tolist() for k, v in g.items()}}))
 """
@@ -249,15 +254,12 @@ print(json.dumps({"loss": float(loss), "grad": {k: np.asarray(v, np.float64).tol
 def test_float32_gradient_through_the_rollout_matches_float64():
     # float32 takes fastmath's polynomial sin/cos and its custom derivative; float64 takes jnp.sin/cos.
     # A subprocess, since the suite runs in float64 (conftest).
-    proc = subprocess.run([sys.executable, "-c", _FLOAT32_GRAD], capture_output=True, text=True, timeout=600)
+    root = Path(__file__).resolve().parent.parent  # where ``tests`` imports from
+    proc = subprocess.run([sys.executable, "-c", _FLOAT32_GRAD], capture_output=True, text=True, timeout=600, cwd=root)
     assert proc.returncode == 0, proc.stderr[-3000:]
     f32 = json.loads(proc.stdout.strip().splitlines()[-1])
     base = switching_base()
-    v = base.vehicle
-    variants = tune.with_vehicles(base, dataclasses.replace(
-        v, mass=v.mass * jnp.asarray([[0.85], [1.15]]), inertia=v.inertia * jnp.asarray([[[0.85]], [[1.15]]])))
-    params = tune.to_unconstrained(base.gains, GRAD_LEAVES)
-    loss, _, g = grad_of(base, variants, params)
+    loss, _, g = grad_of(base, fixed_pair(base), tune.to_unconstrained(base.gains, GRAD_LEAVES))
     np.testing.assert_allclose(f32["loss"], loss, rtol=1e-5)  # measured 1.4e-7
     for name, g64 in g.items():
         g64 = np.asarray(g64)
