@@ -20,9 +20,9 @@ import warnings
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _common import machine
 
 import quadswitch_jax as qs
-from _common import machine
 
 
 def study(controller: str, kps, kds, t_final: float) -> list[dict]:

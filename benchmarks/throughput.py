@@ -72,7 +72,7 @@ from _common import machine, time_call  # noqa: E402
 import quadswitch_jax as qs  # noqa: E402
 
 warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
-_rollout_module = sys.modules["quadswitch_jax.rollout"]
+_rollout_module = sys.modules["quadswitch_jax.core.rollout"]
 
 
 def batched_variants(base, n, seed=0):

@@ -4,27 +4,32 @@ Sankaranarayanan & Roy, "Introducing Switched Adaptive Control for Quadrotors fo
 Operations". See the README for the modelling choices.
 """
 
-from quadswitch_jax.linalg import lyapunov_blocks, lyapunov_bounds, lyapunov_matrix, safe_norm
-from quadswitch_jax.metrics import STANDARD, Metrics, Observer, Sample, rms_error
-from quadswitch_jax.controllers import CONTROLLERS, Controller, ControlOutput, Measurement, PIDState
-from quadswitch_jax.params import (
-    ActuatorParams,
-    BaselineGains,
+from quadswitch_jax.controllers import (
+    CONTROLLERS,
+    Controller,
+    ControlOutput,
+    Measurement,
+    PIDState,
+)
+from quadswitch_jax.controllers.baselines import BaselineGains
+from quadswitch_jax.core.linalg import (
+    lyapunov_blocks,
+    lyapunov_bounds,
+    lyapunov_matrix,
+    safe_norm,
+)
+from quadswitch_jax.core.metrics import STANDARD, Metrics, Observer, Sample, rms_error
+from quadswitch_jax.core.params import (
     DisturbanceParams,
     GainParams,
-    LateralParams,
     PhysicalPlausibilityWarning,
     ReferenceParams,
     Scenario,
-    SensorParams,
     SimConfig,
     VehicleParams,
     as_dtype,
-    validate_config,
-    validate_options,
-    validate_scenario,
 )
-from quadswitch_jax.rollout import (
+from quadswitch_jax.core.rollout import (
     Record,
     RolloutResult,
     batch_in_axes,
@@ -35,19 +40,32 @@ from quadswitch_jax.rollout import (
     simulate,
     step,
 )
-from quadswitch_jax.scenarios import paper_config, paper_scenario
-from quadswitch_jax.state import AdaptiveState, ClosedLoopState, PlantState, init_state
-from quadswitch_jax.switching import (
+from quadswitch_jax.core.state import (
+    AdaptiveState,
+    ClosedLoopState,
+    PlantState,
+    init_state,
+)
+from quadswitch_jax.core.switching import (
     DEFAULT_CHATTER_BOUND,
     Schedule,
-    adt_threshold,
     active_mode,
+    adt_threshold,
+    finite_switch_times,
     make_schedule,
     random_schedule,
     satisfies_definition1,
     schedule_average_dwell_time,
 )
-
+from quadswitch_jax.core.validation import (
+    validate_config,
+    validate_options,
+    validate_scenario,
+)
+from quadswitch_jax.realism.actuation import ActuatorParams
+from quadswitch_jax.realism.lateral import LateralParams
+from quadswitch_jax.realism.sensing import SensorParams
+from quadswitch_jax.scenarios import paper_config, paper_scenario
 from quadswitch_jax.sweep import (
     SWEEP,
     Dist,

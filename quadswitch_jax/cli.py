@@ -77,7 +77,7 @@ def simulate_main(args, argv) -> dict:
                      "RMS and max errors are empty (null); set config.metrics_start in --scenario to score a short run")
     for n in notes:
         print(f"warning: {n}", file=sys.stderr)
-    sched_adt = qs.schedule_average_dwell_time(qs.switching.finite_switch_times(scenario.plant_schedule, config.t_final), chatter)
+    sched_adt = qs.schedule_average_dwell_time(qs.finite_switch_times(scenario.plant_schedule, config.t_final), chatter)
 
     out = args.out or Path("runs") / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)

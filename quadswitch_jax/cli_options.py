@@ -1,12 +1,15 @@
 """Command-line options shared by ``simulate``, ``sweep`` and ``tune``: controller, plant, sensors,
-actuation, outer loop, integrator and controller rate (:class:`~quadswitch_jax.params.SimConfig` fields)."""
+actuation, outer loop, integrator and controller rate (:class:`~quadswitch_jax.core.params.SimConfig` fields)."""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
 
-from quadswitch_jax.params import ACTUATIONS, CONTROLLERS, INTEGRATORS, PLANTS
+from quadswitch_jax.controllers import CONTROLLERS
+from quadswitch_jax.core.integrators import INTEGRATORS
+from quadswitch_jax.plants import PLANTS
+from quadswitch_jax.realism.actuation import ACTUATIONS
 
 
 def add_model_arguments(ap: argparse.ArgumentParser, *, several_controllers: bool = False) -> argparse.ArgumentParser:
@@ -16,8 +19,8 @@ def add_model_arguments(ap: argparse.ArgumentParser, *, several_controllers: boo
                        help=f"controller, or a comma-separated list run one after another and compared: {', '.join(CONTROLLERS)}"
                             " (default switched_adaptive)")
     else:
-        g.add_argument("--controller", default=None, choices=CONTROLLERS, help="controller (default switched_adaptive)")
-    g.add_argument("--plant", default=None, choices=PLANTS, help="plant model: paper (A1) or rigid_body (Newton-Euler)")
+        g.add_argument("--controller", default=None, choices=tuple(CONTROLLERS), help="controller (default switched_adaptive)")
+    g.add_argument("--plant", default=None, choices=tuple(PLANTS), help="plant model: paper (A1) or rigid_body (Newton-Euler)")
     g.add_argument("--actuation", default=None, choices=ACTUATIONS,
                    help="ideal, limits (clip T and torques) or rotors (mixer, per-rotor saturation, motor lag)")
     g.add_argument("--sensors", default=None, choices=("ideal", "noisy", "realistic"),
@@ -25,7 +28,7 @@ def add_model_arguments(ap: argparse.ArgumentParser, *, several_controllers: boo
     g.add_argument("--accel-delay", type=int, default=None, help="extra delay of the measured q'' in control steps")
     g.add_argument("--lateral", action=argparse.BooleanOptionalAction, default=None,
                    help="close (--lateral) or open (--no-lateral) the outer x, y station-keeping loop")
-    g.add_argument("--integrator", default=None, choices=INTEGRATORS,
+    g.add_argument("--integrator", default=None, choices=tuple(INTEGRATORS),
                    help="plant integrator: rk2 (Heun, the default), rk4 or euler")
     g.add_argument("--control-rate", type=float, default=None,
                    help="controller rate in Hz (zero-order hold); the plant is integrated at --dt (or the default step)")
@@ -47,7 +50,7 @@ def controller_names(value) -> list[str]:
 
 def apply_model_arguments(args, scenario, config, controller: str | None = None):
     """(scenario, config) with the model options of ``args`` applied; ``controller`` overrides ``args.controller``."""
-    from quadswitch_jax.params import _differs_from_default
+    from quadswitch_jax.core.checks import differs_from_default
     from quadswitch_jax.scenarios import realistic_sensors
 
     over = {}
@@ -63,7 +66,7 @@ def apply_model_arguments(args, scenario, config, controller: str | None = None)
         over["lateral"] = bool(args.lateral)
     sensors = getattr(args, "sensors", None)
     if sensors == "realistic":
-        changed = _differs_from_default(scenario.sensor, skip=("seed",))
+        changed = differs_from_default(scenario.sensor, skip=("seed",))
         if changed:
             raise ValueError(f"--sensors realistic replaces the sensor parameters, but the scenario sets sensor {changed}; "
                              "use --sensors noisy to keep them")
@@ -72,7 +75,7 @@ def apply_model_arguments(args, scenario, config, controller: str | None = None)
         over["sensors"] = "noisy"
     elif sensors is not None:
         over["sensors"] = sensors
-        if sensors == "noisy" and not _differs_from_default(scenario.sensor, skip=("seed",)):
+        if sensors == "noisy" and not differs_from_default(scenario.sensor, skip=("seed",)):
             import warnings
 
             warnings.warn("--sensors noisy with zero noise and bias: the run equals ideal sensors; set the sensor "

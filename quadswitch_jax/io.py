@@ -19,8 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from quadswitch_jax.params import GainParams, Scenario, SimConfig
-from quadswitch_jax.switching import Schedule, finite_switch_times, make_schedule
+from quadswitch_jax.core.params import GainParams, Scenario, SimConfig
+from quadswitch_jax.core.switching import Schedule, finite_switch_times, make_schedule
 
 _GROUPS = ("vehicle", "gains", "adaptive_init", "disturbance", "reference", "initial", "baseline", "sensor",
            "actuator", "lateral")
@@ -114,7 +114,10 @@ def load_gains(path, base: GainParams) -> GainParams:
 
 def load_scenario(scenario_file=None, gains_file=None) -> tuple[Scenario, SimConfig]:
     """The paper scenario and config, overridden by a ``--scenario`` JSON file and then a ``--gains`` file."""
-    from quadswitch_jax.scenarios import paper_config, paper_scenario  # scenarios imports params only
+    from quadswitch_jax.scenarios import (  # scenarios imports params only
+        paper_config,
+        paper_scenario,
+    )
 
     scenario, config = paper_scenario(), paper_config()
     if scenario_file is not None:

@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from quadswitch_jax.disturbance import disturbance  # noqa: E402
+from quadswitch_jax.core.disturbance import disturbance  # noqa: E402
 
 _ERR_LABELS = ("$e_z$ (m)", r"$e_\phi$ (deg)", r"$e_\theta$ (deg)", r"$e_\psi$ (deg)")
 _GAIN_LABELS = (r"$\hat\theta_0$", r"$\hat\theta_1$", r"$\hat\theta_2$", r"$\hat\theta_3$", r"$\zeta$", r"$\gamma$")

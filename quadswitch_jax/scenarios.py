@@ -15,7 +15,7 @@ Values the paper leaves open, chosen here (each is a field a user may override; 
   ones; with chatter bound N0 = 2 its average dwell time is 18.5 s > vartheta*;
 * the yaw pulse d_p of Fig. 4: 2e-4 N m on [20, 25) s (the yaw authority with D_psi = 1e-4 is small:
   1e-2 N m already gives tens of degrees);
-* horizon 60 s; step and integrator in :class:`~quadswitch_jax.params.SimConfig` (RK2, 1 ms: see the README's step study).
+* horizon 60 s; step and integrator in :class:`~quadswitch_jax.core.params.SimConfig` (RK2, 1 ms: see the README's step study).
 """
 
 from __future__ import annotations
@@ -23,10 +23,17 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from quadswitch_jax.params import (DisturbanceParams, GainParams, ReferenceParams, Scenario, SensorParams, SimConfig,
-                                   VehicleParams)
-from quadswitch_jax.state import AdaptiveState, PlantState
-from quadswitch_jax.switching import make_schedule
+from quadswitch_jax.core.params import (
+    DisturbanceParams,
+    GainParams,
+    ReferenceParams,
+    Scenario,
+    SimConfig,
+    VehicleParams,
+)
+from quadswitch_jax.core.state import AdaptiveState, PlantState
+from quadswitch_jax.core.switching import make_schedule
+from quadswitch_jax.realism.sensing import SensorParams
 
 PAPER_SWITCH_TIMES = (8.0, 11.0, 30.0, 45.0)
 PAPER_SUBSYSTEMS = (1, 2, 3, 2, 1)

@@ -34,7 +34,7 @@ inertia are dropped (the plant (A1) takes a diagonal inertia); the diagonal of a
 bodies still satisfies the triangle inequality, so every sampled phase is a possible rigid body.
 
 Random schedules (:class:`ScheduleSpec`) satisfy Definition 1 with ADT ``dwell_time`` and chatter
-bound N0 by construction (the sampler of :func:`quadswitch_jax.switching.random_schedule`, written
+bound N0 by construction (the sampler of :func:`quadswitch_jax.core.switching.random_schedule`, written
 in JAX); a ``dwell_time`` below vartheta* of (10) gives schedules that violate the switching law
 (useful to show what the ADT buys), and ``require_adt`` turns that into an error.
 
@@ -82,10 +82,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from quadswitch_jax.controllers import CONTROLLERS
-from quadswitch_jax.metrics import Observer, Sample
-from quadswitch_jax.params import Scenario, SimConfig, validate_config, validate_options, validate_scenario
-from quadswitch_jax.rollout import rollout
-from quadswitch_jax.switching import DEFAULT_CHATTER_BOUND, Schedule, adt_threshold
+from quadswitch_jax.core.metrics import Observer, Sample
+from quadswitch_jax.core.params import Scenario, SimConfig
+from quadswitch_jax.core.rollout import rollout
+from quadswitch_jax.core.switching import DEFAULT_CHATTER_BOUND, Schedule, adt_threshold
+from quadswitch_jax.core.validation import (
+    validate_config,
+    validate_options,
+    validate_scenario,
+)
 
 MANIFEST = "sweep_manifest.json"
 FORMAT_VERSION = 1
@@ -505,7 +510,7 @@ def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: 
     if probe:
         import warnings
 
-        from quadswitch_jax.params import PhysicalPlausibilityWarning
+        from quadswitch_jax.core.params import PhysicalPlausibilityWarning
 
         batch = sample_variants(spec, base, jax.random.key(0), jnp.arange(probe))
         try:
@@ -703,7 +708,7 @@ def settle_reference(scenario: Scenario, plant_mode, controller_mode, controller
 
 @functools.lru_cache(maxsize=None)
 def make_observer(settle_band: tuple = DEFAULT_SETTLE_BAND) -> Observer:
-    """The sweep's :class:`~quadswitch_jax.metrics.Observer` for a settle band (m, rad, rad, rad).
+    """The sweep's :class:`~quadswitch_jax.core.metrics.Observer` for a settle band (m, rad, rad, rad).
 
     Cached: equal bands return the same object, so the jit cache (observer is static) is reused.
     """
@@ -743,7 +748,7 @@ SWEEP = make_observer()
 
 def schedule_adt(switch_times, chatter_bound: float) -> jax.Array:
     """Average dwell time (Definition 1) of one schedule in JAX (+inf padding ignored): see
-    :func:`quadswitch_jax.switching.schedule_average_dwell_time`."""
+    :func:`quadswitch_jax.core.switching.schedule_average_dwell_time`."""
     t = switch_times
     k = t.shape[-1]
     i, j = np.triu_indices(k)
@@ -1206,8 +1211,8 @@ def load_metrics(out) -> dict:
 
 def resimulate(spec: SweepSpec, seed: int, index: int, config: SimConfig, base: Scenario | None = None, observer=None):
     """Re-run variant ``index`` of a sweep with its trajectory saved (``config.save_every``), via
-    :func:`quadswitch_jax.rollout`: returns ``(scenario, RolloutResult)``."""
-    from quadswitch_jax.rollout import rollout_jit
+    :func:`quadswitch_jax.core.rollout`: returns ``(scenario, RolloutResult)``."""
+    from quadswitch_jax.core.rollout import rollout_jit
     from quadswitch_jax.scenarios import paper_scenario
 
     base = paper_scenario() if base is None else base

@@ -1,7 +1,7 @@
 """Matplotlib figures of a Monte Carlo sweep: metric histograms, error vs payload mass, worst cases.
 
 Not imported by the core. Worst-case trajectories are re-simulated with
-:func:`quadswitch_jax.sweep.resimulate` (i.e. :func:`quadswitch_jax.rollout`) and drawn with
+:func:`quadswitch_jax.sweep.resimulate` (i.e. :func:`quadswitch_jax.core.rollout`) and drawn with
 :mod:`quadswitch_jax.plotting`.
 """
 

@@ -2,9 +2,9 @@
 
 The tuner minimises a tracking cost averaged (or CVaR-averaged) over a batch of payload variants,
 by ``jax.grad`` through the whole closed-loop rollout, with respect to a chosen subset of the gain
-leaves of :class:`~quadswitch_jax.params.GainParams`.
+leaves of :class:`~quadswitch_jax.core.params.GainParams`.
 
-* **Cost** (:func:`tracking_observer`, a streaming :class:`~quadswitch_jax.metrics.Observer`): per
+* **Cost** (:func:`tracking_observer`, a streaming :class:`~quadswitch_jax.core.metrics.Observer`): per
   variant, time-averaged over the horizon,
   ``(1/T) int [ e^T W e + (tau - tau_hover)^T C (tau - tau_hover) + w_g max(||xi|| - xi_thr, 0)^2 ] dt``
   plus a constant ``divergence_cost`` for a variant that diverged. tau_hover = (m_sigma g, 0, 0, 0)
@@ -55,17 +55,28 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from quadswitch_jax.linalg import lyapunov_bounds, safe_norm
-from quadswitch_jax.metrics import STANDARD, Observer, Sample
-from quadswitch_jax.params import (GainParams, PhysicalPlausibilityWarning, Scenario, SimConfig, VehicleParams,
-                                   validate_config, validate_options, validate_scenario)
-from quadswitch_jax.rollout import batch_in_axes, rollout
-from quadswitch_jax.switching import (
+from quadswitch_jax.controllers import CONTROLLERS
+from quadswitch_jax.core.linalg import lyapunov_bounds, safe_norm
+from quadswitch_jax.core.metrics import STANDARD, Observer, Sample
+from quadswitch_jax.core.params import (
+    GainParams,
+    PhysicalPlausibilityWarning,
+    Scenario,
+    SimConfig,
+    VehicleParams,
+)
+from quadswitch_jax.core.rollout import batch_in_axes, rollout
+from quadswitch_jax.core.switching import (
     DEFAULT_CHATTER_BOUND,
     Schedule,
     adt_threshold,
     finite_switch_times,
     schedule_average_dwell_time,
+)
+from quadswitch_jax.core.validation import (
+    validate_config,
+    validate_options,
+    validate_scenario,
 )
 
 TUNABLE = ("k1", "k2", "q", "d", "alpha", "boundary_layer")
@@ -548,7 +559,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
         warnings.simplefilter("ignore", PhysicalPlausibilityWarning)  # e.g. the paper's phases 2 and 3
         validate_scenario(base)
     validate_options(base, config)
-    if config.controller in ("pd", "pid"):
+    if not CONTROLLERS[config.controller].adaptive:
         raise ValueError(f"SimConfig.controller={config.controller!r}: tune optimises the adaptive law's gains "
                          f"({', '.join(leaves)}), which the {config.controller} baseline does not use; tune the "
                          "'switched_adaptive' or 'single_mode_adaptive' controller (every other model option is accepted)")

@@ -1,4 +1,4 @@
-"""Actuator models of :mod:`quadswitch_jax.actuation`: mixer, saturations, motor lag."""
+"""Actuator models of :mod:`quadswitch_jax.realism.actuation`: mixer, saturations, motor lag."""
 
 import dataclasses
 
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from quadswitch_jax import actuation as act
-from quadswitch_jax.params import ActuatorParams
+from quadswitch_jax.realism import actuation as act
+from quadswitch_jax.realism.actuation import ActuatorParams
 
 MASSES = (1.5, 1.6, 1.7)
 GRAVITY = 9.81

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 import quadswitch_jax as qs
-from quadswitch_jax.adaptive import adaptive_rates, adaptive_update
+from quadswitch_jax.controllers.adaptive import adaptive_rates, adaptive_update
 from tests import reference_model as ref
 
 

@@ -10,9 +10,9 @@ import pytest
 
 import quadswitch_jax as qs
 from quadswitch_jax.controllers import CONTROLLERS, inverse_dynamics
-from quadswitch_jax.plant import actuated_acceleration, phase_body
-from quadswitch_jax.rollout import derive
-from quadswitch_jax.switching import make_schedule
+from quadswitch_jax.core.rollout import derive
+from quadswitch_jax.core.switching import make_schedule
+from quadswitch_jax.plants.paper import actuated_acceleration, phase_body
 
 
 def constant_phase(phase: int, z: float = 2.0):

@@ -2,7 +2,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import quadswitch_jax as qs
-from quadswitch_jax.controller import control_law, filtered_error, robust_term
+from quadswitch_jax.controllers.law import control_law, filtered_error, robust_term
 from tests.reference_model import lyapunov_P
 
 

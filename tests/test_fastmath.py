@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from quadswitch_jax.fastmath import sincos
+from quadswitch_jax.core.fastmath import sincos
 
 
 @pytest.mark.parametrize("half_width", [np.pi / 4, 4.0, 100.0, 1.0e4])

@@ -5,9 +5,15 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from quadswitch_jax import integrators
-from quadswitch_jax.plant import RigidBody, actuated_acceleration, plant_rhs, rotation_matrix, thrust_direction
-from quadswitch_jax.state import PlantState
+from quadswitch_jax.core import integrators
+from quadswitch_jax.core.state import PlantState
+from quadswitch_jax.plants.paper import (
+    RigidBody,
+    actuated_acceleration,
+    plant_rhs,
+    rotation_matrix,
+    thrust_direction,
+)
 from tests import reference_model as ref
 
 BODY = RigidBody(*map(jnp.asarray, (1.6, 0.011, 0.010, 1.27e-4, 0.2, 9.81)))

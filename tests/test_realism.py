@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import quadswitch_jax as qs
-from quadswitch_jax.actuation import mix
-from quadswitch_jax.lateral import tilt_reference
+from quadswitch_jax.realism.actuation import mix
+from quadswitch_jax.realism.lateral import tilt_reference
 from quadswitch_jax.scenarios import realistic_sensors
 
 
@@ -66,7 +66,7 @@ def test_vmapped_noise_seeds_equal_single_runs(paper):
 
 
 def test_measurement_statistics_match_the_sensor_params(paper):
-    from quadswitch_jax.sensing import measure
+    from quadswitch_jax.realism.sensing import measure
 
     sens = dataclasses.replace(realistic_sensors(seed=5), accel_bias=jnp.asarray([0.3, -0.2, 0.1, 0.0]))
     steps = jnp.arange(4000)
@@ -91,7 +91,7 @@ def test_accel_delay_line_holds_the_previous_measurements(paper):
 
 
 def test_the_controller_reads_the_oldest_entry_of_the_delay_line(paper):
-    from quadswitch_jax.rollout import derive, initial_state, step
+    from quadswitch_jax.core.rollout import derive, initial_state, step
 
     cfg = qs.paper_config(accel_delay=2)
     derived = derive(paper, cfg.dt)
@@ -173,7 +173,7 @@ def test_tilt_reference_hand_values(paper):
 
 def test_tilt_reference_gives_the_commanded_horizontal_acceleration(paper):
     # the thrust that holds height, T = m g / (cos phi cos theta), along the commanded tilt gives a = (a_x, a_y)
-    from quadswitch_jax.plant import thrust_direction
+    from quadswitch_jax.plants.paper import thrust_direction
 
     lat = dataclasses.replace(paper.lateral, kp=jnp.asarray([0.3, 0.7]), kd=jnp.asarray([0.0, 0.0]), max_tilt=jnp.asarray(1.4))
     g = 9.81
@@ -243,7 +243,7 @@ def test_rigid_body_plant_agrees_with_the_paper_plant_at_small_angles(paper):
 def test_bad_options_are_refused_before_tracing(paper, change, options, match, monkeypatch):
     import sys
 
-    ro = sys.modules["quadswitch_jax.rollout"]  # the package's ``rollout`` attribute is the function
+    ro = sys.modules["quadswitch_jax.core.rollout"]  # the package's ``rollout`` attribute is the function
 
     def no_trace(*a, **k):
         raise AssertionError("traced before validation")

@@ -1,4 +1,4 @@
-"""The optional Newton-Euler plant (quadswitch_jax.rigid_body) against independent references."""
+"""The optional Newton-Euler plant (quadswitch_jax.plants.rigid_body) against independent references."""
 
 import jax
 import jax.numpy as jnp
@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from quadswitch_jax import integrators
-from quadswitch_jax.plant import RigidBody, plant_rhs, rotation_matrix
-from quadswitch_jax.rigid_body import (
+from quadswitch_jax.core import integrators
+from quadswitch_jax.core.state import PlantState
+from quadswitch_jax.plants.paper import RigidBody, plant_rhs, rotation_matrix
+from quadswitch_jax.plants.rigid_body import (
     body_rates,
     euler_accelerations,
     euler_rate_matrix,
@@ -16,7 +17,6 @@ from quadswitch_jax.rigid_body import (
     rigid_body_acceleration,
     rigid_body_rhs,
 )
-from quadswitch_jax.state import PlantState
 
 PAPER_BODY = RigidBody(*map(jnp.asarray, (1.6, 0.011, 0.010, 1.27e-4, 0.2, 9.81)))
 # A physically plausible, clearly asymmetric body for the tumbling tests.
@@ -120,7 +120,7 @@ def test_torque_free_conserves_momentum_and_energy():
 
 
 def np_rotation(euler):
-    """World-to-body R = R_x(phi) R_y(theta) R_z(psi) of passive elemental rotations (independent of plant.py)."""
+    """World-to-body R = R_x(phi) R_y(theta) R_z(psi) of passive elemental rotations (independent of plants/paper.py)."""
     phi, theta, psi = euler
     rx = np.array([[1, 0, 0], [0, np.cos(phi), np.sin(phi)], [0, -np.sin(phi), np.cos(phi)]])
     ry = np.array([[np.cos(theta), 0, -np.sin(theta)], [0, 1, 0], [np.sin(theta), 0, np.cos(theta)]])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import quadswitch_jax as qs
-from quadswitch_jax.switching import validate_schedule
+from quadswitch_jax.core.switching import validate_schedule
 from tests.reference_model import lyapunov_P
 
 
@@ -52,7 +52,7 @@ def test_schedule_adt_and_definition1():
 def test_random_schedules_satisfy_definition1(seed):
     rng = np.random.default_rng(seed)
     s = qs.random_schedule(rng, 3, 60.0, 6.8, 2, max_switches=10)
-    times = qs.switching.finite_switch_times(s)
+    times = qs.finite_switch_times(s)
     assert times.size >= 2
     assert qs.satisfies_definition1(times, 6.8, 2)
     assert _brute_force_adt_ok(times, 6.8, 2, 60.0)

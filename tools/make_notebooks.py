@@ -53,7 +53,7 @@ PAPER = [
         "adt = qs.adt_threshold(scenario.gains)\n"
         "print(f'mu = {float(adt.mu):.1f}, varrho = {float(adt.varrho):.5f}, kappa = {float(adt.kappa):.5f}')\n"
         "print(f'vartheta* = {float(adt.threshold):.4f} s (paper: 6.57 s)')\n"
-        "times = qs.switching.finite_switch_times(scenario.plant_schedule)\n"
+        "times = qs.finite_switch_times(scenario.plant_schedule)\n"
         "for n0 in (1, 2):\n"
         "    print(f'N0 = {n0}: schedule ADT = {qs.schedule_average_dwell_time(times, n0):.2f} s')"
     ),

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from quadswitch_jax.linalg import lyapunov_bounds
+from quadswitch_jax.core.linalg import lyapunov_bounds
 
 DEFAULT_CHATTER_BOUND = 2.0
 """Default N0 of Definition 1: two switches in quick succession are tolerated (the paper's

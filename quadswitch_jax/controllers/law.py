@@ -7,8 +7,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from quadswitch_jax.fastmath import stack
-from quadswitch_jax.linalg import LyapunovBlocks, safe_norm
+from quadswitch_jax.core.fastmath import stack
+from quadswitch_jax.core.linalg import LyapunovBlocks, safe_norm
 
 
 class ControlTerms(NamedTuple):

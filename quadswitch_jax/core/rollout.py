@@ -33,21 +33,35 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from quadswitch_jax.actuation import clip_wrench, mix, motor_response, rotor_command
-from quadswitch_jax.adaptive import adaptive_rates
-from quadswitch_jax.controller import control_law
 from quadswitch_jax.controllers import CONTROLLERS, ControlOutput, Measurement, xi_norm
-from quadswitch_jax.disturbance import disturbance, reference
-from quadswitch_jax.integrators import INTEGRATORS
-from quadswitch_jax.lateral import tilt_reference, with_tilt
-from quadswitch_jax.linalg import LyapunovBlocks, bounds_from_blocks, lyapunov_blocks
-from quadswitch_jax.metrics import STANDARD, Observer, Sample
-from quadswitch_jax.params import Scenario, SimConfig, validate_config, validate_options, validate_scenario
-from quadswitch_jax.plant import actuated_acceleration, phase_body, plant_rhs
-from quadswitch_jax.rigid_body import rigid_body_acceleration, rigid_body_rhs
-from quadswitch_jax.sensing import delayed, measure, push
-from quadswitch_jax.state import ClosedLoopState, actuated, init_state
-from quadswitch_jax.switching import active_mode
+from quadswitch_jax.controllers.adaptive import adaptive_rates
+from quadswitch_jax.controllers.law import control_law
+from quadswitch_jax.core.disturbance import disturbance, reference
+from quadswitch_jax.core.integrators import INTEGRATORS
+from quadswitch_jax.core.linalg import (
+    LyapunovBlocks,
+    bounds_from_blocks,
+    lyapunov_blocks,
+)
+from quadswitch_jax.core.metrics import STANDARD, Observer, Sample
+from quadswitch_jax.core.params import Scenario, SimConfig
+from quadswitch_jax.core.state import ClosedLoopState, actuated, init_state
+from quadswitch_jax.core.switching import active_mode
+from quadswitch_jax.core.validation import (
+    validate_config,
+    validate_options,
+    validate_scenario,
+)
+from quadswitch_jax.plants import PLANTS
+from quadswitch_jax.plants.paper import phase_body
+from quadswitch_jax.realism.actuation import (
+    clip_wrench,
+    mix,
+    motor_response,
+    rotor_command,
+)
+from quadswitch_jax.realism.lateral import tilt_reference, with_tilt
+from quadswitch_jax.realism.sensing import delayed, measure, push
 
 
 class Derived(NamedTuple):
@@ -108,9 +122,6 @@ def _controller_mode(scenario: Scenario, config: SimConfig, t):
     """sigma_c(t): the controller schedule's subsystem, or 0 for a controller that does not switch."""
     sigma_c = active_mode(scenario.controller_schedule, t)
     return sigma_c if CONTROLLERS[config.controller].switched else jnp.zeros_like(sigma_c)
-
-
-PLANTS = {"paper": (plant_rhs, actuated_acceleration), "rigid_body": (rigid_body_rhs, rigid_body_acceleration)}
 
 
 def _actuator(config: SimConfig, scenario: Scenario, tau_cmd, rotor_now):

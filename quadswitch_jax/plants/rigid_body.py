@@ -1,6 +1,6 @@
 """Optional full rigid-body plant: Newton-Euler dynamics with ZYX Euler-angle kinematics.
 
-A drop-in replacement for :func:`quadswitch_jax.plant.plant_rhs` with the same state pytree
+A drop-in replacement for :func:`quadswitch_jax.plants.paper.plant_rhs` with the same state pytree
 (``PlantState``: Euler angles eta = (phi, theta, psi) and their rates eta') and the same
 signatures. The translational part (A1a) is unchanged. The difference is in the attitude:
 
@@ -24,9 +24,13 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from quadswitch_jax.fastmath import sincos, stack
-from quadswitch_jax.plant import RigidBody, translational_acceleration, vertical_acceleration
-from quadswitch_jax.state import PlantState
+from quadswitch_jax.core.fastmath import sincos, stack
+from quadswitch_jax.core.state import PlantState
+from quadswitch_jax.plants.paper import (
+    RigidBody,
+    translational_acceleration,
+    vertical_acceleration,
+)
 
 
 def euler_rate_matrix(euler) -> jax.Array:
@@ -119,7 +123,7 @@ def _attitude_acceleration(state: PlantState, tau, body: RigidBody, d) -> jax.Ar
 def rigid_body_rhs(state: PlantState, tau, body: RigidBody, d) -> PlantState:
     """Time derivative of the plant state: (A1a) unchanged, Newton-Euler attitude dynamics.
 
-    Inputs as in :func:`quadswitch_jax.plant.plant_rhs`: ``tau`` = (T, tau_phi, tau_theta, tau_psi)
+    Inputs as in :func:`quadswitch_jax.plants.paper.plant_rhs`: ``tau`` = (T, tau_phi, tau_theta, tau_psi)
     (tau_phi, tau_theta forces at the arm, tau_psi a torque), ``d`` the disturbance of (1).
     """
     return PlantState(

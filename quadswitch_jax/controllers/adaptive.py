@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from quadswitch_jax.state import AdaptiveState
+from quadswitch_jax.core.state import AdaptiveState
 
 
 def _laws(adaptive: AdaptiveState, sigma, r_norm, regressor, gains, varrho_sigma):

@@ -29,10 +29,72 @@ All functions are pure ``jnp`` (no Python branching on values): jit, vmap and gr
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from quadswitch_jax.fastmath import stack
+from quadswitch_jax.core.checks import check_positive, check_shape, pytree_dataclass
+from quadswitch_jax.core.fastmath import stack
+
+ACTUATIONS = ("ideal", "limits", "rotors")
+"""``SimConfig.actuation`` options (default first)."""
+
+
+@pytree_dataclass
+class ActuatorParams:
+    """Actuator limits (``SimConfig.actuation = "limits"``) and the rotor model (``"rotors"``).
+
+    Rotors in a + configuration: 1 on +x, 2 on +y, 3 on -x, 4 on -y; T = sum f_i, tau_phi = f2 - f4,
+    tau_theta = f3 - f1 (forces at the arm, as in (A1b)), tau_psi = c (f1 - f2 + f3 - f4).
+    The two models are separate: the box of ``"limits"`` admits wrenches four rotors cannot make (full
+    thrust with full torque; |tau_psi| up to 0.5 N m where the rotors give at most c T).
+
+    Attributes:
+        thrust_min: ``()`` N, lower limit of T (``"limits"``), >= 0.
+        thrust_max: ``()`` N, upper limit of T (``"limits"``), above the heaviest hover weight.
+        torque_max: ``(3,)`` limits of |tau_phi|, |tau_theta| (N at the arm) and |tau_psi| (N m), > 0.
+        rotor_thrust_max: ``()`` N, per-rotor thrust limit (``"rotors"``); 4 of them lift the heaviest phase.
+        yaw_coefficient: ``()`` m, c: rotor drag torque per newton of thrust, > 0.
+        motor_time_constant: ``()`` s, first-order lag of each rotor's thrust (0: no lag), >= 0.
+    """
+
+    thrust_min: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(0.0))
+    thrust_max: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(40.0))
+    torque_max: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray([5.0, 5.0, 0.5]))
+    rotor_thrust_max: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(10.0))
+    yaw_coefficient: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(0.016))
+    motor_time_constant: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(0.02))
+
+
+
+def validate_actuator(a: ActuatorParams, actuation: str, weight: float) -> None:
+    """Shapes and finiteness always; for the chosen ``actuation``, limits that can hold hover of the
+    heaviest phase (``weight`` = max m g in N) and positive torque limits / yaw coefficient."""
+    t_min = check_shape("actuator.thrust_min", a.thrust_min, ())
+    t_max = check_shape("actuator.thrust_max", a.thrust_max, ())
+    torque = check_shape("actuator.torque_max", a.torque_max, (3,))
+    rotor = check_shape("actuator.rotor_thrust_max", a.rotor_thrust_max, ())
+    c = check_shape("actuator.yaw_coefficient", a.yaw_coefficient, ())
+    lag = check_shape("actuator.motor_time_constant", a.motor_time_constant, ())
+    if actuation == "limits":
+        if not np.all(t_min >= 0):
+            raise ValueError(f"actuator.thrust_min must be >= 0 (N); got {t_min}")
+        if not np.all(t_max > weight):
+            raise ValueError(f"actuator.thrust_max must exceed the hover thrust of the heaviest phase, "
+                             f"max(m g) = {weight:.4g} N; got {t_max}")
+        if not np.all(t_min < weight):
+            raise ValueError(f"actuator.thrust_min must be below the hover thrust max(m g) = {weight:.4g} N; got {t_min}")
+        check_positive("actuator.torque_max (|tau_phi|, |tau_theta| in N, |tau_psi| in N m)", torque)
+    if actuation == "rotors":
+        if not np.all(4.0 * rotor > weight):
+            raise ValueError(f"actuator.rotor_thrust_max must let four rotors lift the heaviest phase: 4 x "
+                             f"rotor_thrust_max > max(m g) = {weight:.4g} N; got {rotor}")
+        check_positive("actuator.yaw_coefficient (m)", c)
+        if not np.all(lag >= 0):
+            raise ValueError(f"actuator.motor_time_constant must be >= 0 (s); got {lag}")
+
 
 
 def mixer_matrix(yaw_coefficient) -> jax.Array:

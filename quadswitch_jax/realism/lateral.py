@@ -14,12 +14,50 @@ cascade with a faster inner loop treats them); the paper's law then tracks them 
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from quadswitch_jax.fastmath import sincos, stack
-from quadswitch_jax.params import LateralParams
-from quadswitch_jax.state import PlantState
+from quadswitch_jax.core.checks import (
+    check_positive,
+    check_shape,
+    pytree_dataclass,
+    zeros,
+)
+from quadswitch_jax.core.fastmath import sincos, stack
+from quadswitch_jax.core.state import PlantState
+
+
+@pytree_dataclass
+class LateralParams:
+    """Outer loop for lateral station-keeping (``SimConfig.lateral = True``): a PD on (x, y) gives a
+    desired horizontal acceleration, turned into roll/pitch references (bounded tilt) for the inner loop.
+
+    Attributes:
+        position_ref: ``(2,)`` m, (x_d, y_d) to hold.
+        kp: ``(2,)`` 1/s^2.
+        kd: ``(2,)`` 1/s.
+        max_tilt: ``()`` rad, bound on the commanded |phi_d|, |theta_d|, in (0, pi/2).
+    """
+
+    position_ref: jax.Array = dataclasses.field(default_factory=zeros(2))
+    kp: jax.Array = dataclasses.field(default_factory=lambda: jnp.full(2, 0.02))
+    kd: jax.Array = dataclasses.field(default_factory=lambda: jnp.full(2, 0.2))
+    max_tilt: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(0.2))
+
+
+
+def validate_lateral(lat: LateralParams) -> None:
+    """Positive gains and a tilt bound in (0, pi/2) (checked when ``SimConfig.lateral`` is on)."""
+    check_shape("lateral.position_ref", lat.position_ref, (2,))
+    check_positive("lateral.kp", check_shape("lateral.kp", lat.kp, (2,)))
+    check_positive("lateral.kd", check_shape("lateral.kd", lat.kd, (2,)))
+    tilt = check_shape("lateral.max_tilt", lat.max_tilt, ())
+    if not np.all((tilt > 0) & (tilt < np.pi / 2)):
+        raise ValueError(f"lateral.max_tilt must lie in (0, pi/2) rad; got {tilt}")
+
 
 
 def tilt_reference(measured: PlantState, lateral: LateralParams, gravity) -> jax.Array:

@@ -7,8 +7,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from quadswitch_jax.fastmath import sincos, stack
-from quadswitch_jax.state import PlantState
+from quadswitch_jax.core.fastmath import sincos, stack
+from quadswitch_jax.core.state import PlantState
 
 
 class RigidBody(NamedTuple):

@@ -15,11 +15,50 @@ to the ideal one: noise is added as ``std * n``).
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from quadswitch_jax.params import SensorParams
-from quadswitch_jax.state import PlantState
+from quadswitch_jax.core.checks import check_shape, pytree_dataclass, zeros
+from quadswitch_jax.core.state import PlantState
+
+SENSORS = ("ideal", "noisy")
+"""``SimConfig.sensors`` options (default first)."""
+
+
+@pytree_dataclass
+class SensorParams:
+    """Measurement model (``SimConfig.sensors = "noisy"``): what the controller sees is the truth plus
+    a constant bias and white Gaussian noise, drawn from ``jax.random.key(seed)`` folded with the step.
+    Defaults are zero (a noisy run with these defaults has the ideal run's states, bit for bit).
+
+    Attributes:
+        accel_noise_std: ``(4,)`` std of the noise on the measured q'' (m/s^2, rad/s^2), >= 0.
+        accel_bias: ``(4,)`` constant bias on the measured q''.
+        state_noise_std: ``(12,)`` std of the noise on the fed-back state (position m, Euler angles rad,
+            velocity m/s, Euler rates rad/s; 3 each), >= 0.
+        seed: ``()`` int32, seed of the noise (vmap over it for independent realisations).
+    """
+
+    accel_noise_std: jax.Array = dataclasses.field(default_factory=zeros(4))
+    accel_bias: jax.Array = dataclasses.field(default_factory=zeros(4))
+    state_noise_std: jax.Array = dataclasses.field(default_factory=zeros(12))
+    seed: jax.Array = dataclasses.field(default_factory=lambda: jnp.zeros((), jnp.int32))
+
+
+
+def validate_sensor(sensor: SensorParams) -> tuple[np.ndarray, np.ndarray]:
+    """Shapes, finiteness and non-negative noise scales; returns (accel_noise_std, accel_bias) as NumPy."""
+    accel_std = check_shape("sensor.accel_noise_std", sensor.accel_noise_std, (4,))
+    bias = check_shape("sensor.accel_bias", sensor.accel_bias, (4,))
+    state_std = check_shape("sensor.state_noise_std", sensor.state_noise_std, (12,))
+    for name, a in (("sensor.accel_noise_std", accel_std), ("sensor.state_noise_std", state_std)):
+        if not np.all(a >= 0):
+            raise ValueError(f"{name} (a noise standard deviation) must be >= 0; got min {a.min():.6g}")
+    return accel_std, bias
+
 
 
 def step_noise(sensor: SensorParams, step, dtype):

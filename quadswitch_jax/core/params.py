@@ -1,0 +1,233 @@
+"""Parameter pytrees (traced), the static simulation config, and their validation.
+
+Three kinds of data are kept apart:
+
+* **params** -- frozen dataclasses registered as pytrees; every field is an array leaf that may be
+  vmapped over or differentiated (gains, masses, inertias, disturbance amplitudes, schedules);
+* **state** -- in :mod:`quadswitch_jax.core.state`;
+* **config** -- :class:`SimConfig`, hashable, no arrays: step, horizon, integrator, timing.
+
+Subsystems (payload phases) sigma = 1..N of the paper are stacked on a leading ``(N, ...)`` axis and
+indexed 0..N-1 inside the code; files, the CLI and plots use the paper's 1-based ids.
+
+The option groups live beside the code that reads them (``BaselineGains`` in
+:mod:`quadswitch_jax.controllers.baselines`, ``SensorParams``, ``ActuatorParams``, ``LateralParams`` in
+:mod:`quadswitch_jax.realism`); validation is :mod:`quadswitch_jax.core.validation`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from quadswitch_jax.controllers.baselines import BaselineGains
+from quadswitch_jax.core.checks import pytree_dataclass
+from quadswitch_jax.core.state import AdaptiveState, PlantState
+from quadswitch_jax.core.switching import Schedule
+from quadswitch_jax.realism.actuation import ActuatorParams
+from quadswitch_jax.realism.lateral import LateralParams
+from quadswitch_jax.realism.sensing import SensorParams
+
+
+@pytree_dataclass
+class VehicleParams:
+    """Rigid-body constants of the plant (A1), one row per subsystem sigma.
+
+    Attributes:
+        mass: ``(N,)`` kg, m of each payload phase.
+        inertia: ``(N, 3)`` kg m^2, (Ixx, Iyy, Izz) of each phase.
+        arm: ``()`` m, arm length l of (A1b) (shared by all phases).
+        gravity: ``()`` m/s^2, g (shared).
+    """
+
+    mass: jax.Array
+    inertia: jax.Array
+    arm: jax.Array
+    gravity: jax.Array
+
+
+@pytree_dataclass
+class GainParams:
+    """Controller design of (4), (5), (8), (9) for each subsystem; diagonal matrices as vectors.
+
+    The error is ordered as q = (z, phi, theta, psi) and xi = (e, e') in R^8.
+
+    Attributes:
+        k1: ``(N, 4)`` diagonal of K1_sigma (proportional gains), > 0.
+        k2: ``(N, 4)`` diagonal of K2_sigma (derivative gains), > 0.
+        q: ``(N, 8)`` diagonal of Q_sigma in A^T P + P A = -Q, > 0.
+        d: ``(N, 4)`` diagonal of D_sigma (input scaling of (5a)), > 0.
+        alpha: ``(N, 4)`` leakage alpha_{i sigma} of (9a), (9b); (9e) needs alpha > varrho_sigma / 2.
+        eps: ``(N,)`` epsilon_sigma of (9d), > 0.
+        eps_bar: ``(N,)`` epsilon-bar_sigma of (9c), > 0.
+        boundary_layer: ``()`` varpi of (5b), > 0.
+        kappa_fraction: ``()`` kappa of (10) as a fraction of varrho, in (0, 1) (paper: 0.9).
+    """
+
+    k1: jax.Array
+    k2: jax.Array
+    q: jax.Array
+    d: jax.Array
+    alpha: jax.Array
+    eps: jax.Array
+    eps_bar: jax.Array
+    boundary_layer: jax.Array
+    kappa_fraction: jax.Array
+
+
+@pytree_dataclass
+class DisturbanceParams:
+    """External disturbance d(t) of (1), in q-coordinates (z along the body z-axis, N; roll and
+    pitch as forces at the arm, N; yaw as a torque, N m).
+
+    d_i(t) = sine_amplitude_i sin(sine_frequency_i t) + pulse_height_i [pulse_start <= t < pulse_start + pulse_width]
+
+    Attributes:
+        sine_amplitude: ``(4,)`` amplitude of the sinusoid per channel.
+        sine_frequency: ``(4,)`` rad/s.
+        pulse_height: ``(4,)`` height of the rectangular pulse per channel (Fig. 4: the yaw channel).
+        pulse_start: ``()`` s.
+        pulse_width: ``()`` s, >= 0.
+    """
+
+    sine_amplitude: jax.Array
+    sine_frequency: jax.Array
+    pulse_height: jax.Array
+    pulse_start: jax.Array
+    pulse_width: jax.Array
+
+
+@pytree_dataclass
+class ReferenceParams:
+    """Desired trajectory q_d(t) = offset + amplitude sin(frequency t) per actuated coordinate
+    (z in m; phi, theta, psi in rad). Paper: z_d = 2 + sin(0.1 t), attitudes 0.
+
+    Attributes:
+        offset: ``(4,)``.
+        amplitude: ``(4,)``.
+        frequency: ``(4,)`` rad/s.
+    """
+
+    offset: jax.Array
+    amplitude: jax.Array
+    frequency: jax.Array
+
+
+@pytree_dataclass
+class Scenario:
+    """Everything traced that defines one closed-loop run (one *variant*).
+
+    ``adaptive_init`` holds the initial gains (9f) of every subsystem (theta_hat(0) ``(N, 4)`` > 0,
+    zeta(0) > eps_bar, gamma(0) > eps); ``initial`` the plant state at t = 0.
+    ``plant_schedule`` is the payload phase of the plant; ``controller_schedule`` is the subsystem
+    the controller believes active. They are usually equal; they differ for a detection delay or a
+    controller that never switches.
+    ``baseline``, ``sensor``, ``actuator`` and ``lateral`` are read only by the options of
+    :class:`SimConfig` that use them (``controller``, ``sensors``, ``actuation``, ``lateral``).
+    """
+
+    vehicle: VehicleParams
+    gains: GainParams
+    adaptive_init: AdaptiveState
+    disturbance: DisturbanceParams
+    reference: ReferenceParams
+    initial: PlantState
+    plant_schedule: Schedule
+    controller_schedule: Schedule
+    baseline: BaselineGains = dataclasses.field(default_factory=BaselineGains)
+    sensor: SensorParams = dataclasses.field(default_factory=SensorParams)
+    actuator: ActuatorParams = dataclasses.field(default_factory=ActuatorParams)
+    lateral: LateralParams = dataclasses.field(default_factory=LateralParams)
+
+    @property
+    def n_subsystems(self) -> int:
+        return int(np.shape(self.vehicle.mass)[-1])
+
+
+TIMINGS = ("zoh", "continuous")
+ACCEL_MODELS = ("previous_step", "none")
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Static (hashable) configuration of a rollout; changing it recompiles.
+
+    Attributes:
+        dt: control period in s: the controller samples, and holds tau, once per dt.
+        substeps: integrator steps per control period for the plant (zero-order hold only); the
+            integration step is dt / substeps.
+        t_final: horizon in s; the number of steps is ``round(t_final / dt)``.
+        save_every: record the state every this many steps (decimated trajectory).
+        integrator: ``"rk2"`` (Heun, the default), ``"rk4"`` or ``"euler"``. At dt = 1 ms RK2 has the
+            same stability edge as RK4 (the sampled controller sets it); its plant-integration error is
+            1e-8 m on z (below float32 rounding) and 4e-4 deg on attitude (6x below what the 1 kHz
+            sampling itself changes); see the README's step study.
+        timing: ``"zoh"`` -- controller and adaptive-law rates evaluated once per step from the
+            sampled state and held (a digital controller); ``"continuous"`` -- controller and
+            adaptive laws evaluated in every integrator stage (the paper's continuous-time reading).
+        accel: how q'' of (8), (9b), (9c) is measured: ``"previous_step"`` -- the plant's q'' at the
+            end of the previous step (breaks the algebraic loop causally); ``"none"`` -- q'' = 0
+            (the theta_3 term is then inert).
+        metrics_start: s; errors before this time are the transient and are left out of the
+            streaming metrics (RMS, max |e|).
+        divergence_bound: a variant whose ||xi|| exceeds this, or whose state turns non-finite, is
+            flagged diverged and frozen at its last state.
+        checkpoint: rematerialise each saved chunk of steps in reverse mode (``jax.checkpoint``),
+            so gradient memory grows with the number of saves, not of steps.
+        unroll: ``lax.scan`` unroll factor of the inner (per-step) loop.
+        controller: ``"switched_adaptive"`` (the paper's), ``"single_mode_adaptive"`` (the same law
+            with subsystem 1's gains and adaptive state throughout, whatever the schedules say),
+            ``"pd"`` (fixed-gain inverse dynamics with the nominal phase-1 mass and inertia) or
+            ``"pid"`` (PID on z and attitude with gravity feed-forward); see :mod:`quadswitch_jax.controllers`.
+        plant: ``"paper"`` -- (A1) as printed (Euler-angle rates treated as body rates); ``"rigid_body"``
+            -- Newton-Euler with body rates and the ZYX Euler-rate kinematics (:mod:`quadswitch_jax.plants.rigid_body`).
+        actuation: ``"ideal"`` (tau applied as commanded), ``"limits"`` (T and torques clipped to the
+            ``actuator`` limits) or ``"rotors"`` (mixer to four rotor thrusts, per-rotor saturation,
+            first-order motor lag; :mod:`quadswitch_jax.realism.actuation`).
+        sensors: ``"ideal"`` (the controller sees the true state and q'') or ``"noisy"`` (bias and
+            seeded noise of ``scenario.sensor``; :mod:`quadswitch_jax.realism.sensing`).
+        accel_delay: extra delay of the measured q'' in control steps (0: the previous step's q'').
+        lateral: close the outer (x, y) loop of ``scenario.lateral`` (off in the paper reproduction).
+
+    The controller rate is 1 / dt; integrate the plant at a finer step with ``substeps`` (e.g. a
+    500 Hz controller over a 1 kHz plant: ``dt = 2e-3, substeps = 2``).
+    """
+
+    dt: float = 1e-3
+    substeps: int = 1
+    t_final: float = 60.0
+    save_every: int = 10
+    integrator: str = "rk2"
+    timing: str = "zoh"
+    accel: str = "previous_step"
+    metrics_start: float = 5.0
+    divergence_bound: float = 1e3
+    checkpoint: bool = False
+    unroll: int = 1
+    controller: str = "switched_adaptive"
+    plant: str = "paper"
+    actuation: str = "ideal"
+    sensors: str = "ideal"
+    accel_delay: int = 0
+    lateral: bool = False
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.t_final / self.dt))
+
+
+class PhysicalPlausibilityWarning(UserWarning):
+    """Parameters that no physical rigid body has (accepted, e.g. the paper's own inertias)."""
+
+
+def as_dtype(tree, dtype):
+    """Cast every floating leaf of a pytree to ``dtype`` (integer leaves, e.g. schedule ids, kept)."""
+
+    def cast(x):
+        x = jnp.asarray(x)
+        return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
+
+    return jax.tree.map(cast, tree)

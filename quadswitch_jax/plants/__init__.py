@@ -1,0 +1,17 @@
+"""Plants: the simulated truth, each a pair ``(rhs, actuated_acceleration)`` over the same
+:class:`~quadswitch_jax.core.state.PlantState`.
+
+``rhs(state, tau, body, d) -> state_dot`` is the state derivative; ``actuated_acceleration``
+gives q'' = (z'', phi'', theta'', psi''), what the controller measures (Remark 4).
+
+``paper``
+    (A1) as printed (:mod:`quadswitch_jax.plants.paper`).
+``rigid_body``
+    Newton-Euler with body rates and ZYX Euler-rate kinematics (:mod:`quadswitch_jax.plants.rigid_body`).
+"""
+
+from quadswitch_jax.plants.paper import actuated_acceleration, plant_rhs
+from quadswitch_jax.plants.rigid_body import rigid_body_acceleration, rigid_body_rhs
+
+PLANTS = {"paper": (plant_rhs, actuated_acceleration), "rigid_body": (rigid_body_rhs, rigid_body_acceleration)}
+"""``SimConfig.plant`` name -> (rhs, actuated_acceleration); the default first."""
