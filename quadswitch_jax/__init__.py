@@ -51,9 +51,9 @@ from quadswitch_jax.core.switching import (
     Schedule,
     active_mode,
     adt_threshold,
+    average_dwell_time,
     finite_switch_times,
     make_schedule,
-    random_schedule,
     satisfies_definition1,
     schedule_average_dwell_time,
 )

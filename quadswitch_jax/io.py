@@ -19,12 +19,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from quadswitch_jax.core.params import GainParams, Scenario, SimConfig
+from quadswitch_jax.core.params import (
+    PARAMETER_GROUPS,
+    SCHEDULES,
+    GainParams,
+    Scenario,
+    SimConfig,
+)
 from quadswitch_jax.core.switching import Schedule, finite_switch_times, make_schedule
-
-_GROUPS = ("vehicle", "gains", "adaptive_init", "disturbance", "reference", "initial", "baseline", "sensor",
-           "actuator", "lateral")
-_SCHEDULES = ("plant_schedule", "controller_schedule")
 
 
 def _override_group(obj, values: dict, where: str):
@@ -56,10 +58,10 @@ def _schedule_from(values, where: str) -> Schedule:
 
 def apply_overrides(scenario: Scenario, config: SimConfig, overrides: dict) -> tuple[Scenario, SimConfig]:
     """Apply a (possibly partial) JSON-style dict to a scenario and config; unknown names raise."""
-    unknown = set(overrides) - set(_GROUPS) - set(_SCHEDULES) - {"config"}
+    unknown = set(overrides) - set(PARAMETER_GROUPS) - set(SCHEDULES) - {"config"}
     if unknown:
-        raise ValueError(f"unknown scenario section(s) {sorted(unknown)}; known: {list(_GROUPS + _SCHEDULES) + ['config']}")
-    changes = {g: _override_group(getattr(scenario, g), overrides[g], g) for g in _GROUPS if g in overrides}
+        raise ValueError(f"unknown scenario section(s) {sorted(unknown)}; known: {list(PARAMETER_GROUPS + SCHEDULES) + ['config']}")
+    changes = {g: _override_group(getattr(scenario, g), overrides[g], g) for g in PARAMETER_GROUPS if g in overrides}
     if "plant_schedule" in overrides:
         changes["plant_schedule"] = _schedule_from(overrides["plant_schedule"], "plant_schedule")
         changes["controller_schedule"] = changes["plant_schedule"]
@@ -89,8 +91,8 @@ def schedule_to_dict(schedule: Schedule) -> dict:
 def scenario_to_dict(scenario: Scenario, config: SimConfig | None = None) -> dict:
     """The fully resolved scenario (and config) as JSON-ready data, ids 1-based."""
     out = {g: {f.name: _tolist(getattr(getattr(scenario, g), f.name)) for f in dataclasses.fields(getattr(scenario, g))}
-           for g in _GROUPS}
-    for name in _SCHEDULES:
+           for g in PARAMETER_GROUPS}
+    for name in SCHEDULES:
         out[name] = schedule_to_dict(getattr(scenario, name))
     if config is not None:
         out["config"] = dataclasses.asdict(config)

@@ -34,8 +34,7 @@ inertia are dropped (the plant (A1) takes a diagonal inertia); the diagonal of a
 bodies still satisfies the triangle inequality, so every sampled phase is a possible rigid body.
 
 Random schedules (:class:`ScheduleSpec`) satisfy Definition 1 with ADT ``dwell_time`` and chatter
-bound N0 by construction (the sampler of :func:`quadswitch_jax.core.switching.random_schedule`, written
-in JAX); a ``dwell_time`` below vartheta* of (10) gives schedules that violate the switching law
+bound N0 by construction (:func:`sample_schedule`); a ``dwell_time`` below vartheta* of (10) gives schedules that violate the switching law
 (useful to show what the ADT buys), and ``require_adt`` turns that into an error.
 
 Streaming metrics (:data:`SWEEP` observer, see :class:`SweepMetrics`), per variant, no trajectory
@@ -83,27 +82,26 @@ import numpy as np
 
 from quadswitch_jax.controllers import CONTROLLERS
 from quadswitch_jax.core.metrics import Observer, Sample
-from quadswitch_jax.core.params import Scenario, SimConfig
+from quadswitch_jax.core.params import PARAMETER_GROUPS, Scenario, SimConfig
 from quadswitch_jax.core.rollout import rollout
-from quadswitch_jax.core.switching import DEFAULT_CHATTER_BOUND, Schedule, adt_threshold
+from quadswitch_jax.core.switching import (
+    DEFAULT_CHATTER_BOUND,
+    Schedule,
+    adt_threshold,
+    average_dwell_time,
+)
 from quadswitch_jax.core.validation import (
+    NONNEGATIVE_LEAVES,
+    POSITIVE_LEAVES,
     validate_config,
     validate_options,
     validate_scenario,
 )
+from quadswitch_jax.progress import Progress
 
 MANIFEST = "sweep_manifest.json"
 FORMAT_VERSION = 1
-GROUPS = ("vehicle", "gains", "adaptive_init", "disturbance", "reference", "initial", "baseline", "sensor",
-          "actuator", "lateral")
-# leaves that must stay > 0 (validated from the distribution's support before anything runs)
-POSITIVE = {"vehicle.mass", "vehicle.inertia", "vehicle.arm", "gains.k1", "gains.k2", "gains.q", "gains.d",
-            "gains.alpha", "gains.eps", "gains.eps_bar", "gains.boundary_layer", "adaptive_init.theta_hat",
-            "adaptive_init.zeta", "adaptive_init.gamma", "gains.kappa_fraction"}
-NONNEGATIVE = {"vehicle.gravity", "disturbance.pulse_width", "sensor.accel_noise_std", "sensor.state_noise_std",
-               "actuator.motor_time_constant", "baseline.ki"}
-POSITIVE |= {"baseline.kp", "baseline.kd", "baseline.integral_limit", "actuator.torque_max", "actuator.yaw_coefficient",
-             "lateral.kp", "lateral.kd", "lateral.max_tilt"}
+GROUPS = PARAMETER_GROUPS
 COORDS = ("z", "phi", "theta", "psi")
 UNITS = ("m", "rad", "rad", "rad")
 DEFAULT_SETTLE_BAND = (0.005, math.radians(0.5), math.radians(0.5), math.radians(0.5))
@@ -460,7 +458,7 @@ def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: 
         seen.add(key)
         if spec.payload is not None and key in ("vehicle.mass", "vehicle.inertia"):
             raise ValueError(f"parameter {path!r} conflicts with the payload model, which sets vehicle.mass and vehicle.inertia")
-        _check_dist(d, f"parameter {path!r}", np.shape(target), positive=key in POSITIVE, nonnegative=key in NONNEGATIVE,
+        _check_dist(d, f"parameter {path!r}", np.shape(target), positive=key in POSITIVE_LEAVES, nonnegative=key in NONNEGATIVE_LEAVES,
                     nominal=target)
     if spec.payload is not None:
         p = spec.payload
@@ -746,22 +744,6 @@ SWEEP = make_observer()
 """The sweep observer with the default settle band."""
 
 
-def schedule_adt(switch_times, chatter_bound: float) -> jax.Array:
-    """Average dwell time (Definition 1) of one schedule in JAX (+inf padding ignored): see
-    :func:`quadswitch_jax.core.switching.schedule_average_dwell_time`."""
-    t = switch_times
-    k = t.shape[-1]
-    i, j = np.triu_indices(k)
-    count = (j - i + 1).astype(np.float64)
-    ok = count > chatter_bound
-    if not ok.any():
-        return jnp.full((), jnp.inf, t.dtype)
-    i, j, count = i[ok], j[ok], count[ok]
-    ti, tj = t[i], t[j]
-    val = jnp.where(jnp.isfinite(tj), (tj - ti) / (count - chatter_bound), jnp.inf)
-    return jnp.min(val)
-
-
 def finalize(m: SweepMetrics, scenario: Scenario, config: SimConfig, spec: SweepSpec) -> dict:
     """Per-variant outputs of one variant: scalar columns and per-switch arrays (dict of arrays)."""
     dt, t_end = config.dt, (config.n_steps - 1) * config.dt
@@ -784,7 +766,7 @@ def finalize(m: SweepMetrics, scenario: Scenario, config: SimConfig, spec: Sweep
     rms = jnp.sqrt(m.sum_sq_error / jnp.maximum(m.n_samples, 1))
     rms = jnp.where(m.n_samples > 0, rms, jnp.nan)
     n0 = spec.schedule.chatter_bound if spec.schedule is not None else DEFAULT_CHATTER_BOUND
-    adt = schedule_adt(times_used, n0)
+    adt = average_dwell_time(times_used, n0)
     thr = adt_threshold(scenario.gains).threshold
     effort = m.sum_sq_control * dt
     cols = collections.OrderedDict()  # keeps the column order through vmap
@@ -910,34 +892,6 @@ def chunk_size_for_budget(base: Scenario, spec: SweepSpec, n_devices: int, memor
     return per_device * n_devices
 
 
-class _Progress:
-    """A one-line progress bar on stderr: variants done, variants/s, ETA."""
-
-    def __init__(self, total: int, done: int, enabled: bool, stream=None):
-        self.total, self.start_done, self.enabled = total, done, enabled
-        self.stream = stream or sys.stderr
-        self.t0 = time.perf_counter()
-        self.tty = getattr(self.stream, "isatty", lambda: False)()
-
-    def update(self, done: int) -> None:
-        if not self.enabled:
-            return
-        elapsed = time.perf_counter() - self.t0
-        rate = (done - self.start_done) / elapsed if elapsed > 0 else 0.0
-        eta = (self.total - done) / rate if rate > 0 else math.inf
-        frac = done / self.total if self.total else 1.0
-        bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
-        eta_s = "--:--:--" if not math.isfinite(eta) else time.strftime("%H:%M:%S", time.gmtime(eta))
-        line = f"[{bar}] {done}/{self.total} variants  {rate:,.1f} variants/s  ETA {eta_s}"
-        self.stream.write(("\r" + line) if self.tty else line + "\n")
-        self.stream.flush()
-
-    def close(self) -> None:
-        if self.enabled and self.tty:
-            self.stream.write("\n")
-            self.stream.flush()
-
-
 def _versions() -> dict:
     import quadswitch_jax
 
@@ -1056,7 +1010,7 @@ def run_sweep(spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scena
     base_rep = jax.device_put(base, rep)
     key_rep = jax.device_put(key, rep)
 
-    bar = _Progress(n, sum(min(cs, n - c * cs) for c in done_chunks if c < n_chunks), progress)
+    bar = Progress(n, "variants", done=sum(min(cs, n - c * cs) for c in done_chunks if c < n_chunks), enabled=progress)
     results: list = [None] * n_chunks
     t0 = time.perf_counter()
     compile_s = None
@@ -1087,7 +1041,7 @@ def run_sweep(spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scena
             with open(tmp, "wb") as f:
                 np.savez(f, **flat)
             os.replace(tmp, out_dir / "chunks" / f"chunk_{c:06d}.npz")
-        bar.update(sum(min(cs, n - i * cs) for i in range(n_chunks) if results[i] is not None or i in done_chunks))
+        bar.update(sum(min(cs, n - i * cs) for i in range(n_chunks) if results[i] is not None or i in done_chunks), force=True)
     bar.close()
     wall = time.perf_counter() - t0
     for c, p in done_chunks.items():

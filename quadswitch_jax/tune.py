@@ -78,6 +78,7 @@ from quadswitch_jax.core.validation import (
     validate_options,
     validate_scenario,
 )
+from quadswitch_jax.progress import Progress
 
 TUNABLE = ("k1", "k2", "q", "d", "alpha", "boundary_layer")
 """Gain leaves the tuner can move (eps, eps_bar and kappa_fraction stay fixed)."""
@@ -282,11 +283,6 @@ def aggregate(costs, risk: str = "mean", cvar_fraction: float = 0.2):
 # ----------------------------------------------------------------------------------------------
 
 
-def schedule_adt(schedule: Schedule, chatter_bound: float = DEFAULT_CHATTER_BOUND, t_final: float | None = None) -> float:
-    """ADT of a schedule (Definition 1 with N0 = ``chatter_bound``); ``inf`` if it never constrains."""
-    return schedule_average_dwell_time(finite_switch_times(schedule, t_final), chatter_bound)
-
-
 def adt_penalty(gains: GainParams, limit: float, weight: float):
     """``weight * max(vartheta*/limit - 1, 0)^2`` (zero while the threshold (10) is below ``limit``)."""
     if not math.isfinite(limit):
@@ -417,7 +413,7 @@ def make_optimizer(settings: TuneSettings) -> optax.GradientTransformation:
 
 def loss_spec(settings: TuneSettings, adt_schedule: Schedule) -> LossSpec:
     """The static loss description; the ADT limit is ``adt_margin`` times ``adt_schedule``'s ADT."""
-    adt = schedule_adt(adt_schedule, settings.chatter_bound)
+    adt = schedule_average_dwell_time(adt_schedule, settings.chatter_bound)
     return LossSpec(settings.weights, settings.risk, settings.cvar_fraction, settings.adt_margin * adt, settings.adt_weight)
 
 
@@ -517,23 +513,6 @@ class TuneResult:
         }
 
 
-class _Progress:
-    def __init__(self, total: int, enabled: bool):
-        self.total, self.enabled, self.t0 = total, enabled, time.perf_counter()
-        self.tty = enabled and sys.stderr.isatty()
-
-    def __call__(self, k: int, text: str, force: bool = False):
-        if not self.enabled:
-            return
-        width = 24
-        done = int(width * k / max(self.total, 1))
-        line = f"[{'#' * done}{'.' * (width - done)}] {k}/{self.total} {time.perf_counter() - self.t0:6.1f}s {text}"
-        if self.tty:
-            print("\r" + line, end="\n" if force or k == self.total else "", file=sys.stderr, flush=True)
-        elif force or k == self.total:
-            print(line, file=sys.stderr, flush=True)
-
-
 def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSettings(), *, out_dir=None,
          resume: bool = False, progress: bool = True, step_check: bool = True,
          stop_after: int | None = None, adt_schedule: Schedule | None = None) -> TuneResult:
@@ -606,7 +585,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
                     "bad_evals": bad_evals, "stopped": stopped, "test_cost_before": test_before,
                     "adt_threshold_before": adt_before, "settings": _settings_json(s)})
 
-    bar = _Progress(s.steps, progress)
+    bar = Progress(s.steps, "steps", done=start, enabled=progress)
     end = s.steps if stop_after is None else min(s.steps, start + stop_after)
     for k in range(start, end):
         if stopped:
@@ -635,18 +614,18 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
             stopped = s.patience > 0 and bad_evals >= s.patience
             text += f" test {test_cost:.5g} (best {best['test']:.5g} @ {best['step']})"
             history.append(rec)
-            bar(k + 1, text, force=True)
+            bar.update(k + 1, text, force=True)
             save()
         else:
             history.append(rec)
-            bar(k + 1, text)
+            bar.update(k + 1, text)
             if k + 1 == end:
                 save()
     steps_done = history[-1]["step"] if history else 0
 
     gains = to_gains(best["params"], base.gains)
     test_after, costs_after, adt_after, div_after = evaluate(best["params"])
-    sched = schedule_adt(adt_schedule, s.chatter_bound)
+    sched = schedule_average_dwell_time(adt_schedule, s.chatter_bound)
     adt_ok = bool(adt_after < sched)
     check = step_size_check(gains, test, base, dataclasses.replace(config, save_every=max(1, config.save_every)))\
         if step_check else None

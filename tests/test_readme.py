@@ -1,13 +1,25 @@
-"""The README's Python API example runs and does what it says (a real, non-zero gradient)."""
+"""The README's Python API example runs and does what it says (a real, non-zero gradient); the README
+stays short, and every file (and section anchor) that it or a page of docs/ cites exists."""
 
 import re
 from pathlib import Path
 
 import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+README = ROOT / "README.md"
+MAX_README_LINES = 200
+# cited paths under these folders must exist; quadswitch_jax/ is left out while the package moves
+# into subpackages (add it here once the restructure has landed)
+CHECKED = ("docs/", "benchmarks/", "notebooks/", "tests/")
+# cited before they exist: docs/architecture.md comes with the restructure; remove it from here then
+PENDING = {"docs/architecture.md"}
+PAGES = [README, *sorted((ROOT / "docs").glob("*.md"))]
 
 
 def test_readme_python_example_runs():
-    text = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    text = README.read_text()
     code = re.search(r"## Python API\n\n```python\n(.*?)```", text, re.S).group(1)
     code = code.replace("(1000, 3)", "(8, 3)")  # a smaller batch keeps the test quick
     namespace = {}
@@ -15,3 +27,61 @@ def test_readme_python_example_runs():
     assert namespace["out"].metrics.max_abs_error.shape == (8, 4)
     grad = np.asarray(namespace["grad_k1"])
     assert grad.shape == (3, 4) and np.all(np.isfinite(grad)) and np.abs(grad).sum() > 0
+
+
+def test_readme_is_short():
+    n = len(README.read_text().splitlines())
+    assert n <= MAX_README_LINES, f"README.md has {n} lines; keep it <= {MAX_README_LINES} and move detail to docs/"
+
+
+def _without_fences(text):
+    """The text with fenced code blocks (also indented ones) removed: their content is not a citation."""
+    return re.sub(r"^[ \t]*```.*?^[ \t]*```[^\n]*$", "", text, flags=re.S | re.M)
+
+
+def _backtick_paths(text):
+    """Repository-relative paths under CHECKED cited in inline code spans (`benchmarks/x.py --flag`)."""
+    for span in re.findall(r"`([^`\n]+)`", _without_fences(text)):
+        for token in span.split():
+            token = token.strip("\"'(),;:")
+            if token.startswith(CHECKED):
+                yield token
+
+
+def _links(text):
+    """Targets of Markdown links and images, external ones left out."""
+    for target in re.findall(r"\]\(([^)\s]+)\)", _without_fences(text)):
+        if "://" not in target and not target.startswith("mailto:"):
+            yield target
+
+
+def _anchors(page: Path):
+    """GitHub's heading anchors of a Markdown page: lower case, punctuation dropped, spaces to hyphens."""
+    headings = re.findall(r"^#{1,6}[ \t]+(.+?)[ \t]*#*$", _without_fences(page.read_text()), re.M)
+    return {re.sub(r"[^\w\- ]", "", h.strip().lower()).replace(" ", "-") for h in headings}
+
+
+def _exists(rel: str) -> bool:
+    if "*" in rel:
+        return any(ROOT.glob(rel))
+    return (ROOT / rel).exists()
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_cited_files_exist(page):
+    text = page.read_text()
+    missing = []
+    for rel in _backtick_paths(text):  # code spans name paths from the repository root
+        if rel not in PENDING and not _exists(rel):
+            missing.append(rel)
+    for target in _links(text):  # links resolve from the page's own folder
+        path, _, anchor = target.partition("#")
+        resolved = (page.parent / path).resolve() if path else page
+        rel = resolved.relative_to(ROOT).as_posix() if resolved.is_relative_to(ROOT) else str(resolved)
+        if rel.startswith("quadswitch_jax/") or rel in PENDING:
+            continue
+        if not resolved.exists():
+            missing.append(target)
+        elif anchor and resolved.suffix == ".md" and anchor not in _anchors(resolved):
+            missing.append(f"{target} (no such heading)")
+    assert not missing, f"{page.relative_to(ROOT)} cites what does not exist: {missing}"

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import quadswitch_jax as qs
+from quadswitch_jax import sweep as sw
 from quadswitch_jax.core.switching import validate_schedule
 from tests.reference_model import lyapunov_P
 
@@ -50,14 +51,32 @@ def test_schedule_adt_and_definition1():
 
 @pytest.mark.parametrize("seed", range(5))
 def test_random_schedules_satisfy_definition1(seed):
-    rng = np.random.default_rng(seed)
-    s = qs.random_schedule(rng, 3, 60.0, 6.8, 2, max_switches=10)
+    """The sweep's schedule sampler (JAX) gives schedules that satisfy Definition 1, checked by brute force."""
+    spec = sw.ScheduleSpec(dwell_time=6.8, chatter_bound=2, max_switches=10)
+    s = sw.sample_schedule(spec, jax.random.key(seed), 3, 60.0, jnp.float64)
     times = qs.finite_switch_times(s)
     assert times.size >= 2
     assert qs.satisfies_definition1(times, 6.8, 2)
     assert _brute_force_adt_ok(times, 6.8, 2, 60.0)
     validate_schedule(s, 3)
     assert s.switch_times.shape == (10,)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_jax_average_dwell_time_equals_numpy(seed):
+    """The sweep's JAX ADT (vmapped over padded schedules) equals the NumPy one of Definition 1."""
+    rng = np.random.default_rng(seed)
+    n0 = float(rng.choice([1.0, 2.0, 3.0]))
+    k = int(rng.integers(1, 9))
+    times = np.sort(rng.uniform(0.0, 60.0, k))
+    padded = np.concatenate([times, np.full(10 - k, np.inf)])
+    got = float(qs.average_dwell_time(jnp.asarray(padded), n0))
+    want = qs.schedule_average_dwell_time(times, n0)
+    assert got == pytest.approx(want, rel=1e-12) if np.isfinite(want) else got == np.inf
+    batch = jnp.stack([jnp.asarray(padded), jnp.full(10, jnp.inf)])
+    both = np.asarray(jax.vmap(lambda t: qs.average_dwell_time(t, n0))(batch))
+    assert both[0] == pytest.approx(want, rel=1e-12) if np.isfinite(want) else both[0] == np.inf
+    assert both[1] == np.inf
 
 
 def test_active_mode_piecewise_constant():

@@ -163,7 +163,7 @@ def test_adt_penalty_is_zero_when_feasible_and_pushes_the_threshold_down():
         g = jax.grad(pen)(params)
         params = jax.tree.map(lambda u, d: u - 0.02 * d / optax_norm(g), params, g)
     assert float(qs.adt_threshold(tune.to_gains(params, gains)).threshold) < start - 0.1
-    assert tune.schedule_adt(qs.paper_scenario().plant_schedule) == pytest.approx(18.5)
+    assert qs.schedule_average_dwell_time(qs.paper_scenario().plant_schedule) == pytest.approx(18.5)
 
 
 def test_cvar_aggregate():

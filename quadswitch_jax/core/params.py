@@ -147,6 +147,11 @@ class Scenario:
         return int(np.shape(self.vehicle.mass)[-1])
 
 
+SCHEDULES = ("plant_schedule", "controller_schedule")
+"""The Scenario fields that are switching signals."""
+PARAMETER_GROUPS = tuple(f.name for f in dataclasses.fields(Scenario) if f.name not in SCHEDULES)
+"""The Scenario fields that are parameter groups (vehicle, gains, ..., lateral), in field order."""
+
 TIMINGS = ("zoh", "continuous")
 ACCEL_MODELS = ("previous_step", "none")
 

@@ -133,7 +133,8 @@ def finite_switch_times(schedule: Schedule, t_final: float | None = None) -> np.
     return times
 
 
-def schedule_average_dwell_time(switch_times, chatter_bound: float = DEFAULT_CHATTER_BOUND) -> float:
+def schedule_average_dwell_time(switch_times, chatter_bound: float = DEFAULT_CHATTER_BOUND,
+                                t_final: float | None = None) -> float:
     """The largest vartheta for which Definition 1 holds with chatter bound N0.
 
     N(t1, t2) <= N0 + (t2 - t1)/vartheta for all t2 >= t1 is tightest on intervals that start at a
@@ -144,13 +145,16 @@ def schedule_average_dwell_time(switch_times, chatter_bound: float = DEFAULT_CHA
     Args:
         switch_times: switch instants (s); +inf padding is ignored. A ``Schedule`` is accepted too.
         chatter_bound: N0 >= 1.
+        t_final: when given, only the switches before it count.
     """
     if isinstance(switch_times, Schedule):
-        switch_times = finite_switch_times(switch_times)
+        switch_times = switch_times.switch_times
     if not (chatter_bound >= 1):
         raise ValueError(f"chatter_bound N0 must be >= 1; got {chatter_bound}")
-    t = np.asarray(switch_times, dtype=np.float64).reshape(-1)
+    t = np.asarray(jax.device_get(switch_times), dtype=np.float64).reshape(-1)
     t = np.sort(t[np.isfinite(t)])
+    if t_final is not None:
+        t = t[t < t_final]
     best = math.inf
     for i in range(t.size):
         for j in range(i, t.size):
@@ -165,56 +169,17 @@ def satisfies_definition1(switch_times, dwell_time: float, chatter_bound: float 
     return schedule_average_dwell_time(switch_times, chatter_bound) >= dwell_time
 
 
-def random_schedule(
-    rng: np.random.Generator,
-    n_subsystems: int,
-    t_final: float,
-    dwell_time: float,
-    chatter_bound: float = DEFAULT_CHATTER_BOUND,
-    *,
-    max_switches: int = 8,
-    mean_extra_gap: float | None = None,
-    first_mode: int = 1,
-) -> Schedule:
-    """A random schedule on [0, t_final) that satisfies Definition 1 with ADT ``dwell_time`` and N0.
-
-    Switch j is placed at the earliest time Definition 1 allows given the earlier switches,
-    max_i (t_i + (j - i + 1 - N0) * dwell_time), plus an exponential gap (mean ``mean_extra_gap``,
-    default dwell_time / 2). The next subsystem is drawn uniformly from the others. The result is
-    padded to ``max_switches`` with +inf, so schedules from one call pattern stack for vmap.
-
-    Args:
-        rng: NumPy generator (the seed fixes the schedule).
-        n_subsystems: N >= 2.
-        t_final: horizon (s); no switch at or after it.
-        dwell_time: vartheta (s) the schedule must respect, > 0.
-        chatter_bound: N0 >= 1.
-        max_switches: number of switch slots.
-        mean_extra_gap: s.
-        first_mode: 1-based subsystem active from t = 0.
-    """
-    if n_subsystems < 2:
-        raise ValueError(f"random_schedule needs n_subsystems >= 2; got {n_subsystems}")
-    if not dwell_time > 0:
-        raise ValueError(f"random_schedule dwell_time must be > 0; got {dwell_time}")
-    if not chatter_bound >= 1:
-        raise ValueError(f"chatter_bound N0 must be >= 1; got {chatter_bound}")
-    gap = dwell_time / 2 if mean_extra_gap is None else mean_extra_gap
-    times: list[float] = []
-    ids = [int(first_mode)]
-    while len(times) < max_switches:
-        j = len(times)
-        earliest = 0.0
-        for i, ti in enumerate(times):
-            count = j - i + 1
-            if count > chatter_bound:
-                earliest = max(earliest, ti + (count - chatter_bound) * dwell_time)
-        if times:
-            earliest = max(earliest, times[-1])
-        t_new = earliest + rng.exponential(gap) + 1e-9
-        if t_new >= t_final:
-            break
-        times.append(float(t_new))
-        choices = [s for s in range(1, n_subsystems + 1) if s != ids[-1]]
-        ids.append(int(rng.choice(choices)))
-    return make_schedule(times, ids, pad_to=max_switches)
+def average_dwell_time(switch_times, chatter_bound: float) -> jax.Array:
+    """The average dwell time of :func:`schedule_average_dwell_time` in JAX, for one ``(K,)`` array of
+    sorted switch times (+inf padding ignored; vmap it over schedules). ``chatter_bound`` is static."""
+    t = switch_times
+    k = t.shape[-1]
+    i, j = np.triu_indices(k)
+    count = (j - i + 1).astype(np.float64)
+    ok = count > chatter_bound
+    if not ok.any():
+        return jnp.full((), jnp.inf, t.dtype)
+    i, j, count = i[ok], j[ok], count[ok]
+    ti, tj = t[i], t[j]
+    val = jnp.where(jnp.isfinite(tj), (tj - ti) / (count - chatter_bound), jnp.inf)
+    return jnp.min(val)

@@ -38,6 +38,20 @@ from quadswitch_jax.realism.actuation import ACTUATIONS, validate_actuator
 from quadswitch_jax.realism.lateral import validate_lateral
 from quadswitch_jax.realism.sensing import SENSORS, validate_sensor
 
+# The sign rules of the leaves, one table: the checks below and the sweep's check of a distribution's
+# support (a leaf that must stay > 0 cannot be drawn from a normal) both read it; a test checks that
+# every listed leaf is refused by the validators at a value that breaks its rule.
+POSITIVE_LEAVES = frozenset({
+    "vehicle.mass", "vehicle.inertia", "vehicle.arm", "gains.k1", "gains.k2", "gains.q", "gains.d", "gains.alpha",
+    "gains.eps", "gains.eps_bar", "gains.boundary_layer", "gains.kappa_fraction", "adaptive_init.theta_hat",
+    "adaptive_init.zeta", "adaptive_init.gamma", "baseline.kp", "baseline.kd", "baseline.integral_limit",
+    "actuator.torque_max", "actuator.yaw_coefficient", "lateral.kp", "lateral.kd", "lateral.max_tilt"})
+"""Leaves that must stay > 0."""
+NONNEGATIVE_LEAVES = frozenset({
+    "vehicle.gravity", "disturbance.pulse_width", "sensor.accel_noise_std", "sensor.state_noise_std",
+    "actuator.motor_time_constant", "baseline.ki"})
+"""Leaves that must stay >= 0."""
+
 OPTION_GROUPS = (("sensor", "sensors", "ideal"), ("actuator", "actuation", "ideal"), ("lateral", "lateral", False))
 """(Scenario group, the SimConfig option that reads it, the option's value that leaves it unread)."""
 
