@@ -1,7 +1,7 @@
 """quadswitch_jax: switched adaptive robust control of a payload-switching quadrotor in JAX.
 
 Sankaranarayanan & Roy, "Introducing Switched Adaptive Control for Quadrotors for Vertical
-Operations". See the README for the modelling choices.
+Operations". The modelling choices are in docs/model.md, the layout in docs/architecture.md.
 """
 
 from quadswitch_jax.controllers import (

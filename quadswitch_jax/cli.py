@@ -17,7 +17,7 @@ import time
 import warnings
 from pathlib import Path
 
-PAPER_ADT_S = 6.57  # vartheta* as printed in Sec. 5 (the formula (10) gives 6.7597 s: see README)
+PAPER_ADT_S = 6.57  # vartheta* as printed in Sec. 5 (the formula (10) gives 6.7597 s: docs/model.md)
 
 
 def _parser() -> argparse.ArgumentParser:

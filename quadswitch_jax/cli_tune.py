@@ -127,7 +127,7 @@ def tune_main(args, argv) -> dict:
     provenance = {"command": ["quadswitch", "tune"] + list(argv), "package_version": qs.__version__,
                   "jax_version": jax.__version__, "python": platform.python_version(),
                   "dtype": "float64" if args.x64 else "float32", "config": dataclasses.asdict(config),
-                  "settings": tune._settings_json(settings)}
+                  "settings": tune.settings_to_dict(settings)}
     io.save_gains(out / "tuned_gains.json", result.gains, tune=summary, provenance=provenance)
     (out / "history.json").write_text(json.dumps({"history": result.history, "summary": summary}, indent=1))
     if not args.no_plots:

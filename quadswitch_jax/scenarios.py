@@ -5,7 +5,7 @@ K2 = 100, 120, 140 I; Q = 2 I; kappa = 0.9 varrho; D = diag(2, 1e-4, 1e-4, 1e-4)
 eps = eps_bar = 0.005; theta_hat(0) = (1.2, 1.3, 1.4, 1.5), zeta(0) = gamma(0) = 1; z_d = 2 + sin(0.1 t);
 x(0) = y(0) = 0.1, z(0) = 0, phi(0) = theta(0) = psi(0) = 0.1 rad; d = (0.05 sin(0.5 t), 0, 0, d_p).
 
-Values the paper leaves open, chosen here (each is a field a user may override; see the README):
+Values the paper leaves open, chosen here (each is a field a user may override; docs/model.md):
 
 * arm length l = 0.2 m, g = 9.81 m/s^2;
 * boundary layer varpi = 0.1 (the step and robustness studies in ``benchmarks/step_study.py``;
@@ -15,7 +15,7 @@ Values the paper leaves open, chosen here (each is a field a user may override; 
   ones; with chatter bound N0 = 2 its average dwell time is 18.5 s > vartheta*;
 * the yaw pulse d_p of Fig. 4: 2e-4 N m on [20, 25) s (the yaw authority with D_psi = 1e-4 is small:
   1e-2 N m already gives tens of degrees);
-* horizon 60 s; step and integrator in :class:`~quadswitch_jax.core.params.SimConfig` (RK2, 1 ms: see the README's step study).
+* horizon 60 s; step and integrator in :class:`~quadswitch_jax.core.params.SimConfig` (RK2, 1 ms: docs/step_study.md).
 """
 
 from __future__ import annotations

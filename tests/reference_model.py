@@ -1,6 +1,6 @@
 """An independent NumPy transcription of the paper's model, for SciPy reference integrations.
 
-Written from PAPER_NOTES.md with flat arrays and no code shared with the package: the plant (A1),
+Written from the equations of docs/model.md with flat arrays and no code shared with the package: the plant (A1),
 the full 8x8 Lyapunov solve by SciPy, the law (4)-(8) and the rates (9a)-(9d).
 """
 

@@ -81,7 +81,7 @@ def test_masks_and_bounds_through_switching_run(paper_run):
     assert np.all(th >= 0)
     assert np.all(z > 0) and np.all(z <= 1.0 + 1e-12)
     assert np.all(gm > 0) and np.all(gm <= 1.0 + 1e-12)
-    # Sec. 5 facts: after settling, leakage drives zeta to ~eps_bar and gamma to ~eps (PAPER_NOTES)
+    # Sec. 5 facts: after settling, leakage drives zeta to ~eps_bar and gamma to ~eps (docs/model.md)
     final = result.final.adaptive
     assert abs(float(final.zeta[0]) - 0.005) < 1e-3  # subsystem 1 active at the end
     assert np.all(np.asarray(final.gamma[1:]) < 0.01)

@@ -31,7 +31,7 @@ def test_paper_scenario_bounded_small_errors(paper_run):
 
 @pytest.mark.parametrize("t_check, phase", [(7.9, 0), (29.9, 2), (44.9, 1), (59.9, 0)])
 def test_steady_z_offset_is_pd_gravity_offset(paper_run, t_check, phase):
-    """PAPER_NOTES: once settled, e_z ~ -m g / (D_z K1_sigma) = -6.1, -5.2, -4.2 cm."""
+    """docs/model.md: once settled, e_z ~ -m g / (D_z K1_sigma) = -6.1, -5.2, -4.2 cm."""
     result, _ = paper_run
     t = np.asarray(result.trajectory.t)
     k = int(np.argmin(np.abs(t - t_check)))
@@ -72,7 +72,7 @@ def test_vmap_identical_variants_equals_single():
     batch = jax.tree.map(lambda x: jnp.stack([x] * 4), scn)
     batched = jax.jit(jax.vmap(qs.rollout, in_axes=(0, None)), static_argnums=1)(batch, config)
     for i in range(4):
-        # float32: batched XLA kernels may round differently; rtol 1e-5 (PAPER_NOTES tolerance)
+        # float32: batched XLA kernels may round differently; rtol 1e-5 (the float32 tolerance of docs/model.md)
         tree_allclose(jax.tree.map(lambda x: x[i], batched.final), single.final, rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(batched.metrics.max_abs_error[i], single.metrics.max_abs_error, rtol=1e-5)
 

@@ -20,7 +20,7 @@ def test_adt_threshold_matches_numpy_eigenvalues():
     expected = np.log(mu) / (0.9 * varrho)
     adt = qs.adt_threshold(g)
     np.testing.assert_allclose(adt.threshold, expected, rtol=1e-10)
-    np.testing.assert_allclose(adt.mu, 298.0, rtol=1e-3)  # PAPER_NOTES: mu = 298.0, varrho = 0.93645
+    np.testing.assert_allclose(adt.mu, 298.0, rtol=1e-3)  # docs/model.md: mu = 298.0, varrho = 0.93645
     np.testing.assert_allclose(adt.varrho, 0.93645, rtol=1e-4)
     np.testing.assert_allclose(adt.threshold, 6.7597, rtol=1e-4)  # the formula as printed; the paper says 6.57
 
@@ -45,7 +45,7 @@ def test_schedule_adt_and_definition1():
     threshold = float(qs.adt_threshold(qs.paper_scenario().gains).threshold)
     assert qs.schedule_average_dwell_time(times, 1) < threshold < qs.schedule_average_dwell_time(times)
     assert qs.schedule_average_dwell_time([5.0, 50.0], 2) == np.inf
-    # a schedule with ADT between 6.57 and 6.76 s violates (10) (PAPER_NOTES)
+    # a schedule with ADT between 6.57 and 6.76 s violates (10) (docs/model.md)
     assert not qs.satisfies_definition1([1.0, 7.7, 14.4], threshold, 1)
 
 

@@ -15,7 +15,7 @@ PAPER = [
     new_markdown_cell(
         "# Reproducing Section 5 of Sankaranarayanan & Roy\n\n"
         "The paper's three-phase lifting scenario, step by step, with `quadswitch_jax`'s public API. "
-        "Every value the paper leaves open is listed where it is used; the README explains each choice.\n\n"
+        "Every value the paper leaves open is listed where it is used; docs/model.md explains each choice.\n\n"
         "Set `QUADSWITCH_T_FINAL` to shorten the horizon (the test suite does)."
     ),
     new_code_cell(

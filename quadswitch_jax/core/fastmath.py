@@ -1,6 +1,6 @@
 """Numerics for the step on CPU: float32 sin/cos of the attitude angles as polynomials, and a stack
 that vmap batches with the batch axis in front. Both found with a kernel-level profile of the RK4 step
-(``jax.profiler.trace``, when RK4 was the default; gains in the README's benchmark section).
+(``jax.profiler.trace``, when RK4 was the default; gains in docs/benchmarks.md).
 
 On CPU, XLA lowers ``jnp.sin``/``jnp.cos`` to an accurate routine that costs ~2.3 ns per element even
 in a contiguous vector, and several times that inside the step's fused kernels, whose arrays have a

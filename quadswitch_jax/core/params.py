@@ -169,7 +169,7 @@ class SimConfig:
         integrator: ``"rk2"`` (Heun, the default), ``"rk4"`` or ``"euler"``. At dt = 1 ms RK2 has the
             same stability edge as RK4 (the sampled controller sets it); its plant-integration error is
             1e-8 m on z (below float32 rounding) and 4e-4 deg on attitude (6x below what the 1 kHz
-            sampling itself changes); see the README's step study.
+            sampling itself changes); see docs/step_study.md.
         timing: ``"zoh"`` -- controller and adaptive-law rates evaluated once per step from the
             sampled state and held (a digital controller); ``"continuous"`` -- controller and
             adaptive laws evaluated in every integrator stage (the paper's continuous-time reading).

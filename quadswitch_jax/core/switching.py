@@ -115,7 +115,7 @@ def adt_threshold(gains) -> AdtThreshold:
     min_sigma lambda_min(P_sigma), varrho = min_sigma lambda_min(Q_sigma)/lambda_max(P_sigma),
     kappa = kappa_fraction * varrho. Differentiable in K1, K2, Q.
 
-    For the paper's gains this gives 6.7597 s; the paper prints 6.57 s (see the README).
+    For the paper's gains this gives 6.7597 s; the paper prints 6.57 s (docs/model.md).
     """
     b = lyapunov_bounds(gains.k1, gains.k2, gains.q)
     mu = jnp.max(b.lam_max_p, axis=-1) / jnp.min(b.lam_min_p, axis=-1)

@@ -1,51 +1,12 @@
-"""Gradient-based gain tuning through the simulator, robust over payload variants (optax).
-
-The tuner minimises a tracking cost averaged (or CVaR-averaged) over a batch of payload variants,
-by ``jax.grad`` through the whole closed-loop rollout, with respect to a chosen subset of the gain
-leaves of :class:`~quadswitch_jax.core.params.GainParams`.
-
-* **Cost** (:func:`tracking_observer`, a streaming :class:`~quadswitch_jax.core.metrics.Observer`): per
-  variant, time-averaged over the horizon,
-  ``(1/T) int [ e^T W e + (tau - tau_hover)^T C (tau - tau_hover) + w_g max(||xi|| - xi_thr, 0)^2 ] dt``
-  plus a constant ``divergence_cost`` for a variant that diverged. tau_hover = (m_sigma g, 0, 0, 0)
-  of the active payload phase. The constant has zero gradient (it only makes the reported value
-  honest); the growth hinge is what pushes the tuner away from fragile gains, since it is active
-  (and differentiable) while the error grows and before the core freezes the variant.
-* **Constraints by construction** (:func:`to_gains`): K1, K2, Q, D and the boundary layer are
-  ``exp`` of free parameters (diagonal, positive definite); alpha = varrho_sigma / 2 + floor +
-  softplus(u), so (9e) alpha > varrho_sigma / 2 holds for every parameter value, also when K1, K2,
-  Q move varrho. When alpha is not among the tuned leaves its *excess* over varrho/2 is frozen
-  (so alpha equals the base value until K1, K2, Q move, and then follows varrho to keep (9e)).
-* **ADT policy** (switching law (10)): a **penalty** keeps the given schedule ADT-feasible:
-  ``adt_weight * max(vartheta*/limit - 1, 0)^2`` with ``limit = adt_margin * ADT(schedule)``
-  (Definition 1 with chatter bound N0). After tuning, :func:`tune` checks the hard constraint
-  vartheta* < ADT(schedule) and, if it is broken, says so and reports the slower schedule needed
-  (an average dwell time above the tuned vartheta*).
-* **Divergence**: the core flags a variant whose ||xi|| exceeds ``SimConfig.divergence_bound`` or
-  whose state is non-finite and freezes it with ``jnp.where``. The tuner's config uses a low bound
-  (:data:`TUNE_DIVERGENCE_BOUND`) so that the frozen state, and the discarded step recomputed from
-  it, stay finite: a NaN/inf in the unselected branch of that ``where`` would otherwise turn the
-  zero cotangent into NaN in reverse mode.
-* **Variants**: :func:`sample_payload_variants` draws masses and inertias uniformly within
-  +-``spread`` of nominal from a JAX PRNG key (independent per phase and per axis; the triangle
-  inequality of a rigid body is not imposed, as the paper's own phases 2, 3 break it).
-* **Optimiser** (:func:`tune`): optax Adam with global-norm clipping and a warm-up + cosine
-  schedule; each step draws a fresh mini-batch from the training pool; a held-out test set (other
-  key, never trained on) is evaluated every ``eval_every`` steps for early stopping; progress on
-  stderr; the optimiser state, parameters, PRNG key and history are checkpointed as ``.npz`` +
-  JSON (no pickle) and a run resumes from them.
-
-Gradients through switch instants are pathwise (d/d switch time = 0, see ``switching``).
-"""
+"""The tuning loop: variants, optax optimiser, held-out evaluation, early stopping, checkpoint and resume,
+the dt vs dt/2 re-check, and the result record (see :mod:`quadswitch_jax.tune`)."""
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import math
 import sys
-import time
 import warnings
 from pathlib import Path
 from typing import NamedTuple
@@ -56,8 +17,7 @@ import numpy as np
 import optax
 
 from quadswitch_jax.controllers import CONTROLLERS
-from quadswitch_jax.core.linalg import lyapunov_bounds, safe_norm
-from quadswitch_jax.core.metrics import STANDARD, Observer, Sample
+from quadswitch_jax.core.metrics import STANDARD
 from quadswitch_jax.core.params import (
     GainParams,
     PhysicalPlausibilityWarning,
@@ -69,8 +29,6 @@ from quadswitch_jax.core.rollout import batch_in_axes, rollout
 from quadswitch_jax.core.switching import (
     DEFAULT_CHATTER_BOUND,
     Schedule,
-    adt_threshold,
-    finite_switch_times,
     schedule_average_dwell_time,
 )
 from quadswitch_jax.core.validation import (
@@ -79,21 +37,18 @@ from quadswitch_jax.core.validation import (
     validate_scenario,
 )
 from quadswitch_jax.progress import Progress
-
-TUNABLE = ("k1", "k2", "q", "d", "alpha", "boundary_layer")
-"""Gain leaves the tuner can move (eps, eps_bar and kappa_fraction stay fixed)."""
-
-DEFAULT_LEAVES = ("k1", "k2", "d", "alpha")
-"""The issue's choice: K1, K2 per subsystem, D and alpha."""
-
-ALPHA_FLOOR = 1e-6
-"""alpha - varrho/2 >= this (strict (9e) even where softplus underflows)."""
-
-TUNE_DIVERGENCE_BOUND = 100.0
-"""||xi|| bound of the tuner's configs: well above a healthy transient (||xi|| <~ 3 for the paper
-gains and +-20 % payloads), low enough that a frozen diverging variant and the step recomputed
-from it stay finite (see the module docstring)."""
-
+from quadswitch_jax.tune.cost import (
+    CostWeights,
+    LossSpec,
+    loss_jit,
+    value_and_grad_jit,
+)
+from quadswitch_jax.tune.reparam import (
+    DEFAULT_LEAVES,
+    _check_leaves,
+    to_gains,
+    to_unconstrained,
+)
 
 # ----------------------------------------------------------------------------------------------
 # Payload variants
@@ -127,231 +82,7 @@ def with_vehicles(base: Scenario, vehicles: VehicleParams) -> Scenario:
     return dataclasses.replace(base, vehicle=vehicles)
 
 
-# ----------------------------------------------------------------------------------------------
-# Unconstrained parametrisation
-# ----------------------------------------------------------------------------------------------
 
-
-def _softplus_inv(x):
-    return x + jnp.log(-jnp.expm1(-x))
-
-
-def _half_varrho(gains: GainParams):
-    return 0.5 * lyapunov_bounds(gains.k1, gains.k2, gains.q).varrho_sigma[..., None]
-
-
-def _check_leaves(leaves) -> tuple[str, ...]:
-    leaves = tuple(leaves)
-    bad = [x for x in leaves if x not in TUNABLE]
-    if bad or not leaves or len(set(leaves)) != len(leaves):
-        raise ValueError(f"tuned leaves must be a non-empty set of distinct names from {TUNABLE}; got {leaves}")
-    return leaves
-
-
-def to_unconstrained(gains: GainParams, leaves=DEFAULT_LEAVES) -> dict:
-    """Free parameters ``{leaf: array}`` whose :func:`to_gains` image is ``gains``.
-
-    Positive leaves map by ``log``; alpha by ``softplus^-1(alpha - varrho/2 - floor)``, which needs
-    ``gains`` to satisfy (9e) with margin above ``ALPHA_FLOOR``.
-    """
-    leaves = _check_leaves(leaves)
-    out = {}
-    for name in leaves:
-        if name == "alpha":
-            excess = jnp.asarray(gains.alpha) - _half_varrho(gains) - ALPHA_FLOOR
-            if not bool(jnp.all(excess > 0)):
-                raise ValueError("gains.alpha violates (9e) alpha > varrho/2 (+ floor): cannot parametrise it")
-            out[name] = _softplus_inv(excess)
-        else:
-            out[name] = jnp.log(jnp.asarray(getattr(gains, name)))
-    return out
-
-
-def to_gains(params: dict, base: GainParams) -> GainParams:
-    """Gains from free parameters: the tuned leaves replace those of ``base`` (see module docstring).
-
-    Every output satisfies K1, K2, Q, D > 0 (diagonal) and (9e), whatever ``params`` is.
-    """
-    changes = {name: jnp.exp(u) for name, u in params.items() if name != "alpha"}
-    new = dataclasses.replace(base, **changes)
-    if "alpha" in params:
-        u_alpha = params["alpha"]
-    else:  # keep alpha's excess over varrho/2 at the base value, so (9e) survives K1, K2, Q moves
-        u_alpha = jax.lax.stop_gradient(_softplus_inv(jnp.asarray(base.alpha) - _half_varrho(base) - ALPHA_FLOOR))
-        if not any(k in params for k in ("k1", "k2", "q")):
-            return new
-    alpha = _half_varrho(new) + ALPHA_FLOOR + jax.nn.softplus(u_alpha)
-    return dataclasses.replace(new, alpha=alpha)
-
-
-# ----------------------------------------------------------------------------------------------
-# The cost, as a streaming observer
-# ----------------------------------------------------------------------------------------------
-
-
-@dataclasses.dataclass(frozen=True)
-class CostWeights:
-    """Static weights of the tracking cost (hashable: part of the observer's identity).
-
-    Attributes:
-        error: W, per coordinate (z in 1/m^2, attitudes in 1/rad^2).
-        control: C, per channel of tau - tau_hover (thrust in 1/N^2, arm forces 1/N^2, yaw 1/(N m)^2).
-        growth_threshold: xi_thr, ||xi|| above which the growth hinge acts (mixed units, as ||xi|| of (8)).
-        growth_weight: w_g.
-        divergence_cost: constant added per diverged variant (no gradient; keeps values honest).
-        cost_start: s; samples before it are left out (0: the transient counts).
-    """
-
-    error: tuple = (1.0, 1.0, 1.0, 1.0)
-    control: tuple = (1e-4, 1.0, 1.0, 1.0)
-    growth_threshold: float = 5.0
-    growth_weight: float = 10.0
-    divergence_cost: float = 100.0
-    cost_start: float = 0.0
-
-
-class TrackingCost(NamedTuple):
-    """Observer carry of :func:`tracking_observer` (one variant).
-
-    Attributes:
-        error: ``(4,)`` int w_i e_i^2 dt.
-        effort: ``()`` int (tau - tau_hover)^T C (tau - tau_hover) dt.
-        growth: ``()`` int w_g max(||xi|| - xi_thr, 0)^2 dt.
-        max_xi: ``()`` max ||xi|| over live samples.
-        diverged: ``()`` bool.
-    """
-
-    error: jax.Array
-    effort: jax.Array
-    growth: jax.Array
-    max_xi: jax.Array
-    diverged: jax.Array
-
-
-@functools.lru_cache(maxsize=None)
-def tracking_observer(weights: CostWeights = CostWeights()) -> Observer:
-    """The differentiable tracking-cost observer; cached, so equal weights give the same (hashable,
-    jit-static) object and never recompile."""
-
-    def init(scenario, config):
-        del config
-        dtype = jnp.asarray(scenario.initial.position).dtype
-        z = jnp.zeros((), dtype)
-        return TrackingCost(jnp.zeros(4, dtype), z, z, z, jnp.zeros((), bool))
-
-    def update(c: TrackingCost, s: Sample, scenario, config):
-        dtype = c.effort.dtype
-        use = s.live & (s.t >= weights.cost_start)
-        dt = jnp.asarray(config.dt, dtype)
-        w_e = jnp.asarray(weights.error, dtype)
-        w_u = jnp.asarray(weights.control, dtype)
-        v = scenario.vehicle
-        hover = jnp.zeros(4, dtype).at[0].set(v.mass[s.plant_mode] * v.gravity)
-        du = s.control - hover
-        xi = safe_norm(jnp.concatenate([s.error, s.error_rate]))
-        excess = jnp.maximum(xi - weights.growth_threshold, 0.0)
-        return TrackingCost(
-            error=c.error + jnp.where(use, dt * w_e * s.error * s.error, 0.0),
-            effort=c.effort + jnp.where(use, dt * jnp.sum(w_u * du * du), 0.0),
-            growth=c.growth + jnp.where(use, dt * weights.growth_weight * excess * excess, 0.0),
-            max_xi=jnp.where(s.live, jnp.maximum(c.max_xi, xi), c.max_xi),
-            diverged=c.diverged | s.diverged_now,
-        )
-
-    return Observer(init, update)
-
-
-def variant_cost(m: TrackingCost, config: SimConfig, weights: CostWeights) -> jax.Array:
-    """Scalar cost of one variant (batched: any leading axes) from its observer carry."""
-    span = max(config.t_final - weights.cost_start, config.dt)
-    total = (jnp.sum(m.error, axis=-1) + m.effort + m.growth) / span
-    return total + weights.divergence_cost * m.diverged.astype(total.dtype)
-
-
-def aggregate(costs, risk: str = "mean", cvar_fraction: float = 0.2):
-    """Batch cost: the mean, or CVaR (mean of the worst ``ceil(cvar_fraction * B)`` variants)."""
-    if risk == "mean":
-        return jnp.mean(costs)
-    if risk == "cvar":
-        k = max(1, int(math.ceil(cvar_fraction * costs.shape[-1])))
-        return jnp.mean(jnp.sort(costs)[-k:])
-    raise ValueError(f"risk must be 'mean' or 'cvar'; got {risk!r}")
-
-
-# ----------------------------------------------------------------------------------------------
-# ADT penalty
-# ----------------------------------------------------------------------------------------------
-
-
-def adt_penalty(gains: GainParams, limit: float, weight: float):
-    """``weight * max(vartheta*/limit - 1, 0)^2`` (zero while the threshold (10) is below ``limit``)."""
-    if not math.isfinite(limit):
-        return jnp.zeros((), jnp.asarray(gains.k1).dtype)
-    ratio = adt_threshold(gains).threshold / limit
-    return weight * jnp.maximum(ratio - 1.0, 0.0) ** 2
-
-
-# ----------------------------------------------------------------------------------------------
-# Loss and its gradient
-# ----------------------------------------------------------------------------------------------
-
-
-@dataclasses.dataclass(frozen=True)
-class LossSpec:
-    """Static description of the batch loss (hashable; a jit static argument)."""
-
-    weights: CostWeights = CostWeights()
-    risk: str = "mean"
-    cvar_fraction: float = 0.2
-    adt_limit: float = math.inf
-    adt_weight: float = 10.0
-
-
-class LossAux(NamedTuple):
-    costs: jax.Array  # (B,) per-variant cost
-    n_diverged: jax.Array  # () int
-    adt_threshold: jax.Array  # () s
-    max_xi: jax.Array  # (B,)
-
-
-def batch_loss(params: dict, variants: Scenario, base: Scenario, config: SimConfig, spec: LossSpec = LossSpec()):
-    """Loss of the free parameters on a batch of variants, and :class:`LossAux`.
-
-    ``variants`` is a scenario whose leaves may carry a leading batch axis (found against ``base``,
-    see ``batch_in_axes``); the tuned gain leaves replace its gains. Pure: jit and grad it.
-    """
-    gains = to_gains(params, base.gains)
-    names = set(params) | ({"alpha"} if {"k1", "k2", "q"} & set(params) else set())
-    scn = dataclasses.replace(variants, gains=dataclasses.replace(variants.gains, **{n: getattr(gains, n) for n in names}))
-    observer = tracking_observer(spec.weights)
-    axes = batch_in_axes(scn, base)
-    out = jax.vmap(lambda s: rollout(s, config, observer), in_axes=(axes,))(scn)
-    costs = variant_cost(out.metrics, config, spec.weights)
-    loss = aggregate(costs, spec.risk, spec.cvar_fraction) + adt_penalty(gains, spec.adt_limit, spec.adt_weight)
-    aux = LossAux(costs, jnp.sum(out.metrics.diverged.astype(jnp.int32)), adt_threshold(gains).threshold, out.metrics.max_xi)
-    return loss, aux
-
-
-loss_jit = jax.jit(batch_loss, static_argnames=("config", "spec"))
-"""``batch_loss`` compiled per (config, spec, shapes)."""
-
-value_and_grad_jit = jax.jit(jax.value_and_grad(batch_loss, has_aux=True), static_argnames=("config", "spec"))
-"""``(loss, aux), grad`` of :func:`batch_loss` with respect to the free parameters."""
-
-
-def tune_config(t_final: float = 2.0, dt: float = 1e-3, save_every: int | None = None, **overrides) -> SimConfig:
-    """A ``SimConfig`` for tuning: checkpointed chunks (memory ~ number of chunks) and the low
-    divergence bound :data:`TUNE_DIVERGENCE_BOUND`. ``save_every`` defaults to ~sqrt(n_steps)."""
-    n = int(round(t_final / dt))
-    if save_every is None:  # the divisor of n nearest sqrt(n): O(sqrt(n)) memory, no remainder scan
-        save_every = min((d for d in range(1, n + 1) if n % d == 0), key=lambda d: abs(d - math.sqrt(n)))
-    kw = dict(dt=dt, t_final=t_final, save_every=save_every, checkpoint=True, divergence_bound=TUNE_DIVERGENCE_BOUND,
-              metrics_start=0.0)
-    kw.update(overrides)
-    return SimConfig(**kw)
-
-
-# ----------------------------------------------------------------------------------------------
 # The optimiser loop
 # ----------------------------------------------------------------------------------------------
 
@@ -568,7 +299,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     ckpt = None if out_dir is None else Path(out_dir) / CHECKPOINT_NAME
     if resume and ckpt is not None and ckpt.exists():
         trees, meta = _load_tree(ckpt, {"params": params, "opt_state": opt_state, "best": params})
-        if meta.get("settings") != _settings_json(s):
+        if meta.get("settings") != settings_to_dict(s):
             raise ValueError(f"{ckpt} was written with other settings; resume needs the same ones")
         params, opt_state = trees["params"], trees["opt_state"]
         best = {"params": trees["best"], "test": meta["best_test"], "step": meta["best_step"]}
@@ -583,7 +314,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
         _save_tree(ckpt, {"params": params, "opt_state": opt_state, "best": best["params"]},
                    {"step": k + 1, "history": history, "best_test": best["test"], "best_step": best["step"],
                     "bad_evals": bad_evals, "stopped": stopped, "test_cost_before": test_before,
-                    "adt_threshold_before": adt_before, "settings": _settings_json(s)})
+                    "adt_threshold_before": adt_before, "settings": settings_to_dict(s)})
 
     bar = Progress(s.steps, "steps", done=start, enabled=progress)
     end = s.steps if stop_after is None else min(s.steps, start + stop_after)
@@ -638,8 +369,9 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
                       adt_before, adt_after, sched, adt_ok, check, stopped, steps_done, div_before, div_after)
 
 
-def _settings_json(s: TuneSettings) -> dict:
+def settings_to_dict(s: TuneSettings) -> dict:
     d = dataclasses.asdict(s)
     d["leaves"] = list(d["leaves"])
     d["weights"] = {k: list(v) if isinstance(v, tuple) else v for k, v in d["weights"].items()}
     return json.loads(json.dumps(d))
+
