@@ -1,8 +1,20 @@
-"""Tests run with float64 available; float32 runs cast their inputs explicitly (``as_dtype``)."""
+"""Tests run with float64 available; float32 runs cast their inputs explicitly (``as_dtype``).
 
-import jax
-import numpy as np
-import pytest
+Compiled programs go to a persistent cache in ``.jax_cache/`` (git-ignored), which the CLI, notebook
+and benchmark subprocesses inherit through the environment: the same program compiled in several
+processes of one run (or in a later run) is compiled once.
+"""
+
+import os
+from pathlib import Path
+
+_CACHE = Path(__file__).resolve().parent.parent / ".jax_cache"
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_CACHE))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

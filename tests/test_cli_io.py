@@ -1,3 +1,5 @@
+import contextlib
+import io as io_module
 import json
 import os
 import subprocess
@@ -13,9 +15,24 @@ from tests.conftest import tree_allclose
 
 
 def _cli(*args, cwd=None):
+    """The CLI in a fresh process (float32 by default, as a user runs it)."""
     env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
     return subprocess.run([sys.executable, "-m", "quadswitch_jax", *args], capture_output=True, text=True, cwd=cwd, env=env,
                           timeout=300)
+
+
+def cli_in_process(*args) -> tuple[int, str]:
+    """(exit status, stderr) of the CLI run in this process: for the error paths, which stop before any
+    work (no JAX config is changed by them), without the cost of a new interpreter and JAX import."""
+    from quadswitch_jax.cli import main
+
+    err = io_module.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io_module.StringIO()):
+        try:
+            code = main(list(args))
+        except SystemExit as exc:  # argparse's own errors
+            code = exc.code
+    return code, err.getvalue()
 
 
 def test_simulate_cli_writes_figures_trajectory_and_summary(tmp_path):
@@ -72,9 +89,10 @@ def test_simulate_cli_overrides_and_gains_roundtrip(tmp_path):
 def test_simulate_cli_bad_input_clear_error(tmp_path, payload, match):
     f = tmp_path / "bad.json"
     f.write_text(json.dumps(payload))
-    proc = _cli("simulate", "--scenario", str(f), "--out", str(tmp_path / "o"), "--no-plots")
-    assert proc.returncode == 2
-    assert match in proc.stderr and "Traceback" not in proc.stderr
+    code, stderr = cli_in_process("simulate", "--scenario", str(f), "--out", str(tmp_path / "o"), "--no-plots")
+    assert code == 2
+    assert match in stderr and "Traceback" not in stderr
+    assert not (tmp_path / "o").exists()  # refused before anything was written
 
 
 def test_scenario_dict_roundtrip():

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from tests.test_cli_io import _cli
+from tests.test_cli_io import _cli, cli_in_process
 
 
 def test_simulate_with_every_model_option(tmp_path):
@@ -62,9 +62,9 @@ def test_bad_model_options_exit_2_with_a_named_error(tmp_path):
         (("tune", "--steps", "1", "--controller", "pd"), "SimConfig.controller='pd': tune optimises"),
     ]
     for args, match in cases:
-        proc = _cli(*args, "--out", str(tmp_path / "o"), "--no-plots")
-        assert proc.returncode == 2, (args, proc.stderr)
-        assert match in proc.stderr and "Traceback" not in proc.stderr
+        code, stderr = cli_in_process(*args, "--out", str(tmp_path / "o"), "--no-plots")
+        assert code == 2, (args, stderr)
+        assert match in stderr and "Traceback" not in stderr
         assert not (tmp_path / "o" / "summary.json").exists()
 
 

@@ -10,11 +10,10 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 MAX_README_LINES = 200
-# cited paths under these folders must exist; quadswitch_jax/ is left out while the package moves
-# into subpackages (add it here once the restructure has landed)
-CHECKED = ("docs/", "benchmarks/", "notebooks/", "tests/")
-# cited before they exist: docs/architecture.md comes with the restructure; remove it from here then
-PENDING = {"docs/architecture.md"}
+# cited paths under these folders must exist
+CHECKED = ("docs/", "benchmarks/", "notebooks/", "tests/", "quadswitch_jax/")
+# cited before they exist (none now)
+PENDING: set = set()
 PAGES = [README, *sorted((ROOT / "docs").glob("*.md"))]
 
 
@@ -78,7 +77,7 @@ def test_cited_files_exist(page):
         path, _, anchor = target.partition("#")
         resolved = (page.parent / path).resolve() if path else page
         rel = resolved.relative_to(ROOT).as_posix() if resolved.is_relative_to(ROOT) else str(resolved)
-        if rel.startswith("quadswitch_jax/") or rel in PENDING:
+        if rel in PENDING:
             continue
         if not resolved.exists():
             missing.append(target)

@@ -12,6 +12,7 @@ import jax
 import matplotlib.image
 import numpy as np
 import pytest
+import scipy.stats
 
 import quadswitch_jax as qs
 from quadswitch_jax import sweep as sw
@@ -55,29 +56,51 @@ def test_identical_variants_reproduce_single_rollout():
     base, config = _switching_base(), _config()
     res = sw.run_sweep(sw.SweepSpec(), 3, 0, config, base, chunk_size=3, progress=False)
     c = res.columns
-    # the core's STANDARD observer on one rollout, independent of the sweep observer
-    one = qs.rollout_jit(base, sw.sweep_config(config))
-    m = one.metrics
-    for i in range(3):
-        np.testing.assert_allclose([c[f"rms_e_{k}_{u}"][i] for k, u in zip(sw.COORDS, sw.UNITS)], qs.rms_error(m), rtol=1e-12)
-        np.testing.assert_allclose([c[f"max_e_{k}_{u}"][i] for k, u in zip(sw.COORDS, sw.UNITS)], m.max_abs_error, rtol=1e-12)
-        np.testing.assert_allclose(c["max_thrust_N"][i], m.max_thrust, rtol=1e-12)
-        np.testing.assert_allclose(c["effort_T_N2s"][i], m.sum_sq_control[0] * config.dt, rtol=1e-12)
-        assert not c["diverged"][i]
-    assert np.all(c["n_switches"] == 2)
-    # per-switch peaks and re-settle times against the saved trajectory (every step), computed in NumPy
+    # every metric in NumPy from the trajectory saved at every step, independent of any observer: the
+    # samples are t_k = k dt (k < n_steps), and the state after step k holds the tau_k applied over it
     traj = qs.rollout_jit(base, dataclasses.replace(config, save_every=1)).trajectory
-    t, e = np.asarray(traj.t)[:-1], np.asarray(traj.error)[:-1]  # samples at t_k = k dt, k < n_steps
+    t, e = np.asarray(traj.t)[:-1], np.asarray(traj.error)[:-1]
+    tau, pos = np.asarray(traj.state.control)[1:], np.asarray(traj.state.plant.position)[:-1]
+    use = t >= config.metrics_start
+    rms, mx = np.sqrt(np.mean(e[use] ** 2, axis=0)), np.abs(e[use]).max(axis=0)
+    effort = np.sum(tau ** 2, axis=0) * config.dt
+    efforts = ("effort_T_N2s", "effort_tau_phi_N2s", "effort_tau_theta_N2s", "effort_tau_psi_N2m2s")
+    for i in range(3):
+        np.testing.assert_allclose([c[f"rms_e_{k}_{u}"][i] for k, u in zip(sw.COORDS, sw.UNITS)], rms, rtol=1e-12)
+        np.testing.assert_allclose([c[f"max_e_{k}_{u}"][i] for k, u in zip(sw.COORDS, sw.UNITS)], mx, rtol=1e-12)
+        np.testing.assert_allclose(c["max_e_att_rad"][i], mx[1:].max(), rtol=1e-12)
+        np.testing.assert_allclose([c[k][i] for k in efforts], effort, rtol=1e-12)
+        np.testing.assert_allclose(c["max_thrust_N"][i], tau[:, 0].max(), rtol=1e-12)
+        np.testing.assert_allclose(c["max_lateral_m"][i], np.hypot(pos[:, 0], pos[:, 1]).max(), rtol=1e-12)
+        assert not c["diverged"][i] and np.isnan(c["diverged_time_s"][i])
+    assert np.all(c["n_switches"] == 2) and np.all(c["n_switches_scored"] == 2)
+    adt, thr = qs.schedule_average_dwell_time([1.0, 2.0], 2.0), float(qs.adt_threshold(base.gains).threshold)
+    np.testing.assert_allclose(c["schedule_adt_s"], adt, rtol=1e-12)
+    np.testing.assert_allclose(c["adt_threshold_s"], thr, rtol=1e-12)
+    np.testing.assert_array_equal(c["adt_ok"], adt > thr)
+    # per-switch peaks and re-settle times, against the band around e* = (-m g / (D_z K1), 0, 0, 0)
     pm, cm = np.asarray(traj.plant_mode)[:-1], np.asarray(traj.controller_mode)[:-1]
     mass, k1 = np.array([1.5, 1.6, 1.7]), np.array([120.0, 150.0, 200.0])
     dev = np.abs(e - np.stack([-mass[pm] * 9.81 / (2.0 * k1[cm]), 0 * t, 0 * t, 0 * t], axis=1))
     out = np.any(dev > np.asarray(sw.DEFAULT_SETTLE_BAND), axis=1)
+
+    def settle(w, t0):
+        return 0.0 if not out[w].any() else (np.inf if out[w][-1] else t[w][out[w]].max() + config.dt - t0)
+
+    peaks, settles = [], []
     for s, (t0, t1) in enumerate([(1.0, 2.0), (2.0, T_FINAL)]):
         w = (t >= t0) & (t < t1)
-        np.testing.assert_allclose(res.arrays["switch_peak_abs_e"][0, s], np.abs(e[w]).max(axis=0), rtol=1e-12)
-        expect = 0.0 if not out[w].any() else (np.inf if out[w][-1] else t[w][out[w]].max() + config.dt - t0)
-        np.testing.assert_allclose(res.arrays["switch_settle_time_s"][0, s], expect, rtol=1e-9)
+        peaks.append(np.abs(e[w]).max(axis=0))
+        settles.append(settle(w, t0))
+        np.testing.assert_allclose(res.arrays["switch_peak_abs_e"][0, s], peaks[-1], rtol=1e-12)
+        np.testing.assert_allclose(res.arrays["switch_settle_time_s"][0, s], settles[-1], rtol=1e-9)
     assert np.isnan(res.arrays["switch_peak_abs_e"][0, 2:]).all()  # padding slots: no switch
+    initial = settle(t < 1.0, 0.0)  # segment 0 counts from t = 0, transient included
+    np.testing.assert_allclose(c["settle_time_initial_s"], initial, rtol=1e-9)
+    np.testing.assert_allclose(c["switch_peak_e_z_m"], max(p[0] for p in peaks), rtol=1e-12)
+    np.testing.assert_allclose(c["switch_peak_e_att_rad"], max(p[1:].max() for p in peaks), rtol=1e-12)
+    np.testing.assert_allclose(c["settle_time_max_s"], max(settles), rtol=1e-9)
+    np.testing.assert_array_equal(c["n_unsettled"], sum(np.isinf(x) for x in [initial, *settles]))
 
 
 def test_chunked_equals_unchunked_and_same_seed_same_result():
@@ -95,6 +118,29 @@ def test_chunked_equals_unchunked_and_same_seed_same_result():
     # a variant depends on its index only: variants 2..5 of a sweep are the same draws
     sub = sw.sample_variants(sw.resolve_spec(spec, base), base, jax.random.key(7), np.arange(2, 6))
     np.testing.assert_array_equal(np.asarray(sub.vehicle.mass[:, 0]), whole.columns["mass_1_kg"][2:])
+
+
+def test_resimulate_reproduces_the_sweeps_row_of_that_variant():
+    base, config = qs.paper_scenario(), _config(t_final=2.0)
+    spec = sw.spec_from_dict(FULL_SPEC)
+    res = sw.run_sweep(spec, 4, 11, config, base, chunk_size=4, progress=False)
+    for i in (0, 3):
+        scn, one = sw.resimulate(spec, 11, i, dataclasses.replace(config, save_every=1), base)
+        # the same draw
+        np.testing.assert_array_equal(np.asarray(scn.vehicle.mass), [res.columns[f"mass_{k}_kg"][i] for k in (1, 2, 3)])
+        times = np.asarray(scn.plant_schedule.switch_times)
+        occurred = times <= (config.n_steps - 1) * config.dt
+        np.testing.assert_array_equal(np.where(occurred, times, np.inf), res.arrays["switch_times_s"][i])
+        # the same metrics (one variant against a batch of four: float64 rounding only)
+        row = sw.finalize(one.metrics, scn, config, sw.resolve_spec(spec, base))
+        assert list(row["columns"]) == list(res.columns)
+        for k, v in row["columns"].items():
+            np.testing.assert_allclose(np.asarray(v), res.columns[k][i], rtol=1e-11, atol=1e-15, err_msg=k)
+        for k, v in row["arrays"].items():
+            np.testing.assert_allclose(np.asarray(v), res.arrays[k][i], rtol=1e-11, atol=1e-15, err_msg=k)
+        # and its trajectory is the one those metrics describe
+        t, e = np.asarray(one.trajectory.t)[:-1], np.asarray(one.trajectory.error)[:-1]
+        np.testing.assert_allclose(np.abs(e[t >= config.metrics_start, 0]).max(), res.columns["max_e_z_m"][i], rtol=1e-11)
 
 
 def test_sampled_bodies_are_physical_and_schedules_satisfy_definition1():
@@ -143,8 +189,9 @@ def test_absurd_variant_is_flagged_diverged_and_leaves_others_unchanged():
         np.testing.assert_allclose(a.columns[name][~bad], b.columns[name][~bad], rtol=1e-12, err_msg=name)
     s = a.summary
     assert s["n_diverged"] == bad.sum() and s["n_variants"] == 8
-    lo, hi = s["failure_rate_ci95"]
-    assert lo < s["failure_rate"] < hi
+    assert s["failure_rate"] == bad.sum() / 8
+    ci = scipy.stats.binomtest(int(bad.sum()), 8).proportion_ci(confidence_level=0.95, method="wilson")
+    np.testing.assert_allclose(s["failure_rate_ci95"], [ci.low, ci.high], rtol=1e-12)
     # the statistics are those of the good variants alone
     ref = sw.summarize({k: v[~bad] for k, v in b.columns.items()})
     assert s["metrics"]["max_e_z_m"] == ref["metrics"]["max_e_z_m"]
@@ -169,6 +216,28 @@ def test_bad_specs_raise_before_anything_runs(data, match, tmp_path):
         spec = sw.spec_from_dict(data)
         sw.run_sweep(spec, 4, 0, _config(), out=tmp_path / "run", progress=False)
     assert not (tmp_path / "run").exists()
+
+
+def test_spec_json_round_trip(tmp_path):
+    data = {**FULL_SPEC,
+            "params": {**FULL_SPEC["params"],
+                       "vehicle.arm": {"dist": "uniform", "low": 0.9, "high": 1.1, "relative": True},
+                       "disturbance.pulse_height": {"dist": "fixed", "value": [0.0, 0.0, 0.0, 1e-4]},
+                       "initial.euler[1]": {"dist": "normal", "mean": 0.0, "std": 0.01, "shared": True}},
+            "schedule": {**{k: v for k, v in FULL_SPEC["schedule"].items() if k != "dwell_time"}, "dwell_factor": 1.5,
+                         "mean_extra_gap": 0.2, "first_mode": 2, "require_adt": False},
+            "settle_band": [0.01, 0.02, 0.03, 0.04]}
+    spec = sw.spec_from_dict(data)
+    assert spec.payload is not None and spec.schedule is not None and len(spec.params) == 6
+    assert spec.schedule.controller_delay == sw.Dist("uniform", low=0.0, high=0.02)
+    back = sw.spec_from_dict(json.loads(json.dumps(sw.spec_to_dict(spec))))  # through JSON text
+    assert back == spec and hash(back) == hash(spec)
+    assert sw.spec_to_dict(back) == sw.spec_to_dict(spec)
+    (tmp_path / "spec.json").write_text(json.dumps(sw.spec_to_dict(spec)))
+    assert sw.load_spec(tmp_path / "spec.json") == spec
+    resolved = sw.resolve_spec(spec, qs.paper_scenario())  # the dwell time filled in: also round-trips
+    assert spec.schedule.dwell_time is None and resolved.schedule.dwell_time > 0
+    assert sw.spec_from_dict(json.loads(json.dumps(sw.spec_to_dict(resolved)))) == resolved
 
 
 def test_resume_skips_finished_chunks_and_refuses_a_different_sweep(tmp_path):
@@ -208,6 +277,15 @@ def test_wilson_interval_and_chunk_sizing():
     assert small == 64
     big = sw.chunk_size_for_budget(base, spec, 4, 24 << 30)  # 24 GiB: capped so progress and resume stay fine
     assert big % 4 == 0 and big == 4 * 16384 and big * per < 24 << 30
+    # the estimate's hand-counted carry (state and sweep metrics) is at least the real one
+    from quadswitch_jax.core.rollout import initial_state
+    from quadswitch_jax.sweep.runner import _floats_in
+
+    config = qs.paper_config()
+    carry = jax.eval_shape(lambda s: (initial_state(s, config), sw.SWEEP.init(s, config)), base)
+    k = np.shape(base.plant_schedule.switch_times)[-1]
+    itemsize = np.asarray(base.vehicle.mass).dtype.itemsize
+    assert per >= itemsize * (32 * (_floats_in(base) + _floats_in(carry)) + 64 + 8 * k)
 
 
 SHARD_SCRIPT = textwrap.dedent("""
@@ -246,7 +324,7 @@ def test_cli_writes_metrics_summary_plots_and_refuses_bad_resume(tmp_path):
     spec.write_text(json.dumps({"params": {"vehicle.mass": {"dist": "uniform", "low": 0.9, "high": 1.1, "relative": True}},
                                 "schedule": {"dwell_factor": 1.1, "require_adt": True}}))
     out = tmp_path / "mc"
-    cmd = [sys.executable, "-m", "quadswitch_jax.cli_sweep", "--n", "4", "--seed", "3", "--spec", str(spec), "--out", str(out),
+    cmd = [sys.executable, "-m", "quadswitch_jax", "sweep", "--n", "4", "--seed", "3", "--spec", str(spec), "--out", str(out),
            "--t-final", "2", "--transient", "1", "--chunk-size", "2", "--worst", "1"]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -265,7 +343,9 @@ def test_cli_writes_metrics_summary_plots_and_refuses_bad_resume(tmp_path):
     for name in ("hist_metrics.png", "error_vs_mass.png", f"worst_1_variant{s['worst_variants'][0]}_errors.png"):
         img = matplotlib.image.imread(out / name)
         assert img.shape[0] > 200 and img[..., :3].std() > 0.05  # a real, non-blank figure
-    proc = subprocess.run(cmd[:6] + ["1"] + cmd[7:] + ["--resume"], capture_output=True, text=True, env=env, timeout=300)
+    seed_at = cmd.index("--seed") + 1
+    other_seed = cmd[:seed_at] + ["1"] + cmd[seed_at + 1:]
+    proc = subprocess.run(other_seed + ["--resume"], capture_output=True, text=True, env=env, timeout=300)
     assert proc.returncode == 2 and "cannot resume" in proc.stderr and "seed" in proc.stderr
 
 
@@ -274,4 +354,4 @@ def test_transient_window_longer_than_run_is_refused():
     from quadswitch_jax import sweep as sw
 
     with pytest.raises(ValueError, match="transient window"):
-        sw.validate_spec(sw.DEFAULT_SPEC, qs.paper_scenario(), qs.paper_config(t_final=3.0))
+        sw.validate_spec(sw.spec_from_dict(sw.DEFAULT_SPEC), qs.paper_scenario(), qs.paper_config(t_final=3.0))

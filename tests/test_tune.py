@@ -1,4 +1,4 @@
-"""Gain tuning (``quadswitch_jax.tune``, ``cli_tune``): gradients, safety, constraints, a real decrease.
+"""Gain tuning (``quadswitch_jax.tune``, ``quadswitch tune``): gradients, safety, constraints, a real decrease.
 
 Float64 throughout (conftest). To keep compilation down, the gradient tests share one config and one
 batch shape (two variants, boundary layer batched), and the tuning tests share another.
@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 import quadswitch_jax as qs
-from quadswitch_jax import cli_tune, io, tune
+from quadswitch_jax import io, tune
+from quadswitch_jax.cli import main as cli_main
 
 # 0.6 s at 2 ms: 300 steps, switches 1 -> 2 -> 3 inside the horizon (every subsystem's gains matter).
 GRAD_CONFIG = tune.tune_config(t_final=0.6, dt=2e-3)
@@ -179,7 +180,7 @@ TUNE_ARGS = ["--t-final", "1.0", "--dt", "2e-3", "--n-train", "8", "--n-test", "
 
 def test_cli_tune_lowers_heldout_cost_and_keeps_constraints(tmp_path):
     out = tmp_path / "run"
-    assert cli_tune.main(TUNE_ARGS + ["--steps", "6", "--out", str(out)]) == 0
+    assert cli_main(["tune"] + TUNE_ARGS + ["--steps", "6", "--out", str(out)]) == 0
     data = json.loads((out / "tuned_gains.json").read_text())
     summary = data["tune"]
     # a real decrease of the held-out cost (4 variants never trained on), not a constant

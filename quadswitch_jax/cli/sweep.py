@@ -3,8 +3,6 @@
 Writes into ``--out``: ``sweep_manifest.json`` and ``chunks/`` (for ``--resume``), ``metrics.npz``
 and ``metrics.csv`` (one row per variant), ``summary.json`` and the figures (histograms, error vs
 payload mass, worst-case trajectories re-simulated).
-
-Until it is wired into ``quadswitch``: ``python -m quadswitch_jax.cli_sweep --n 1000 --out runs/mc``.
 """
 
 from __future__ import annotations
@@ -42,7 +40,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     ap.add_argument("--worst-metric", default="max_e_z_m", help="column that ranks the worst variants (diverged first)")
     ap.add_argument("--no-plots", action="store_true", help="skip the figures")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
-    from quadswitch_jax.cli_options import add_model_arguments
+    from quadswitch_jax.cli.options import add_model_arguments
 
     return add_model_arguments(ap, several_controllers=True)
 
@@ -63,7 +61,7 @@ def sweep_main(args, argv) -> dict:
         if not args.host_devices >= 1:
             raise ValueError(f"--host-devices must be >= 1; got {args.host_devices}")
         jax.config.update("jax_num_cpu_devices", args.host_devices)  # before any computation creates the backend
-    from quadswitch_jax.cli_options import controller_names
+    from quadswitch_jax.cli.options import controller_names
 
     names = controller_names(args.controller)
     if args.worst < 0:
@@ -73,7 +71,7 @@ def sweep_main(args, argv) -> dict:
         return _one_sweep(args, argv, names[0], out)
     prepared = [_prepare(args, name) for name in names]  # every controller's options checked before any runs
     summaries = {name: _one_sweep(args, argv, name, out / name, prepared=p) for name, p in zip(names, prepared)}
-    from quadswitch_jax import compare
+    from quadswitch_jax.sweep import compare
 
     rows = compare.comparison_rows(summaries)
     table = compare.markdown_table(rows)
@@ -83,7 +81,7 @@ def sweep_main(args, argv) -> dict:
         if not args.no_plots:
             import numpy as np
 
-            from quadswitch_jax import sweep_plots
+            from quadswitch_jax.sweep import plots as sweep_plots
 
             columns = {name: dict(np.load(out / name / "metrics.npz")) for name in names}
             sweep_plots.save_comparison_figure(columns, out / "comparison.png")
@@ -94,7 +92,7 @@ def sweep_main(args, argv) -> dict:
 def _prepare(args, controller):
     import quadswitch_jax as qs
     from quadswitch_jax import io, sweep
-    from quadswitch_jax.cli_options import apply_model_arguments
+    from quadswitch_jax.cli.options import apply_model_arguments
 
     base, config = io.load_scenario(args.scenario, args.gains)
     over = {k: v for k, v in (("t_final", args.t_final), ("dt", args.dt), ("metrics_start", args.transient),
@@ -133,7 +131,7 @@ def _one_sweep(args, argv, controller, out, prepared=None) -> dict:
     if jax.process_index() == 0:
         sweep.write_outputs(result, out)
         if not args.no_plots:
-            from quadswitch_jax import sweep_plots
+            from quadswitch_jax.sweep import plots as sweep_plots
 
             sweep_plots.save_sweep_figures(result.columns, out)
             worst = sweep.worst_variants(result.columns, args.worst_metric, args.worst)
@@ -152,20 +150,3 @@ def _one_sweep(args, argv, controller, out, prepared=None) -> dict:
               f"99 % {q['q99'] * 100:.2f} cm; wrote {out}/summary.json, metrics.npz, metrics.csv"
               + ("" if args.no_plots else ", figures"))
     return summary
-
-
-def run(args, argv) -> int:
-    """Entry point for ``quadswitch sweep`` (``args`` from the parser of :func:`add_parser`)."""
-    from quadswitch_jax.cli import run_command
-
-    return run_command(sweep_main, args, argv, "quadswitch sweep")
-
-
-def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    ap = add_arguments(argparse.ArgumentParser(prog="quadswitch sweep", description=__doc__.splitlines()[0]))
-    return run(ap.parse_args(argv), argv)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,7 +1,8 @@
 """Matplotlib figures of a Monte Carlo sweep: metric histograms, error vs payload mass, worst cases.
 
-Not imported by the core. Worst-case trajectories are re-simulated with
-:func:`quadswitch_jax.sweep.resimulate` (i.e. :func:`quadswitch_jax.core.rollout`) and drawn with
+Not imported by the core, nor by ``import quadswitch_jax.sweep`` (loaded on first use of
+``sweep.plots``; importing it selects the Agg backend). Worst-case trajectories are re-simulated with
+:func:`quadswitch_jax.sweep.files.resimulate` (i.e. :func:`quadswitch_jax.core.rollout`) and drawn with
 :mod:`quadswitch_jax.plotting`.
 """
 
@@ -90,7 +91,7 @@ def save_sweep_figures(columns, out_dir) -> list[Path]:
 def save_worst_cases(spec, seed, indices, config, base, out_dir, columns=None) -> list[Path]:
     """Re-simulate the variants ``indices`` with a saved trajectory and write their error and
     switching figures (``worst_<rank>_variant<i>_errors.png``, ``..._switching.png``)."""
-    from quadswitch_jax.sweep import resimulate
+    from quadswitch_jax.sweep.files import resimulate
 
     out = Path(out_dir)
     paths = []
@@ -113,7 +114,7 @@ def save_worst_cases(spec, seed, indices, config, base, out_dir, columns=None) -
 
 def fig_comparison(columns_by_controller: dict):
     """Box plots of the error metrics per controller (non-diverged variants) and the failure rates."""
-    from quadswitch_jax.compare import COLUMNS
+    from quadswitch_jax.sweep.compare import COLUMNS
 
     names = list(columns_by_controller)
     present = [c for c in COLUMNS if all(c[0] in cols for cols in columns_by_controller.values())]

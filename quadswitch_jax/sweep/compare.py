@@ -8,16 +8,24 @@ from __future__ import annotations
 
 import math
 
-# (column of the sweep, header, scale, unit)
-COLUMNS = (
-    ("rms_e_z_m", "RMS e_z", 100.0, "cm"),
-    ("max_e_z_m", "max |e_z|", 100.0, "cm"),
-    ("rms_e_phi_rad", "RMS e_phi", math.degrees(1.0), "deg"),
-    ("max_e_att_rad", "max |e_att|", math.degrees(1.0), "deg"),
-    ("switch_peak_e_z_m", "switch peak e_z", 100.0, "cm"),
-    ("switch_peak_e_att_rad", "switch peak e_att", math.degrees(1.0), "deg"),
-    ("max_lateral_m", "max lateral", 1.0, "m"),
+from quadswitch_jax.sweep.observer import METRIC_COLUMNS
+
+_LABELS = {name: label for name, _, label in METRIC_COLUMNS}
+
+# the sweep columns in the table, in its order: (column, scale, unit shown)
+_SHOWN = (
+    ("rms_e_z_m", 100.0, "cm"),
+    ("max_e_z_m", 100.0, "cm"),
+    ("rms_e_phi_rad", math.degrees(1.0), "deg"),
+    ("max_e_att_rad", math.degrees(1.0), "deg"),
+    ("switch_peak_e_z_m", 100.0, "cm"),
+    ("switch_peak_e_att_rad", math.degrees(1.0), "deg"),
+    ("max_lateral_m", 1.0, "m"),
 )
+
+COLUMNS = tuple((column, _LABELS[column], scale, unit) for column, scale, unit in _SHOWN)
+"""(column of the sweep, header, scale, unit): the header is the column's label in
+:data:`quadswitch_jax.sweep.observer.METRIC_COLUMNS`."""
 
 
 def row_key(column: str, unit: str, quantile: str) -> str:

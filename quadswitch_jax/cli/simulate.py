@@ -1,8 +1,5 @@
-"""Console script ``quadswitch``: thin argparse over library calls.
-
-``quadswitch simulate`` runs the paper scenario (or one overridden by ``--scenario``/``--gains``) and
-writes the paper's figures, a decimated trajectory and ``summary.json`` into ``--out``.
-"""
+"""``quadswitch simulate``: one closed-loop run of the paper scenario (or one overridden by
+``--scenario``/``--gains``); writes the paper's figures, a decimated trajectory and ``summary.json``."""
 
 from __future__ import annotations
 
@@ -17,13 +14,14 @@ import time
 import warnings
 from pathlib import Path
 
-PAPER_ADT_S = 6.57  # vartheta* as printed in Sec. 5 (the formula (10) gives 6.7597 s: docs/model.md)
+from quadswitch_jax.cli.common import PAPER_ADT_S, per_coordinate
 
 
-def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="quadswitch", description="Switched adaptive control of a payload-switching quadrotor.")
-    sub = ap.add_subparsers(dest="command", required=True)
-    sim = sub.add_parser("simulate", help="run the paper scenario (or an overridden one); figures + summary.json")
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Register ``simulate`` on the ``quadswitch`` sub-parsers."""
+    from quadswitch_jax.cli.options import add_model_arguments
+
+    sim = subparsers.add_parser("simulate", help="run the paper scenario (or an overridden one); figures + summary.json")
     sim.add_argument("--out", type=Path, default=None, help="output directory (default runs/<timestamp>/)")
     sim.add_argument("--t-final", type=float, default=None, help="horizon in s (default 60)")
     sim.add_argument("--dt", type=float, default=None, help="control/integration step in s (default 1e-3)")
@@ -33,21 +31,7 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--gains", type=Path, default=None, help="JSON of controller gains (the tuner's format)")
     sim.add_argument("--chatter-bound", type=float, default=None, help="N0 of Definition 1 (default 2)")
     sim.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-    from quadswitch_jax import cli_options, cli_sweep, cli_tune
-
-    cli_options.add_model_arguments(sim)
-
-    cli_sweep.add_parser(sub)
-    cli_tune.add_parser(sub)
-    return ap
-
-
-def _per_coordinate(values, valid: bool = True) -> dict:
-    import numpy as np
-
-    v = np.asarray(values, dtype=float)
-    out = {"z_m": v[0], "phi_deg": np.degrees(v[1]), "theta_deg": np.degrees(v[2]), "psi_deg": np.degrees(v[3])}
-    return {k: (float(x) if valid and np.isfinite(x) else None) for k, x in out.items()}
+    return add_model_arguments(sim)
 
 
 def simulate_main(args, argv) -> dict:
@@ -58,7 +42,8 @@ def simulate_main(args, argv) -> dict:
     import numpy as np
 
     import quadswitch_jax as qs
-    from quadswitch_jax import cli_options, io, plotting
+    from quadswitch_jax import io, plotting
+    from quadswitch_jax.cli import options as cli_options
 
     scenario, config = io.load_scenario(args.scenario, args.gains)
     overrides = {k: v for k, v in (("t_final", args.t_final), ("dt", args.dt), ("save_every", args.save_every)) if v is not None}
@@ -107,8 +92,8 @@ def simulate_main(args, argv) -> dict:
         "dt_s": config.dt,
         "steps": config.n_steps,
         "transient_window_s": [0.0, config.metrics_start],
-        "rms_error": _per_coordinate(qs.rms_error(m), int(m.n_samples) > 0),
-        "max_abs_error": _per_coordinate(m.max_abs_error, int(m.n_samples) > 0),
+        "rms_error": per_coordinate(qs.rms_error(m), int(m.n_samples) > 0),
+        "max_abs_error": per_coordinate(m.max_abs_error, int(m.n_samples) > 0),
         "diverged": bool(m.diverged),
         "controller": config.controller,
         "lateral_loop": config.lateral,
@@ -148,30 +133,3 @@ def simulate_main(args, argv) -> dict:
     print(f"compile {compile_s:.2f} s, run {wall_s:.3f} s; wrote {out}/summary.json, trajectory.npz"
           + ("" if args.no_plots else ", figures"))
     return summary
-
-
-def run_command(command, args, argv, prog: str) -> int:
-    """Run one sub-command; a ``ValueError`` (bad input, raised before anything runs) becomes exit
-    status 2 with a one-line message instead of a traceback."""
-    try:
-        command(args, argv)
-    except ValueError as err:
-        print(f"{prog}: error: {err}", file=sys.stderr)
-        return 2
-    return 0
-
-
-def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    args = _parser().parse_args(argv)
-    if args.command == "sweep":
-        from quadswitch_jax.cli_sweep import sweep_main as command
-    elif args.command == "tune":
-        from quadswitch_jax.cli_tune import tune_main as command
-    else:
-        command = simulate_main
-    return run_command(command, args, argv, f"quadswitch {args.command}")
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

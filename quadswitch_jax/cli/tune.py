@@ -4,9 +4,6 @@ Writes into ``--out``: ``tuned_gains.json`` (``{"gains": {...}, "tune": summary,
 ``quadswitch simulate --gains FILE``), ``history.json`` (train/test cost per step, gradient norm,
 ADT threshold), ``checkpoint.npz``/``checkpoint.json`` (resume with ``--resume``) and the figures
 ``cost_curves.png``, ``tracking_before_after.png``, ``test_cost_distribution.png``.
-
-Run it standalone as ``python -m quadswitch_jax.cli_tune ...``; ``quadswitch.cli`` wires it in as
-the ``tune`` sub-command through :func:`add_parser` and :func:`run`.
 """
 
 from __future__ import annotations
@@ -58,16 +55,9 @@ def _arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     ap.add_argument("--no-step-check", action="store_true", help="skip the dt vs dt/2 re-check of the tuned gains")
     ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
-    from quadswitch_jax.cli_options import add_model_arguments
+    from quadswitch_jax.cli.options import add_model_arguments
 
     add_model_arguments(ap)
-
-
-def run(args, argv) -> int:
-    """Execute ``quadswitch tune`` for parsed ``args``; ``argv`` is recorded as provenance. Returns the exit code."""
-    from quadswitch_jax.cli import run_command
-
-    return run_command(tune_main, args, argv, "quadswitch tune")
 
 
 def tune_main(args, argv) -> dict:
@@ -79,7 +69,7 @@ def tune_main(args, argv) -> dict:
 
     import quadswitch_jax as qs
     from quadswitch_jax import io, tune
-    from quadswitch_jax.cli_options import apply_model_arguments
+    from quadswitch_jax.cli.options import apply_model_arguments
 
     warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
     paper = qs.paper_scenario() if args.boundary_layer is None else qs.paper_scenario(args.boundary_layer)
@@ -194,14 +184,3 @@ def _plots(result, before, after, out: Path) -> None:
     fig.tight_layout()
     fig.savefig(out / "test_cost_distribution.png", dpi=120)
     plt.close(fig)
-
-
-def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    ap = argparse.ArgumentParser(prog="quadswitch tune", description=__doc__.splitlines()[0])
-    _arguments(ap)
-    return run(ap.parse_args(argv), argv)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

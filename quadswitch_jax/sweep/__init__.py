@@ -1,0 +1,116 @@
+"""Monte Carlo robustness sweeps: variant specs, sampling from a key, streaming metrics, chunking,
+sharding over devices, resume.
+
+A sweep runs ``n`` *variants* of a base scenario (the paper's by default). Variant ``i`` is drawn
+from ``jax.random.fold_in(jax.random.key(seed), i)``, so the same seed gives the same variants on
+any device count and chunk size. A :class:`SweepSpec` says what is drawn; it is static (hashable,
+no arrays) and has a JSON form (:func:`spec_from_dict`, :func:`spec_to_dict`)::
+
+    {
+      "params": {                               # any leaf of the Scenario, "group.field[index]"
+        "vehicle.mass":   {"dist": "uniform", "low": 0.8, "high": 1.2, "relative": true},
+        "gains.boundary_layer": {"dist": "choice", "values": [0.03, 0.1]},
+        "disturbance.pulse_height[3]": {"dist": "uniform", "low": 0, "high": 1e-3},
+        "initial.euler":  {"dist": "normal", "mean": 0.1, "std": 0.02}
+      },
+      "payload": {                              # physical bodies: sets vehicle.mass and .inertia
+        "airframe_mass": 1.5, "airframe_inertia": [1.69e-5, 1.69e-5, 3.38e-5],
+        "payloads": [{"mass": {"dist": "uniform", "low": 0.05, "high": 0.15},
+                      "offset": [0, 0, -0.1], "size": [0.05, 0.05, 0.05], "phases": [2, 3]}]
+      },
+      "schedule": {"dwell_factor": 1.2, "chatter_bound": 2, "max_switches": 8, "require_adt": true},
+      "settle_band": [0.005, 0.0087, 0.0087, 0.0087]
+    }
+
+Each variant streams its metrics through the rollout (no trajectory is stored) and gives one row
+of scalar columns plus per-switch arrays; :func:`run_sweep` returns them with a summary and
+:func:`write_outputs` writes ``metrics.npz``, ``metrics.csv`` and ``summary.json``.
+
+Where things are (every name below is also importable from this package):
+
+- :mod:`~quadswitch_jax.sweep.spec`: :class:`SweepSpec`, :class:`Dist`, :class:`PayloadModel`,
+  :class:`Payload`, :class:`ScheduleSpec`, :data:`DEFAULT_SPEC`, the JSON form, :func:`resolve_spec`,
+  :func:`validate_spec`.
+- :mod:`~quadswitch_jax.sweep.distributions`: the distributions (:data:`KINDS`), their checks and draws.
+- :mod:`~quadswitch_jax.sweep.paths`: parameter paths ``"group.field[i, j]"``.
+- :mod:`~quadswitch_jax.sweep.sampling`: the payload model's bodies, random schedules
+  (:func:`sample_schedule`), :func:`sample_variant`, :func:`sample_variants`.
+- :mod:`~quadswitch_jax.sweep.observer`: :class:`SweepMetrics`, the :data:`SWEEP` observer
+  (:func:`make_observer`), :func:`settle_reference`, :func:`finalize`, the column table
+  :data:`METRIC_COLUMNS`.
+- :mod:`~quadswitch_jax.sweep.runner`: :func:`run_sweep`, :class:`SweepResult`, chunk sizing, the
+  manifest and resume, multi-host gathering.
+- :mod:`~quadswitch_jax.sweep.stats`: :func:`wilson_interval`, :func:`summarize`.
+- :mod:`~quadswitch_jax.sweep.files`: :func:`write_outputs`, :func:`load_metrics`,
+  :func:`worst_variants`, :func:`resimulate`.
+- :mod:`~quadswitch_jax.sweep.compare`: the side-by-side table of several controllers' sweeps.
+- :mod:`~quadswitch_jax.sweep.plots`: Matplotlib figures; loaded on first use of ``sweep.plots``
+  (it selects the Agg backend), not by ``import quadswitch_jax``.
+"""
+
+from __future__ import annotations
+
+from quadswitch_jax.sweep import compare
+from quadswitch_jax.sweep.distributions import KINDS
+from quadswitch_jax.sweep.files import (
+    _jsonable,  # noqa: F401 -- private, used by cli.sweep
+    load_metrics,
+    resimulate,
+    worst_variants,
+    write_outputs,
+)
+from quadswitch_jax.sweep.observer import (
+    COORDS,
+    DEFAULT_SETTLE_BAND,
+    FLAG_COLUMNS,
+    METRIC_COLUMNS,
+    SWEEP,
+    UNITS,
+    SweepMetrics,
+    finalize,
+    make_observer,
+    settle_reference,
+)
+from quadswitch_jax.sweep.runner import (
+    FORMAT_VERSION,
+    MANIFEST,
+    SweepResult,
+    available_memory_bytes,
+    bytes_per_variant,
+    chunk_size_for_budget,
+    run_sweep,
+    sweep_config,
+)
+from quadswitch_jax.sweep.sampling import payload_bodies, sample_schedule, sample_variant, sample_variants
+from quadswitch_jax.sweep.spec import (
+    DEFAULT_SPEC,
+    GROUPS,
+    Dist,
+    Payload,
+    PayloadModel,
+    ScheduleSpec,
+    SweepSpec,
+    load_spec,
+    resolve_spec,
+    spec_from_dict,
+    spec_to_dict,
+    validate_spec,
+)
+from quadswitch_jax.sweep.stats import QUANTILES, summarize, wilson_interval
+
+__all__ = [
+    "COORDS", "DEFAULT_SETTLE_BAND", "DEFAULT_SPEC", "FLAG_COLUMNS", "FORMAT_VERSION", "GROUPS", "KINDS", "MANIFEST",
+    "METRIC_COLUMNS", "QUANTILES", "SWEEP", "UNITS", "Dist", "Payload", "PayloadModel", "ScheduleSpec", "SweepMetrics",
+    "SweepResult", "SweepSpec", "available_memory_bytes", "bytes_per_variant", "chunk_size_for_budget", "compare",
+    "finalize", "load_metrics", "load_spec", "make_observer", "payload_bodies", "resimulate", "resolve_spec",
+    "run_sweep", "sample_schedule", "sample_variant", "sample_variants", "settle_reference", "spec_from_dict",
+    "spec_to_dict", "summarize", "sweep_config", "validate_spec", "wilson_interval", "worst_variants", "write_outputs",
+]
+
+
+def __getattr__(name: str):
+    if name == "plots":  # Matplotlib only when asked for
+        import importlib
+
+        return importlib.import_module("quadswitch_jax.sweep.plots")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

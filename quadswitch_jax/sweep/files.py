@@ -1,0 +1,92 @@
+"""Sweep files: ``metrics.npz``, ``metrics.csv`` and ``summary.json`` (:func:`write_outputs`,
+:func:`load_metrics`), and going back from a row to its run: :func:`worst_variants` and
+:func:`resimulate` (the variant's trajectory, with the same draw).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from quadswitch_jax.core.params import Scenario, SimConfig
+from quadswitch_jax.sweep.observer import make_observer
+from quadswitch_jax.sweep.sampling import sample_variants
+from quadswitch_jax.sweep.spec import SweepSpec, resolve_spec
+
+if TYPE_CHECKING:
+    from quadswitch_jax.sweep.runner import SweepResult
+
+
+def write_outputs(result: SweepResult, out) -> list[Path]:
+    """Write ``metrics.npz`` (columns and per-switch arrays), ``metrics.csv`` and ``summary.json``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cols = result.columns
+    np.savez_compressed(out / "metrics.npz", variant=np.arange(len(cols["diverged"])), **cols, **result.arrays)
+    names = list(cols)
+    n = len(cols["diverged"])
+    with open(out / "metrics.csv", "w") as f:
+        f.write(",".join(["variant"] + names) + "\n")
+        mats = [np.asarray(cols[k]) for k in names]
+        for i in range(n):
+            f.write(",".join([str(i)] + [_fmt(m[i]) for m in mats]) + "\n")
+    (out / "summary.json").write_text(json.dumps(_jsonable(result.summary), indent=1))
+    return [out / "metrics.npz", out / "metrics.csv", out / "summary.json"]
+
+
+def _fmt(x) -> str:
+    if isinstance(x, (np.bool_, bool)):
+        return "1" if x else "0"
+    if np.issubdtype(np.asarray(x).dtype, np.integer):
+        return str(int(x))
+    return repr(float(x))
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None if math.isnan(x) else ("inf" if x > 0 else "-inf")
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
+        return _jsonable(x.item())
+    return x
+
+
+def load_metrics(out) -> dict:
+    """Read ``metrics.npz`` back as a dict of arrays."""
+    with np.load(Path(out) / "metrics.npz") as z:
+        return {k: z[k] for k in z.files}
+
+
+def resimulate(spec: SweepSpec, seed: int, index: int, config: SimConfig, base: Scenario | None = None, observer=None):
+    """Re-run variant ``index`` of a sweep with its trajectory saved (``config.save_every``), via
+    :func:`quadswitch_jax.core.rollout`: returns ``(scenario, RolloutResult)``."""
+    from quadswitch_jax.core.rollout import rollout_jit
+    from quadswitch_jax.scenarios import paper_scenario
+
+    base = paper_scenario() if base is None else base
+    spec = resolve_spec(spec, base)
+    batch = sample_variants(spec, base, jax.random.key(seed), jnp.asarray([index], jnp.int32))
+    scn = jax.tree.map(lambda x: x[0], batch)
+    return scn, rollout_jit(scn, config, observer or make_observer(spec.settle_band))
+
+
+def worst_variants(columns: dict, metric: str = "max_e_z_m", k: int = 3, include_diverged: bool = True) -> list[int]:
+    """Indices of the ``k`` worst variants: diverged ones first (earliest divergence first), then
+    by ``metric`` descending."""
+    div = np.asarray(columns["diverged"], bool)
+    order = []
+    if include_diverged:
+        t = np.asarray(columns["diverged_time_s"], float)
+        order += [int(i) for i in np.argsort(np.where(div, t, np.inf))[: int(div.sum())]]
+    v = np.where(div, -np.inf, np.nan_to_num(np.asarray(columns[metric], float), nan=-np.inf))
+    order += [int(i) for i in np.argsort(-v, kind="stable") if not div[i]]
+    return order[:k]

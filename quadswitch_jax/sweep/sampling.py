@@ -1,0 +1,137 @@
+"""Drawing variants: the physical payload model, random schedules, and :func:`sample_variant`, which
+draws variant ``i`` of a sweep from ``fold_in(key, i)`` alone.
+
+The physical payload model (:class:`~quadswitch_jax.sweep.spec.PayloadModel`) builds each phase as
+the airframe plus the payloads it carries (point masses or solid boxes at an offset from the
+airframe's centre of mass); the inertia about the combined centre of mass follows from the
+parallel-axis theorem. Products of inertia are dropped (the plant (A1) takes a diagonal inertia);
+the diagonal of a sum of physical bodies still satisfies the triangle inequality, so every sampled
+phase is a possible rigid body.
+
+Random schedules (:class:`~quadswitch_jax.sweep.spec.ScheduleSpec`) satisfy Definition 1 with ADT
+``dwell_time`` and chatter bound N0 by construction (:func:`sample_schedule`); a ``dwell_time``
+below vartheta* of (10) gives schedules that violate the switching law (useful to show what the ADT
+buys), and ``require_adt`` turns that into an error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import zlib
+from typing import TYPE_CHECKING
+
+import jax
+import jax.numpy as jnp
+
+from quadswitch_jax.core.params import Scenario
+from quadswitch_jax.core.switching import Schedule
+from quadswitch_jax.sweep.distributions import _draw
+from quadswitch_jax.sweep.paths import _leaf, _parse_path
+
+if TYPE_CHECKING:
+    from quadswitch_jax.sweep.spec import PayloadModel, ScheduleSpec, SweepSpec
+
+
+def _stable_id(name: str) -> int:
+    return zlib.crc32(name.encode()) & 0x7FFFFFFF
+
+
+def _box_inertia(mass, size):
+    sx, sy, sz = size[0] ** 2, size[1] ** 2, size[2] ** 2
+    return mass / 12.0 * jnp.stack([sy + sz, sx + sz, sx + sy])
+
+
+def _parallel_axis(mass, r):
+    """Diagonal of m (|r|^2 I - r r^T)."""
+    return mass * (jnp.sum(r * r) - r * r)
+
+
+def payload_bodies(model: PayloadModel, key, n_subsystems: int, dtype):
+    """Masses ``(N,)`` and diagonal inertias ``(N, 3)`` of the phases built from ``model`` (one draw)."""
+    k_m, k_i = jax.random.fold_in(key, 1), jax.random.fold_in(key, 2)
+    m0 = _draw(model.airframe_mass, k_m, (), dtype)
+    i0 = _draw(model.airframe_inertia, k_i, (3,), dtype)
+    loads = []
+    for j, p in enumerate(model.payloads):
+        kj = jax.random.fold_in(key, 100 + j)
+        loads.append((_draw(p.mass, jax.random.fold_in(kj, 0), (), dtype), _draw(p.offset, jax.random.fold_in(kj, 1), (3,), dtype),
+                      _draw(p.size, jax.random.fold_in(kj, 2), (3,), dtype), p.phases))
+    masses, inertias = [], []
+    for phase in range(1, n_subsystems + 1):
+        carried = [(m, r, s) for m, r, s, ph in loads if phase in ph]
+        total = m0 + sum((m for m, _, _ in carried), jnp.zeros((), dtype))
+        com = sum((m * r for m, r, _ in carried), jnp.zeros(3, dtype)) / total
+        inertia = i0 + _parallel_axis(m0, -com)
+        for m, r, s in carried:
+            inertia = inertia + _box_inertia(m, s) + _parallel_axis(m, r - com)
+        masses.append(total)
+        inertias.append(inertia)
+    return jnp.stack(masses), jnp.stack(inertias)
+
+
+def sample_schedule(spec: ScheduleSpec, key, n_subsystems: int, t_final: float, dtype) -> Schedule:
+    """A random schedule satisfying Definition 1 with ADT ``spec.dwell_time`` and N0 (JAX; one draw).
+
+    Switch j is placed at the earliest time Definition 1 allows given the earlier switches,
+    max_i (t_i + (j - i + 1 - N0) vartheta), plus an exponential gap; the next subsystem is uniform
+    over the others. Switches at or after ``t_final`` become +inf padding.
+    """
+    vt, n0 = float(spec.dwell_time), float(spec.chatter_bound)
+    gap = vt / 2 if spec.mean_extra_gap is None else float(spec.mean_extra_gap)
+    k_t, k_m = jax.random.split(key)
+    gaps = gap * jax.random.exponential(k_t, (spec.max_switches,), dtype)
+    hops = jax.random.randint(k_m, (spec.max_switches,), 1, n_subsystems)
+    times = []
+    for j in range(spec.max_switches):
+        earliest = jnp.zeros((), dtype)
+        for i in range(j):
+            count = j - i + 1
+            if count > n0:
+                earliest = jnp.maximum(earliest, times[i] + (count - n0) * vt)
+        if j:
+            earliest = jnp.maximum(earliest, times[-1])
+        times.append(earliest + gaps[j] + 1e-9)
+    t = jnp.stack(times)
+    t = jnp.where(t < t_final, t, jnp.inf).astype(dtype)
+    modes = jnp.mod(spec.first_mode - 1 + jnp.concatenate([jnp.zeros(1, jnp.int32), jnp.cumsum(hops)]), n_subsystems)
+    return Schedule(t, modes.astype(jnp.int32))
+
+
+def sample_variant(spec: SweepSpec, base: Scenario, key, index) -> Scenario:
+    """Variant ``index`` of the sweep: its draws use ``fold_in(key, index)`` only (one variant, jittable)."""
+    vkey = jax.random.fold_in(key, index)
+    scn = base
+    for path, d in spec.params:
+        group, field, idx = _parse_path(path)
+        leaf = jnp.asarray(_leaf(scn, group, field))
+        target = leaf[idx] if idx is not None else leaf
+        value = _draw(d, jax.random.fold_in(vkey, _stable_id(path)), target.shape, leaf.dtype, nominal=target)
+        new = leaf.at[idx].set(value) if idx is not None else value
+        scn = dataclasses.replace(scn, **{group: dataclasses.replace(getattr(scn, group), **{field: new})})
+    if spec.payload is not None:
+        dtype = jnp.asarray(base.vehicle.mass).dtype
+        mass, inertia = payload_bodies(spec.payload, jax.random.fold_in(vkey, _stable_id("payload")), base.n_subsystems, dtype)
+        scn = dataclasses.replace(scn, vehicle=dataclasses.replace(scn.vehicle, mass=mass, inertia=inertia))
+    if spec.schedule is not None:
+        s = spec.schedule
+        dtype = jnp.asarray(base.plant_schedule.switch_times).dtype
+        # t_final is not part of the spec: the sampler pads at the schedule's own horizon (1e9 s), the
+        # rollout never reaches later switches, and the metrics count only switches before t_final.
+        plant = sample_schedule(s, jax.random.fold_in(vkey, _stable_id("schedule")), base.n_subsystems, 1e9, dtype)
+        ctrl = plant
+        if s.controller_delay is not None:
+            delay = _draw(s.controller_delay, jax.random.fold_in(vkey, _stable_id("controller_delay")), (), dtype)
+            ctrl = Schedule(plant.switch_times + delay, plant.modes)
+        scn = dataclasses.replace(scn, plant_schedule=plant, controller_schedule=ctrl)
+    # Each variant its own sensor-noise realisation (read only when config.sensors == "noisy"), drawn
+    # from the base scenario's sensor.seed and the variant index: another base seed, other noise.
+    seed = jax.random.randint(jax.random.fold_in(jax.random.key(base.sensor.seed), index), (), 0, jnp.iinfo(jnp.int32).max)
+    scn = dataclasses.replace(scn, sensor=dataclasses.replace(scn.sensor, seed=seed.astype(jnp.int32)))
+    return scn
+
+
+@functools.partial(jax.jit, static_argnames="spec")
+def sample_variants(spec: SweepSpec, base: Scenario, key, indices) -> Scenario:
+    """Variants ``indices`` as one batched Scenario (every leaf with a leading axis)."""
+    return jax.vmap(lambda i: sample_variant(spec, base, key, i))(indices)

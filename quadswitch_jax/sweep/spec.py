@@ -1,0 +1,375 @@
+"""What a sweep varies: :class:`SweepSpec` (parameter distributions, the physical payload model,
+random schedules, the settle band), its JSON form (:func:`spec_from_dict`, :func:`spec_to_dict`,
+:func:`load_spec`), and the checks against the base scenario (:func:`validate_spec`), all run
+before anything is traced.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from quadswitch_jax.core.params import PARAMETER_GROUPS, Scenario, SimConfig
+from quadswitch_jax.core.switching import DEFAULT_CHATTER_BOUND, adt_threshold
+from quadswitch_jax.core.validation import (
+    NONNEGATIVE_LEAVES,
+    POSITIVE_LEAVES,
+    validate_config,
+    validate_options,
+    validate_scenario,
+)
+from quadswitch_jax.sweep.distributions import KINDS, _check_dist, _support
+from quadswitch_jax.sweep.observer import DEFAULT_SETTLE_BAND
+from quadswitch_jax.sweep.paths import _leaf, _parse_path
+from quadswitch_jax.sweep.sampling import sample_variants
+
+GROUPS = PARAMETER_GROUPS
+DEFAULT_SPEC = {"params": {"vehicle.mass": {"dist": "uniform", "low": 0.8, "high": 1.2, "relative": True},
+                           "vehicle.inertia": {"dist": "uniform", "low": 0.8, "high": 1.2, "relative": True}}}
+"""The spec used when none is given: masses and inertias of every phase +-20 % of the paper's (the
+robustness study of docs/sweeps.md)."""
+
+
+def _tup(x):
+    """A hashable (nested tuple) copy of a number or (nested) list."""
+    if x is None:
+        return None
+    a = np.asarray(x, dtype=np.float64)
+    return float(a) if a.ndim == 0 else tuple(_tup(v) for v in a)
+
+
+@dataclasses.dataclass(frozen=True)
+class Dist:
+    """One distribution; bounds are numbers or nested tuples that broadcast to the target shape.
+
+    Attributes:
+        kind: ``"fixed"``, ``"uniform"``, ``"normal"``, ``"lognormal"`` or ``"choice"``.
+        value: fixed value.
+        low, high: uniform bounds.
+        mean, std: normal.
+        median, sigma: lognormal, exp(log(median) + sigma N(0, 1)).
+        values: choice (uniform over the listed values).
+        relative: multiply the nominal leaf instead of replacing it.
+        shared: one draw for the whole leaf (or indexed part) instead of one per entry.
+    """
+
+    kind: str
+    value: Any = None
+    low: Any = None
+    high: Any = None
+    mean: Any = None
+    std: Any = None
+    median: Any = None
+    sigma: Any = None
+    values: Any = None
+    relative: bool = False
+    shared: bool = False
+
+    def support(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lowest, highest) value the distribution can draw (normal: mean -/+ 6 std)."""
+        return _support(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class Payload:
+    """A payload carried in some phases: a point mass (size 0) or a solid box at an offset.
+
+    Attributes:
+        mass: kg.
+        offset: ``(3,)`` m, its centre from the airframe's centre of mass, body frame.
+        size: ``(3,)`` m, box edge lengths (0: point mass).
+        phases: 1-based phases that carry it.
+    """
+
+    mass: Dist
+    offset: Dist
+    size: Dist
+    phases: tuple
+
+
+@dataclasses.dataclass(frozen=True)
+class PayloadModel:
+    """Physical phases: airframe (mass kg, principal inertia ``(3,)`` kg m^2) plus payloads."""
+
+    airframe_mass: Dist
+    airframe_inertia: Dist
+    payloads: tuple
+
+
+@dataclasses.dataclass(frozen=True)
+class ScheduleSpec:
+    """Random switching signals (the same for plant and controller, up to ``controller_delay``).
+
+    Attributes:
+        dwell_time: vartheta (s) of Definition 1 that every schedule satisfies; resolved from
+            ``dwell_factor`` x vartheta* of the nominal gains when that is given instead.
+        dwell_factor: dwell time as a multiple of vartheta* of (10) for the base gains.
+        chatter_bound: N0 of Definition 1.
+        max_switches: switch slots K (switches past t_final are padding).
+        mean_extra_gap: s, mean of the exponential gap added to the earliest allowed switch time
+            (default dwell_time / 2).
+        first_mode: 1-based subsystem active from t = 0.
+        require_adt: refuse a dwell time that does not exceed vartheta* of (10).
+        controller_delay: optional, s >= 0: the controller switches this long after the plant
+            (one draw per variant, all switches).
+    """
+
+    dwell_time: float | None = None
+    dwell_factor: float | None = None
+    chatter_bound: float = DEFAULT_CHATTER_BOUND
+    max_switches: int = 8
+    mean_extra_gap: float | None = None
+    first_mode: int = 1
+    require_adt: bool = False
+    controller_delay: Dist | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    """What varies across variants, and how the metrics are measured (static, hashable).
+
+    Attributes:
+        params: ``((path, Dist), ...)`` sorted by path; path ``"group.field"`` or ``"group.field[i, j]"``.
+        payload: optional physical payload model (sets ``vehicle.mass`` and ``vehicle.inertia``).
+        schedule: optional random schedules (else the base scenario's schedules for every variant).
+        settle_band: ``(4,)`` band on |e - e*| (m, rad, rad, rad) that counts as settled.
+    """
+
+    params: tuple = ()
+    payload: PayloadModel | None = None
+    schedule: ScheduleSpec | None = None
+    settle_band: tuple = DEFAULT_SETTLE_BAND
+
+
+def _dist_from(value, where: str) -> Dist:
+    if not isinstance(value, dict):
+        try:
+            return Dist("fixed", value=_tup(value))
+        except (TypeError, ValueError):
+            raise ValueError(f"{where} must be a number, a list, or a distribution object; got {value!r}") from None
+    kind = value.get("dist", "fixed" if "value" in value else None)
+    if kind not in KINDS:
+        raise ValueError(f"{where}.dist must be one of {sorted(KINDS)}; got {kind!r}")
+    allowed = set(KINDS[kind]) | {"dist", "relative", "shared"}
+    unknown = set(value) - allowed
+    if unknown:
+        raise ValueError(f"{where}: unknown key(s) {sorted(unknown)} for dist {kind!r}; allowed {sorted(allowed)}")
+    missing = [k for k in KINDS[kind] if k not in value]
+    if missing:
+        raise ValueError(f"{where}: dist {kind!r} needs {missing}")
+    try:
+        fields = {k: _tup(value[k]) for k in KINDS[kind]}
+    except (TypeError, ValueError):
+        raise ValueError(f"{where}: parameters of dist {kind!r} must be numbers or lists; got {value!r}") from None
+    return Dist(kind, relative=bool(value.get("relative", False)), shared=bool(value.get("shared", False)), **fields)
+
+
+def _dist_to(d: Dist) -> dict:
+    out = {"dist": d.kind, **{k: getattr(d, k) for k in KINDS[d.kind]}}
+    if d.relative:
+        out["relative"] = True
+    if d.shared:
+        out["shared"] = True
+    return out
+
+
+def spec_from_dict(data: dict) -> SweepSpec:
+    """The :class:`SweepSpec` of a JSON-style dict (module docstring); unknown keys raise ``ValueError``."""
+    if not isinstance(data, dict):
+        raise ValueError(f"a sweep spec must be a JSON object; got {type(data).__name__}")
+    unknown = set(data) - {"params", "payload", "schedule", "settle_band"}
+    if unknown:
+        raise ValueError(f"unknown sweep spec section(s) {sorted(unknown)}; known: params, payload, schedule, settle_band")
+    params = data.get("params", {}) or {}
+    if not isinstance(params, dict):
+        raise ValueError("sweep spec 'params' must map parameter paths to distributions")
+    entries = tuple(sorted((str(k), _dist_from(v, f"params[{k!r}]")) for k, v in params.items()))
+    payload = None
+    if data.get("payload") is not None:
+        p = data["payload"]
+        bad = set(p) - {"airframe_mass", "airframe_inertia", "payloads"}
+        if bad:
+            raise ValueError(f"unknown payload key(s) {sorted(bad)}; known: airframe_mass, airframe_inertia, payloads")
+        for key in ("airframe_mass", "airframe_inertia"):
+            if key not in p:
+                raise ValueError(f"payload needs {key!r}")
+        loads = []
+        for i, item in enumerate(p.get("payloads", [])):
+            bad = set(item) - {"mass", "offset", "size", "phases"}
+            if bad or "mass" not in item or "phases" not in item:
+                raise ValueError(f"payload.payloads[{i}] needs 'mass' and 'phases' (optional 'offset', 'size'); got keys {sorted(item)}")
+            loads.append(Payload(
+                mass=_dist_from(item["mass"], f"payload.payloads[{i}].mass"),
+                offset=_dist_from(item.get("offset", [0.0, 0.0, 0.0]), f"payload.payloads[{i}].offset"),
+                size=_dist_from(item.get("size", [0.0, 0.0, 0.0]), f"payload.payloads[{i}].size"),
+                phases=tuple(int(x) for x in item["phases"]),
+            ))
+        payload = PayloadModel(_dist_from(p["airframe_mass"], "payload.airframe_mass"),
+                               _dist_from(p["airframe_inertia"], "payload.airframe_inertia"), tuple(loads))
+    schedule = None
+    if data.get("schedule") is not None:
+        s = dict(data["schedule"])
+        names = {f.name for f in dataclasses.fields(ScheduleSpec)}
+        bad = set(s) - names
+        if bad:
+            raise ValueError(f"unknown schedule key(s) {sorted(bad)}; known: {sorted(names)}")
+        if s.get("controller_delay") is not None:
+            s["controller_delay"] = _dist_from(s["controller_delay"], "schedule.controller_delay")
+        for k in ("dwell_time", "dwell_factor", "chatter_bound", "mean_extra_gap"):
+            if s.get(k) is not None:
+                s[k] = float(s[k])
+        for k in ("max_switches", "first_mode"):
+            if k in s:
+                s[k] = int(s[k])
+        schedule = ScheduleSpec(**s)
+    band = _tup(data.get("settle_band", DEFAULT_SETTLE_BAND))
+    band = tuple(np.broadcast_to(np.asarray(band, float), (4,)).tolist())
+    return SweepSpec(entries, payload, schedule, band)
+
+
+def spec_to_dict(spec: SweepSpec) -> dict:
+    """The JSON form of a spec (inverse of :func:`spec_from_dict`)."""
+    out: dict = {"params": {k: _dist_to(d) for k, d in spec.params}, "settle_band": list(spec.settle_band)}
+    if spec.payload is not None:
+        p = spec.payload
+        out["payload"] = {"airframe_mass": _dist_to(p.airframe_mass), "airframe_inertia": _dist_to(p.airframe_inertia),
+                          "payloads": [{"mass": _dist_to(x.mass), "offset": _dist_to(x.offset), "size": _dist_to(x.size),
+                                        "phases": list(x.phases)} for x in p.payloads]}
+    if spec.schedule is not None:
+        s = dataclasses.asdict(spec.schedule)
+        s["controller_delay"] = None if spec.schedule.controller_delay is None else _dist_to(spec.schedule.controller_delay)
+        out["schedule"] = s
+    return out
+
+
+def load_spec(path) -> SweepSpec:
+    """Read a JSON sweep spec."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path} is not valid JSON: {err}") from None
+    return spec_from_dict(data)
+
+
+
+def resolve_spec(spec: SweepSpec, base: Scenario) -> SweepSpec:
+    """Fill the values that depend on the base scenario (the dwell time from ``dwell_factor``)."""
+    s = spec.schedule
+    if s is not None and s.dwell_time is None and s.dwell_factor is not None:
+        thr = float(adt_threshold(base.gains).threshold)
+        spec = dataclasses.replace(spec, schedule=dataclasses.replace(s, dwell_time=s.dwell_factor * thr))
+    return spec
+
+
+
+def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: int = 8) -> SweepSpec:
+    """Check a spec against the base scenario before anything runs; return it resolved.
+
+    Raises:
+        ValueError: unknown parameter path or index, a distribution that can leave a parameter's
+            range (e.g. a negative mass), malformed payloads or schedules, a dwell time not above
+            vartheta* of (10) when ``require_adt`` is set; then, on ``probe`` sampled variants, any
+            error of :func:`quadswitch_jax.validate_scenario` (e.g. (9e), (9f)).
+    """
+    validate_config(config)
+    if config.metrics_start >= config.t_final:
+        raise ValueError(
+            f"the transient window (SimConfig.metrics_start = {config.metrics_start:g} s, --transient) covers the whole "
+            f"horizon (t_final = {config.t_final:g} s): every post-transient metric would be empty; "
+            "lower the transient or lengthen the run"
+        )
+    validate_scenario(base)
+    validate_options(base, config)
+    n_sub = base.n_subsystems
+    seen = set()
+    for path, d in spec.params:
+        group, field, idx = _parse_path(path)
+        if group not in GROUPS:
+            if group in ("plant_schedule", "controller_schedule"):
+                raise ValueError(f"parameter {path!r}: schedules are sampled by the 'schedule' section, not 'params'")
+            raise ValueError(f"unknown parameter {path!r}: group {group!r} is not one of {list(GROUPS)}")
+        names = [f.name for f in dataclasses.fields(getattr(base, group))]
+        if field not in names:
+            raise ValueError(f"unknown parameter {path!r}: {group} has fields {names}")
+        leaf = np.asarray(_leaf(base, group, field))
+        try:
+            target = leaf[idx] if idx is not None else leaf
+        except IndexError:
+            raise ValueError(f"parameter {path!r}: index out of range for shape {leaf.shape}") from None
+        key = f"{group}.{field}"
+        if key == "sensor.seed":
+            raise ValueError("parameter 'sensor.seed' cannot be sampled: each variant's noise seed is drawn from the "
+                             "base scenario's sensor.seed and the variant index; set sensor.seed in the base scenario")
+        if key in seen and idx is None:
+            raise ValueError(f"parameter {key!r} is given twice")
+        seen.add(key)
+        if spec.payload is not None and key in ("vehicle.mass", "vehicle.inertia"):
+            raise ValueError(f"parameter {path!r} conflicts with the payload model, which sets vehicle.mass and vehicle.inertia")
+        _check_dist(d, f"parameter {path!r}", np.shape(target), positive=key in POSITIVE_LEAVES, nonnegative=key in NONNEGATIVE_LEAVES,
+                    nominal=target)
+    if spec.payload is not None:
+        p = spec.payload
+        _check_dist(p.airframe_mass, "payload.airframe_mass (kg)", (), positive=True)
+        _check_dist(p.airframe_inertia, "payload.airframe_inertia (kg m^2)", (3,), positive=True)
+        for i, x in enumerate(p.payloads):
+            _check_dist(x.mass, f"payload.payloads[{i}].mass (kg)", (), positive=True)
+            _check_dist(x.offset, f"payload.payloads[{i}].offset (m)", (3,))
+            _check_dist(x.size, f"payload.payloads[{i}].size (m)", (3,), nonnegative=True)
+            if not x.phases or any(not (1 <= ph <= n_sub) for ph in x.phases):
+                raise ValueError(f"payload.payloads[{i}].phases must be 1-based ids in 1..{n_sub}; got {list(x.phases)}")
+            for j, name in ((x.mass, "mass"), (x.offset, "offset"), (x.size, "size"), (p.airframe_mass, "airframe_mass"),
+                            (p.airframe_inertia, "airframe_inertia")):
+                if j.relative:
+                    raise ValueError(f"payload.{name}: relative distributions have no nominal value in the payload model")
+    if len(spec.settle_band) != 4 or not all(b > 0 for b in spec.settle_band):
+        raise ValueError(f"settle_band must be 4 numbers > 0 (m, rad, rad, rad); got {list(spec.settle_band)}")
+    spec = resolve_spec(spec, base)
+    s = spec.schedule
+    if s is not None:
+        if s.dwell_time is None:
+            raise ValueError("schedule needs 'dwell_time' (s) or 'dwell_factor' (multiple of vartheta* of (10))")
+        if not (math.isfinite(s.dwell_time) and s.dwell_time > 0):
+            raise ValueError(f"schedule.dwell_time must be > 0 (s); got {s.dwell_time}")
+        if not s.chatter_bound >= 1:
+            raise ValueError(f"schedule.chatter_bound N0 must be >= 1; got {s.chatter_bound}")
+        if not (isinstance(s.max_switches, int) and s.max_switches >= 1):
+            raise ValueError(f"schedule.max_switches must be an integer >= 1; got {s.max_switches}")
+        if s.mean_extra_gap is not None and not s.mean_extra_gap >= 0:
+            raise ValueError(f"schedule.mean_extra_gap must be >= 0 (s); got {s.mean_extra_gap}")
+        if not 1 <= s.first_mode <= n_sub:
+            raise ValueError(f"schedule.first_mode must be a 1-based id in 1..{n_sub}; got {s.first_mode}")
+        if n_sub < 2:
+            raise ValueError("schedule: random schedules need at least 2 subsystems")
+        if s.controller_delay is not None:
+            _check_dist(s.controller_delay, "schedule.controller_delay (s)", (), nonnegative=True)
+        thr = float(adt_threshold(base.gains).threshold)
+        if s.require_adt and not s.dwell_time > thr:
+            raise ValueError(
+                f"schedule.dwell_time = {s.dwell_time:.6g} s does not exceed the ADT threshold vartheta* = {thr:.4f} s "
+                "of (10) for the base gains, and schedule.require_adt is set (raise dwell_time, or unset require_adt "
+                "to study ADT-violating schedules)")
+        if s.require_adt and any(p.split(".")[0] == "gains" and p.split(".")[1].split("[")[0] in ("k1", "k2", "q", "kappa_fraction")
+                                 for p, _ in spec.params):
+            raise ValueError("schedule.require_adt with sampled k1, k2, q or kappa_fraction: vartheta* varies per variant; "
+                             "unset require_adt and read the per-variant 'adt_ok' column instead")
+    if probe:
+        import warnings
+
+        from quadswitch_jax.core.params import PhysicalPlausibilityWarning
+
+        batch = sample_variants(spec, base, jax.random.key(0), jnp.arange(probe))
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", PhysicalPlausibilityWarning)
+                validate_scenario(batch)
+                validate_options(batch, config)
+        except ValueError as err:
+            raise ValueError(f"sampled variants are invalid: {err}") from None
+    return spec
