@@ -29,6 +29,7 @@ from quadswitch_jax.core.params import (
     VehicleParams,
     as_dtype,
 )
+from quadswitch_jax.core.profiles import mission_schedule
 from quadswitch_jax.core.rollout import (
     Record,
     RolloutResult,
@@ -65,7 +66,13 @@ from quadswitch_jax.core.validation import (
 from quadswitch_jax.realism.actuation import ActuatorParams
 from quadswitch_jax.realism.lateral import LateralParams
 from quadswitch_jax.realism.sensing import SensorParams
-from quadswitch_jax.scenarios import paper_config, paper_scenario
+from quadswitch_jax.scenarios import (
+    PRESETS,
+    paper_config,
+    paper_scenario,
+    vertical_operation_config,
+    vertical_operation_scenario,
+)
 from quadswitch_jax.sweep import (
     SWEEP,
     Dist,

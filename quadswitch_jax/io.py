@@ -5,7 +5,9 @@ The JSON form mirrors the pytrees: ``{"vehicle": {"mass": [...], ...}, "gains": 
 "plant_schedule": {"switch_times": [...], "subsystems": [1, 2, ...]}, "controller_schedule": ...,
 "config": {"dt": ..., ...}}``. Subsystem ids are 1-based here, as in the paper. Any subset may be
 given as an override of a base scenario; a value that broadcasts to the base leaf's shape is
-broadcast (``"alpha": 0.7`` sets every alpha). When ``plant_schedule`` is overridden and
+broadcast (``"alpha": 0.7`` sets every alpha), except a profile table (``knot_time``, ``window_height``,
+..., see docs/missions.md), which takes the file's shape: the file gives its rows, ``[]`` empties it.
+Empty profile tables are left out of :func:`scenario_to_dict`. When ``plant_schedule`` is overridden and
 ``controller_schedule`` is not, the controller follows the new plant schedule.
 """
 
@@ -25,6 +27,7 @@ from quadswitch_jax.core.params import (
     GainParams,
     Scenario,
     SimConfig,
+    table_fields,
 )
 from quadswitch_jax.core.switching import Schedule, finite_switch_times, make_schedule
 
@@ -33,12 +36,16 @@ def _override_group(obj, values: dict, where: str):
     if not isinstance(values, dict):
         raise ValueError(f"{where} must be a JSON object of fields; got {type(values).__name__}")
     names = {f.name for f in dataclasses.fields(obj)}
+    tables = table_fields(obj)
     changes = {}
     for key, value in values.items():
         if key not in names:
             raise ValueError(f"unknown parameter {where}.{key}; known: {sorted(names)}")
         base = np.asarray(getattr(obj, key))
         new = np.asarray(value, dtype=np.float64)
+        if key in tables:  # a profile table: the file gives its rows (never broadcast); [] empties it
+            changes[key] = jnp.asarray(new.reshape((0,) + base.shape[1:]) if new.size == 0 else new, dtype=base.dtype)
+            continue
         try:
             new = np.broadcast_to(new, base.shape) if new.shape != base.shape else new
         except ValueError:
@@ -90,8 +97,9 @@ def schedule_to_dict(schedule: Schedule) -> dict:
 
 def scenario_to_dict(scenario: Scenario, config: SimConfig | None = None) -> dict:
     """The fully resolved scenario (and config) as JSON-ready data, ids 1-based."""
-    out = {g: {f.name: _tolist(getattr(getattr(scenario, g), f.name)) for f in dataclasses.fields(getattr(scenario, g))}
-           for g in PARAMETER_GROUPS}
+    out = {g: {f.name: _tolist(getattr(getattr(scenario, g), f.name)) for f in dataclasses.fields(getattr(scenario, g))
+               if not (f.metadata.get("table") and np.size(getattr(getattr(scenario, g), f.name)) == 0)}
+           for g in PARAMETER_GROUPS}  # empty profile tables are left out (files without them unchanged)
     for name in SCHEDULES:
         out[name] = schedule_to_dict(getattr(scenario, name))
     if config is not None:
@@ -114,14 +122,15 @@ def load_gains(path, base: GainParams) -> GainParams:
     return _override_group(base, data, "gains")
 
 
-def load_scenario(scenario_file=None, gains_file=None) -> tuple[Scenario, SimConfig]:
-    """The paper scenario and config, overridden by a ``--scenario`` JSON file and then a ``--gains`` file."""
-    from quadswitch_jax.scenarios import (  # scenarios imports params only
-        paper_config,
-        paper_scenario,
-    )
+def load_scenario(scenario_file=None, gains_file=None, preset: str | None = None) -> tuple[Scenario, SimConfig]:
+    """The scenario and config of ``preset`` (a name of :data:`quadswitch_jax.scenarios.PRESETS`; default
+    the paper's), overridden by a ``--scenario`` JSON file and then a ``--gains`` file."""
+    from quadswitch_jax.scenarios import PRESETS  # scenarios imports params only
 
-    scenario, config = paper_scenario(), paper_config()
+    name = "paper" if preset is None else preset
+    if name not in PRESETS:
+        raise ValueError(f"--scenario-preset must be one of {sorted(PRESETS)}; got {preset!r}")
+    scenario, config = PRESETS[name]()
     if scenario_file is not None:
         scenario, config = apply_overrides(scenario, config, load_json(scenario_file))
     if gains_file is not None:

@@ -7,10 +7,13 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from quadswitch_jax.core.disturbance import disturbance  # noqa: E402
+from quadswitch_jax.core.disturbance import disturbance, reference  # noqa: E402
+from quadswitch_jax.realism.actuation import unmix  # noqa: E402
 
 _ERR_LABELS = ("$e_z$ (m)", r"$e_\phi$ (deg)", r"$e_\theta$ (deg)", r"$e_\psi$ (deg)")
 _GAIN_LABELS = (r"$\hat\theta_0$", r"$\hat\theta_1$", r"$\hat\theta_2$", r"$\hat\theta_3$", r"$\zeta$", r"$\gamma$")
@@ -115,6 +118,61 @@ def fig_overview(traj):
     axes[2].set(xlabel="t (s)", ylabel="attitude error (deg)", ylim=(-1.0, 1.0))
     axes[2].legend(loc="upper right", ncol=3)
     axes[0].set_title("Paper scenario: switched adaptive control through payload switches")
+    fig.tight_layout()
+    return fig
+
+
+def _shade_phases(ax, t, phase, label: bool):
+    """Shade the intervals of each 1-based payload phase in its own colour."""
+    for k in sorted(set(phase.tolist())):
+        ax.fill_between(t, 0, 1, where=phase == k, transform=ax.get_xaxis_transform(), color=f"C{k + 1}",
+                        alpha=0.13, lw=0, step="post", label=f"phase {k}" if label else None)
+
+
+def fig_mission(traj, scenario, actuation: str = "rotors"):
+    """A mission at a glance, the payload phases shaded in every panel: z_d(t) (with its knots) and z;
+    the four rotor thrusts against the rotor limits [0, rotor_thrust_max]; the total thrust T against
+    4 x rotor_thrust_max and the weight m_sigma g of the phase.
+
+    With ``actuation="rotors"`` the rotor thrusts are the simulated ones (after the motor lag); with
+    another actuation, the thrusts the applied wrench needs (the unsaturated mixer inverse), to show
+    how far a mission is from what four rotors can give.
+    """
+    t = _np(traj.t)
+    phase = _np(traj.plant_mode) + 1
+    z = _np(traj.state.plant.position)[:, 2]
+    fine = np.linspace(t[0], t[-1], max(2000, t.size))
+    z_of = jax.vmap(lambda ti: reference(scenario.reference, ti)[0][0])
+    z_d = _np(z_of(jnp.asarray(fine)))
+    act = scenario.actuator
+    if actuation == "rotors":
+        f = _np(traj.state.rotor_thrust)
+    else:
+        f = _np(jax.vmap(unmix, in_axes=(0, None))(traj.state.control, act))
+    f_max = float(act.rotor_thrust_max)
+    weight = _np(scenario.vehicle.mass)[phase - 1] * float(scenario.vehicle.gravity)
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True, gridspec_kw={"height_ratios": [2, 1.5, 1.5]})
+    axes[0].plot(fine, z_d, "--", color="k", lw=1, label="$z_d$")
+    axes[0].plot(t, z, color="C0", label="z")
+    knots = _np(scenario.reference.knot_time)
+    if knots.size:
+        axes[0].plot(knots, _np(z_of(jnp.asarray(knots))), "o", ms=3, color="k", label="knots")
+    axes[0].set(ylabel="z (m)", title="Mission profile (shaded: payload phase)")
+    for i in range(4):
+        axes[1].plot(t, f[:, i], lw=1, label=f"$f_{i + 1}$")
+    for y in (0.0, f_max):
+        axes[1].axhline(y, color="r", ls=":", lw=1)
+    axes[1].set(ylabel="rotor thrust (N)", ylim=(-0.05 * f_max, 1.08 * f_max))
+    axes[2].plot(t, f.sum(axis=1), color="C0", lw=1, label="T")
+    axes[2].plot(t, weight, color="k", ls="--", lw=1, label=r"$m_\sigma g$")
+    axes[2].axhline(4 * f_max, color="r", ls=":", lw=1, label=r"4 $\times$ rotor max")
+    axes[2].set(xlabel="t (s)", ylabel="thrust T (N)", ylim=(0, 4.3 * f_max))
+    for ax in axes:
+        _shade_phases(ax, t, phase, label=ax is axes[0])
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", ncol=3, fontsize=8)
+    axes[1].legend(loc="upper right", ncol=4, fontsize=8)
+    axes[2].legend(loc="upper right", ncol=3, fontsize=8)
     fig.tight_layout()
     return fig
 

@@ -16,6 +16,10 @@ Values the paper leaves open, chosen here (each is a field a user may override; 
 * the yaw pulse d_p of Fig. 4: 2e-4 N m on [20, 25) s (the yaw authority with D_psi = 1e-4 is small:
   1e-2 N m already gives tens of degrees);
 * horizon 60 s; step and integrator in :class:`~quadswitch_jax.core.params.SimConfig` (RK2, 1 ms: docs/step_study.md).
+
+Beside it, the ``vertical_operation`` preset (:func:`vertical_operation_scenario`, a pick-and-place
+mission with reference and disturbance profiles, docs/missions.md; the same as the scenario file
+``quadswitch_jax/presets/vertical_operation.json``), and :data:`PRESETS`, name -> (Scenario, SimConfig).
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from quadswitch_jax.core.params import (
     SimConfig,
     VehicleParams,
 )
+from quadswitch_jax.core.profiles import SEGMENT_KINDS, gust_grid, mission_schedule
 from quadswitch_jax.core.state import AdaptiveState, PlantState
 from quadswitch_jax.core.switching import make_schedule
 from quadswitch_jax.realism.sensing import SensorParams
@@ -135,3 +140,90 @@ def realistic_sensors(seed: int = 0) -> SensorParams:
         state_noise_std=jnp.asarray([0.01] * 3 + [np.radians(0.1)] * 3 + [0.02] * 3 + [np.radians(0.3)] * 3),
         seed=jnp.asarray(seed, jnp.int32),
     )
+
+
+# --------------------------------------------------------------------------- the vertical-operation preset
+
+VERTICAL_OPERATION_KNOTS = (
+    # (t in s, height in m, kind of the segment that starts here, 1-based phase on it)
+    (0.0, 0.0, "hold", 1),      # on the ground, at rest
+    (2.0, 0.0, "quintic", 1),   # take-off: climb to the pick-up height
+    (8.0, 1.5, "hold", 1),      # hover at the pick-up height
+    (10.0, 1.5, "hold", 2),     # attach payload 1 (phase 1 -> 2)
+    (14.0, 1.5, "hold", 3),     # attach payload 2 (phase 2 -> 3)
+    (18.0, 1.5, "quintic", 3),  # carry: climb to the transit height
+    (23.0, 2.5, "hold", 3),     # carry at 2.5 m
+    (30.0, 2.5, "quintic", 3),  # descend to the drop-off height
+    (35.0, 1.0, "hold", 3),     # hover at the drop-off height
+    (38.0, 1.0, "hold", 2),     # release payload 2 (phase 3 -> 2)
+    (42.0, 1.0, "hold", 1),     # release payload 1 (phase 2 -> 1)
+    (44.0, 1.0, "quintic", 1),  # land
+    (50.0, 0.0, "hold", 1),     # on the ground (the last knot: held to the end)
+)
+"""The mission of :func:`vertical_operation_scenario`, one row per knot: z_d at the knot is the height
+(``GROUND_OFFSET`` on the ground); the last row's kind and phase are those after the last knot (the
+profile holds, the phase stays)."""
+
+GROUND_OFFSET = 1.5 * 9.81 / (2.0 * 120.0)
+"""m_1 g / (D_z K1_z) of the paper's phase 1 (0.0613125 m): the law (5a) has no gravity term and holds
+phase 1 this far below q_d, so a reference this far above the ground holds the vehicle on it at hover thrust."""
+
+VERTICAL_OPERATION_GUST_GRID = tuple(float(f"{w:.3g}") for w in gust_grid(32, 0.05, 20.0))
+"""The preset gust's 32 frequencies (rad/s): log-spaced on 0.05-20 rad/s, rounded to 3 digits."""
+
+
+def vertical_operation_scenario(gust_std: float = 0.05, gust_seed: int = 0, ground_offset: bool = True) -> Scenario:
+    """Pick and place: take off from the ground, climb, hover, attach two payloads, carry, descend,
+    release them, land (docs/missions.md); run it with :func:`vertical_operation_config` (rotors, 60 s).
+
+    The paper's vehicle, gains and payload phases 1 -> 2 -> 3 -> 2 -> 1, the switches at knot times
+    (10, 14, 38, 42 s, built by :func:`~quadswitch_jax.core.profiles.mission_schedule`: average dwell
+    time 16 s with N0 = 2, above vartheta* = 6.76 s). Every move is a quintic (minimum-jerk) segment.
+    The vehicle starts on the ground (z = 0), level and at rest, and the reference starts on the
+    ground too: with ``ground_offset`` (the default) the ground knots sit ``GROUND_OFFSET`` (6.13 cm)
+    above z = 0, where the law, which has no gravity term, holds phase 1 at hover thrust, so the
+    rotors (which start at hover) take off without a transient; without it q_d(0) = z(0) exactly,
+    the law commands T = 0 at t = 0 (e = 0) and the vehicle first sinks 6 cm (the model has no ground
+    contact). The disturbance is a Dryden-shaped vertical gust (``gust_std`` N on z, time scale 2 s,
+    the 32 frequencies of ``VERTICAL_OPERATION_GUST_GRID``, ``gust_seed``); the paper's sinusoid and
+    yaw pulse are off.
+    """
+    times = np.array([k[0] for k in VERTICAL_OPERATION_KNOTS])
+    values = np.zeros((times.size, 4))
+    values[:, 0] = [k[1] for k in VERTICAL_OPERATION_KNOTS]
+    if ground_offset:  # the ground as the law holds it: q_d = z + m_1 g / (D_z K1_z) on the ground knots
+        values[values[:, 0] == 0.0, 0] = GROUND_OFFSET
+    kinds = np.array([SEGMENT_KINDS[k[2]] for k in VERTICAL_OPERATION_KNOTS[:-1]], np.int32)
+    plant, controller = mission_schedule(times, [k[3] for k in VERTICAL_OPERATION_KNOTS[:-1]])
+    zero4 = jnp.zeros(4)
+    reference = ReferenceParams(offset=zero4, amplitude=zero4, frequency=zero4, knot_time=jnp.asarray(times),
+                                knot_value=jnp.asarray(values), segment_kind=jnp.asarray(kinds))
+    disturbance = DisturbanceParams(
+        sine_amplitude=zero4, sine_frequency=zero4, pulse_height=zero4, pulse_start=jnp.asarray(0.0),
+        pulse_width=jnp.asarray(0.0), gust_std=jnp.asarray([[gust_std, 0.0, 0.0, 0.0]]),
+        gust_time_scale=jnp.asarray([2.0]), gust_seed=jnp.asarray([gust_seed], jnp.int32),
+        gust_frequency=jnp.asarray(VERTICAL_OPERATION_GUST_GRID))
+    initial = PlantState(position=jnp.zeros(3), euler=jnp.zeros(3), velocity=jnp.zeros(3), euler_rates=jnp.zeros(3))
+    return Scenario(vehicle=paper_vehicle(), gains=paper_gains(), adaptive_init=paper_adaptive_init(),
+                    disturbance=disturbance, reference=reference, initial=initial,
+                    plant_schedule=plant, controller_schedule=controller)
+
+
+def vertical_operation_config(**overrides) -> SimConfig:
+    """The preset's ``SimConfig``: rotors (per-rotor saturation, motor lag), 60 s, RK2 at 1 ms."""
+    return SimConfig(**{"actuation": "rotors", "t_final": 60.0, **overrides})
+
+
+def paper_preset() -> tuple[Scenario, SimConfig]:
+    """The paper's Section 5 scenario (60 s, ideal actuation)."""
+    return paper_scenario(), paper_config()
+
+
+def vertical_operation_preset() -> tuple[Scenario, SimConfig]:
+    """Pick and place with two payloads, rotors, a vertical gust (60 s; docs/missions.md)."""
+    return vertical_operation_scenario(), vertical_operation_config()
+
+
+PRESETS = {"paper": paper_preset, "vertical_operation": vertical_operation_preset}
+"""Named scenarios: name -> a callable returning (Scenario, SimConfig) (the CLI's ``--scenario-preset``;
+each callable's docstring is a one-line description)."""

@@ -14,6 +14,12 @@ from quadswitch_jax.realism.actuation import ACTUATIONS
 
 def add_model_arguments(ap: argparse.ArgumentParser, *, several_controllers: bool = False) -> argparse.ArgumentParser:
     g = ap.add_argument_group("model options (default: the paper's setting)")
+    from quadswitch_jax.scenarios import PRESETS
+
+    g.add_argument("--scenario-preset", default=None, choices=tuple(PRESETS),
+                   help="the base scenario and config: " + "; ".join(f"{k}: {(v.__doc__ or '').strip().splitlines()[0]}"
+                                                                    for k, v in PRESETS.items())
+                        + " (default paper; --scenario overrides on top of it)")
     if several_controllers:
         g.add_argument("--controller", default=None,
                        help=f"controller, or a comma-separated list run one after another and compared: {', '.join(CONTROLLERS)}"

@@ -45,7 +45,7 @@ def simulate_main(args, argv) -> dict:
     from quadswitch_jax import io, plotting
     from quadswitch_jax.cli import options as cli_options
 
-    scenario, config = io.load_scenario(args.scenario, args.gains)
+    scenario, config = io.load_scenario(args.scenario, args.gains, args.scenario_preset)
     overrides = {k: v for k, v in (("t_final", args.t_final), ("dt", args.dt), ("save_every", args.save_every)) if v is not None}
     config = dataclasses.replace(config, **overrides)
     scenario, config = cli_options.apply_model_arguments(args, scenario, config)

@@ -94,7 +94,7 @@ def _prepare(args, controller):
     from quadswitch_jax import io, sweep
     from quadswitch_jax.cli.options import apply_model_arguments
 
-    base, config = io.load_scenario(args.scenario, args.gains)
+    base, config = io.load_scenario(args.scenario, args.gains, args.scenario_preset)
     over = {k: v for k, v in (("t_final", args.t_final), ("dt", args.dt), ("metrics_start", args.transient),
                               ("divergence_bound", args.divergence_bound)) if v is not None}
     config = dataclasses.replace(config, **over)

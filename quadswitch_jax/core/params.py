@@ -78,12 +78,29 @@ class GainParams:
     kappa_fraction: jax.Array
 
 
+TABLE = {"table": True}
+"""Field metadata of a profile table: a leaf whose leading axis counts its terms (knots, sinusoids,
+windows, gust sources), empty by default; a scenario file gives its rows (``io`` keeps the file's shape)."""
+
+
+def _table(*shape, dtype=None):
+    """An empty profile table: a field whose default has 0 rows (it adds no operations)."""
+    return dataclasses.field(default_factory=lambda: jnp.zeros(shape, dtype), metadata=TABLE)
+
+
+def table_fields(group) -> tuple[str, ...]:
+    """The names of the profile-table fields of a parameter group (a dataclass instance or class)."""
+    return tuple(f.name for f in dataclasses.fields(group) if f.metadata.get("table"))
+
+
 @pytree_dataclass
 class DisturbanceParams:
     """External disturbance d(t) of (1), in q-coordinates (z along the body z-axis, N; roll and
     pitch as forces at the arm, N; yaw as a torque, N m).
 
     d_i(t) = sine_amplitude_i sin(sine_frequency_i t) + pulse_height_i [pulse_start <= t < pulse_start + pulse_width]
+    plus the profile tables (empty by default, adding nothing; :mod:`quadswitch_jax.core.profiles`,
+    docs/missions.md): a sum of sinusoids, any number of pulse windows, a Dryden-shaped gust.
 
     Attributes:
         sine_amplitude: ``(4,)`` amplitude of the sinusoid per channel.
@@ -91,6 +108,13 @@ class DisturbanceParams:
         pulse_height: ``(4,)`` height of the rectangular pulse per channel (Fig. 4: the yaw channel).
         pulse_start: ``()`` s.
         pulse_width: ``()`` s, >= 0.
+        harmonic_amplitude, harmonic_frequency, harmonic_phase: ``(S, 4)`` sum_s A sin(w t + phase)
+            (rad/s, rad).
+        window_start, window_width: ``(P,)`` s (width >= 0); window_height: ``(P, 4)``: sum_p height_p
+            on [start_p, start_p + width_p).
+        gust_std: ``(M, 4)`` >= 0, standard deviation of gust source m per channel; gust_time_scale:
+            ``(M,)`` s >= 0, tau = L / V of its Dryden spectrum 1 / (1 + (tau w)^2); gust_seed: ``(M,)``
+            int32, its phases; gust_frequency: ``(G,)`` rad/s > 0, increasing, the grid of its cosines.
     """
 
     sine_amplitude: jax.Array
@@ -98,22 +122,43 @@ class DisturbanceParams:
     pulse_height: jax.Array
     pulse_start: jax.Array
     pulse_width: jax.Array
+    harmonic_amplitude: jax.Array = _table(0, 4)
+    harmonic_frequency: jax.Array = _table(0, 4)
+    harmonic_phase: jax.Array = _table(0, 4)
+    window_start: jax.Array = _table(0)
+    window_width: jax.Array = _table(0)
+    window_height: jax.Array = _table(0, 4)
+    gust_std: jax.Array = _table(0, 4)
+    gust_time_scale: jax.Array = _table(0)
+    gust_seed: jax.Array = _table(0, dtype=jnp.int32)
+    gust_frequency: jax.Array = _table(0)
 
 
 @pytree_dataclass
 class ReferenceParams:
     """Desired trajectory q_d(t) = offset + amplitude sin(frequency t) per actuated coordinate
-    (z in m; phi, theta, psi in rad). Paper: z_d = 2 + sin(0.1 t), attitudes 0.
+    (z in m; phi, theta, psi in rad), plus a sum of sinusoids and a knot profile (tables, empty by
+    default, adding nothing; :mod:`quadswitch_jax.core.profiles`, docs/missions.md).
+    Paper: z_d = 2 + sin(0.1 t), attitudes 0.
 
     Attributes:
         offset: ``(4,)``.
         amplitude: ``(4,)``.
         frequency: ``(4,)`` rad/s.
+        harmonic_amplitude, harmonic_frequency, harmonic_phase: ``(S, 4)`` sum_s A sin(w t + phase).
+        knot_time: ``(K,)`` s, strictly increasing; knot_value: ``(K, 4)`` q_d at the knots;
+            segment_kind: ``(K-1,)`` int32, 0 hold, 1 linear, 2 quintic (minimum jerk).
     """
 
     offset: jax.Array
     amplitude: jax.Array
     frequency: jax.Array
+    harmonic_amplitude: jax.Array = _table(0, 4)
+    harmonic_frequency: jax.Array = _table(0, 4)
+    harmonic_phase: jax.Array = _table(0, 4)
+    knot_time: jax.Array = _table(0)
+    knot_value: jax.Array = _table(0, 4)
+    segment_kind: jax.Array = _table(0, dtype=jnp.int32)
 
 
 @pytree_dataclass

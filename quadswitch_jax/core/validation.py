@@ -32,6 +32,10 @@ from quadswitch_jax.core.params import (
     Scenario,
     SimConfig,
 )
+from quadswitch_jax.core.profiles import (
+    validate_disturbance_profile,
+    validate_reference_profile,
+)
 from quadswitch_jax.core.switching import validate_schedule
 from quadswitch_jax.plants import PLANTS
 from quadswitch_jax.realism.actuation import ACTUATIONS, validate_actuator
@@ -45,11 +49,13 @@ POSITIVE_LEAVES = frozenset({
     "vehicle.mass", "vehicle.inertia", "vehicle.arm", "gains.k1", "gains.k2", "gains.q", "gains.d", "gains.alpha",
     "gains.eps", "gains.eps_bar", "gains.boundary_layer", "gains.kappa_fraction", "adaptive_init.theta_hat",
     "adaptive_init.zeta", "adaptive_init.gamma", "baseline.kp", "baseline.kd", "baseline.integral_limit",
-    "actuator.torque_max", "actuator.yaw_coefficient", "lateral.kp", "lateral.kd", "lateral.max_tilt"})
+    "actuator.torque_max", "actuator.yaw_coefficient", "lateral.kp", "lateral.kd", "lateral.max_tilt",
+    "disturbance.gust_frequency"})
 """Leaves that must stay > 0."""
 NONNEGATIVE_LEAVES = frozenset({
     "vehicle.gravity", "disturbance.pulse_width", "sensor.accel_noise_std", "sensor.state_noise_std",
-    "actuator.motor_time_constant", "baseline.ki"})
+    "actuator.motor_time_constant", "baseline.ki", "disturbance.window_width", "disturbance.gust_std",
+    "disturbance.gust_time_scale"})
 """Leaves that must stay >= 0."""
 
 OPTION_GROUPS = (("sensor", "sensors", "ideal"), ("actuator", "actuation", "ideal"), ("lateral", "lateral", False))
@@ -109,7 +115,8 @@ def validate_scenario(scenario: Scenario) -> None:
     Raises:
         ValueError: naming the parameter and the broken constraint: non-positive mass or inertia,
             non-positive-definite K1, K2, Q, D, alpha violating (9e), initial gains violating (9f),
-            boundary layer <= 0, kappa fraction outside (0, 1), a malformed schedule.
+            boundary layer <= 0, kappa fraction outside (0, 1), a malformed schedule, a malformed
+            reference or disturbance profile table (:mod:`quadswitch_jax.core.profiles`).
     """
     v, g = scenario.vehicle, scenario.gains
     n = int(np.shape(v.mass)[-1]) if np.ndim(v.mass) >= 1 else 0
@@ -184,9 +191,11 @@ def validate_scenario(scenario: Scenario) -> None:
     width = check_shape("disturbance.pulse_width", dist.pulse_width, ())
     if not np.all(width >= 0):
         raise ValueError(f"disturbance.pulse_width must be >= 0 (s); got {width}")
+    validate_disturbance_profile(dist)
     ref = scenario.reference
     for name in ("offset", "amplitude", "frequency"):
         check_shape(f"reference.{name}", getattr(ref, name), (4,))
+    validate_reference_profile(ref)
     init = scenario.initial
     for name in ("position", "euler", "velocity", "euler_rates"):
         check_shape(f"initial.{name}", getattr(init, name), (3,))
