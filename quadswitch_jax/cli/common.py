@@ -26,3 +26,15 @@ def per_coordinate(values, valid: bool = True) -> dict:
     v = np.asarray(values, dtype=float)
     out = {"z_m": v[0], "phi_deg": np.degrees(v[1]), "theta_deg": np.degrees(v[2]), "psi_deg": np.degrees(v[3])}
     return {k: (float(x) if valid and np.isfinite(x) else None) for k, x in out.items()}
+
+
+def warn_if_near_stability_edge(scenario, config) -> str | None:
+    """Print a one-line warning when ``config.dt`` is beyond, or within 20 % of, the largest stable
+    control period the linearised sampled loop predicts for a payload phase the schedule visits
+    (:func:`quadswitch_jax.analysis.stability_warning`); returns the message (None when clear)."""
+    from quadswitch_jax.analysis import stability_warning
+
+    message = stability_warning(scenario, config)
+    if message:
+        print(f"warning: {message}", file=sys.stderr)
+    return message

@@ -14,7 +14,7 @@ import time
 import warnings
 from pathlib import Path
 
-from quadswitch_jax.cli.common import PAPER_ADT_S, per_coordinate
+from quadswitch_jax.cli.common import PAPER_ADT_S, per_coordinate, warn_if_near_stability_edge
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -62,6 +62,9 @@ def simulate_main(args, argv) -> dict:
                      "RMS and max errors are empty (null); set config.metrics_start in --scenario to score a short run")
     for n in notes:
         print(f"warning: {n}", file=sys.stderr)
+    stability_note = warn_if_near_stability_edge(scenario, config)
+    if stability_note:
+        notes.append(stability_note)
     sched_adt = qs.schedule_average_dwell_time(qs.finite_switch_times(scenario.plant_schedule, config.t_final), chatter)
 
     out = args.out or Path("runs") / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")

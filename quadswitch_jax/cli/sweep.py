@@ -103,6 +103,9 @@ def _prepare(args, controller):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)  # warned once, and kept, by the sweep itself
         spec = sweep.validate_spec(spec, base, config)
+    from quadswitch_jax.cli.common import warn_if_near_stability_edge
+
+    warn_if_near_stability_edge(base, config)  # the base scenario's phases
     return base, config, spec
 
 

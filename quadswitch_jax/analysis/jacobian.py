@@ -1,0 +1,698 @@
+"""The Jacobian of the closed loop's one-step map, its modes, its spectral radius and the stability edge in dt.
+
+The map is the project's own :func:`quadswitch_jax.core.rollout.step` with the given ``SimConfig`` (any
+controller, plant, actuation, sensor, delay or timing option it builds), on the frozen scenario of a
+:class:`~quadswitch_jax.analysis.trim.Trim`: x_{k+1} = F(x_k), sampled at the control instants t_k = k dt.
+Under the default zero-order hold, F samples the state at t_k, evaluates the law (5a), (5b) with
+rho of (8) once, holds tau over [t_k, t_k + dt] while the plant (A1) is integrated, advances the adaptive
+laws (9) exactly over the held step, and measures q'' at t_k + dt (Remark 4).
+
+**The state x.** The flat vector (``jax.flatten_util.ravel_pytree``) of the closed-loop state's
+dynamic leaves, in this order: the plant (x, y, z, phi, theta, psi and their rates), the controller's
+state, the measured q'' (Remark 4, a state of the sampled loop: the next step's law reads it), its delay
+line (``accel_delay``), and the rotor thrusts. :func:`state_layout` keeps:
+
+* the adaptive gains of (9) only with ``include_adaptive=True``, and then only those that move in the
+  active subsystem p: theta_hat_{0..3,p}, zeta_p and the inactive gamma_pbar ((9a)-(9d)); the inactive
+  theta_hat, zeta and the active gamma are exactly frozen by (9) (masks) and are parameters of F, as all
+  adaptive gains are with ``include_adaptive=False`` (the default: *frozen adaptive states*);
+* the rotor thrusts only with ``actuation="rotors"`` (otherwise nothing moves or reads them);
+* x, y and their rates only with the outer loop on (``lateral``): otherwise no law feeds them back, they
+  form two double integrators with eigenvalue 1 (a Jordan block per axis: the lateral drift of
+  docs/model.md) that no other state depends on, and the analysis leaves them out (checked: the report
+  keeps them, with a note, if any kept state depends on them).
+
+The held command ``control`` (recorded, never read), the step counter and the divergence flag are not
+states of F. The eigenvalues of the kept block are exactly those of the full map minus the neutral and
+frozen ones (block-triangular structure).
+
+**Non-smooth points.** The robust term (5b) is rho r / max(||r||, varpi); inside the boundary layer
+(||r|| < varpi, the regime at a hover trim) it is rho r / varpi, linear in r. rho of (8) contains
+theta_hat_3 ||q''|| and the measured q'' is 0 at the trim: ||.|| has a kink there, and the Jacobian
+takes its derivative as 0 (``safe_norm``; the central difference of |x| at 0 is 0 too). The linearisation
+therefore treats rho as the constant rho(x*) in the q'' direction.
+
+**Spectral radius.** ``numpy.linalg.eigvals`` of the Jacobian for reports and the edge search; for
+gradients :func:`spectral_radius` offers a smooth surrogate (see there).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+from jax.flatten_util import ravel_pytree
+
+from quadswitch_jax.analysis.trim import (
+    DEFAULT_SETTLE_TIME,
+    NULL_OBSERVER,
+    Trim,
+    check_options,
+    check_sigma,
+    controller_mode,
+    frozen_scenario,
+    settle_run,
+    trim_point,
+)
+from quadswitch_jax.core.params import Scenario, SimConfig
+from quadswitch_jax.core.rollout import derive, step
+from quadswitch_jax.core.state import AdaptiveState, ClosedLoopState, actuated
+
+Q_NAMES = ("z", "phi", "theta", "psi")
+PLANT_LABELS = ("x", "y", "z", "phi", "theta", "psi", "x_dot", "y_dot", "z_dot", "phi_dot", "theta_dot", "psi_dot")
+LATERAL_LABELS = ("x", "y", "x_dot", "y_dot")
+SETTLE_FRACTION = 0.02
+"""A mode has settled when |lambda|^k has fallen below this (2 %): t = dt ln(0.02) / ln|lambda| = tau ln 50."""
+DEADBEAT = 1e-12
+"""|lambda| at or below this is a deadbeat mode (a register such as the measured q'' that the law does not read)."""
+DEFAULT_DT_BOUNDS = (1e-5, 0.1)
+"""s, the bracket of the edge search: the largest stable dt is sought in it."""
+METHODS = ("power", "eig")
+
+
+# ----------------------------------------------------------------------------------------------- the map
+
+
+def _parts(state: ClosedLoopState):
+    return (state.plant, state.controller, state.accel_meas, state.accel_history, state.rotor_thrust)
+
+
+def _with_parts(state: ClosedLoopState, parts) -> ClosedLoopState:
+    plant, ctrl, accel, history, rotor = parts
+    return dataclasses.replace(state, plant=plant, controller=ctrl, accel_meas=accel, accel_history=history,
+                               rotor_thrust=rotor)
+
+
+def flat_state(state: ClosedLoopState) -> jax.Array:
+    """The full flat state vector of ``state`` (module docstring, before :func:`state_layout` selects)."""
+    return ravel_pytree(_parts(state))[0]
+
+
+def flat_step(v, dt, scenario: Scenario, state: ClosedLoopState, config: SimConfig):
+    """F on the full flat vector: one :func:`~quadswitch_jax.core.rollout.step` from the state ``v``.
+
+    ``state`` supplies the structure and the non-dynamic leaves (step count, divergence flag, held
+    command); ``dt`` (which may be traced) replaces ``config.dt``; ``None`` keeps ``config.dt``.
+    """
+    _, unravel = ravel_pytree(_parts(state))
+    current = _with_parts(state, unravel(v))
+    if dt is not None:
+        config = dataclasses.replace(config, dt=dt)
+    new, _ = step((current, ()), scenario, derive(scenario, config.dt), config, NULL_OBSERVER)
+    return ravel_pytree(_parts(new))[0]
+
+
+def _dt_free(config: SimConfig) -> SimConfig:
+    """The static config with a placeholder dt (the traced dt replaces it): one compile for every dt."""
+    return dataclasses.replace(config, dt=1.0, t_final=1.0)
+
+
+_jac_traced = jax.jit(jax.jacfwd(flat_step), static_argnames=("config",))
+_step_traced = jax.jit(flat_step, static_argnames=("config",))
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def _jac_static(v, scenario, state, config):
+    return jax.jacfwd(flat_step)(v, None, scenario, state, config)
+
+
+_TRACED_DT_OK = [True]  # falls back to one compile per dt if a future step needs a concrete dt
+
+
+def full_jacobian(trim: Trim, config: SimConfig, dt: float) -> np.ndarray:
+    """dF/dx on the full flat state at the trim, as a float64 NumPy array (jitted; dt traced, one compile)."""
+    v = flat_state(trim.state)
+    if _TRACED_DT_OK[0]:
+        try:
+            return np.asarray(_jac_traced(v, jnp.asarray(dt, v.dtype), trim.scenario, trim.state,
+                                          config=_dt_free(config)), np.float64)
+        except (jax.errors.ConcretizationTypeError, jax.errors.TracerIntegerConversionError):
+            _TRACED_DT_OK[0] = False
+    return np.asarray(_jac_static(v, trim.scenario, trim.state, config=dataclasses.replace(config, dt=float(dt))),
+                      np.float64)
+
+
+def full_step(trim: Trim, config: SimConfig, dt: float, v=None) -> np.ndarray:
+    """F(v) on the full flat state (default v = x*), float64 NumPy."""
+    v0 = flat_state(trim.state)
+    v = v0 if v is None else jnp.asarray(v, v0.dtype)
+    return np.asarray(_step_traced(v, jnp.asarray(dt, v0.dtype), trim.scenario, trim.state,
+                                   config=_dt_free(config)), np.float64)
+
+
+# -------------------------------------------------------------------------------------------- the layout
+
+
+class StateLayout(NamedTuple):
+    """Which coordinates of the full flat state the analysis keeps, and their names.
+
+    Attributes:
+        labels: names of every full coordinate (``"z"``, ``"phi_dot"``, ``"z_ddot_meas"``,
+            ``"theta_hat3[1]"`` (1-based subsystem), ``"gamma[2]"``, ``"f1"`` ...).
+        kept: indices of the kept coordinates, increasing.
+        lateral: indices of x, y, x', y' in the full vector.
+        dropped_lateral: whether x, y, x', y' were left out (neutral lateral drift).
+    """
+
+    labels: tuple
+    kept: np.ndarray
+    lateral: np.ndarray
+    dropped_lateral: bool
+
+    @property
+    def kept_labels(self) -> tuple:
+        return tuple(self.labels[i] for i in self.kept)
+
+
+def _controller_labels(ctrl) -> list[str]:
+    if isinstance(ctrl, AdaptiveState):
+        n = int(np.shape(ctrl.zeta)[0])
+        return ([f"theta_hat{j}[{p + 1}]" for p in range(n) for j in range(4)] + [f"zeta[{p + 1}]" for p in range(n)]
+                + [f"gamma[{p + 1}]" for p in range(n)])
+    names = []
+    for path, leaf in jax.tree_util.tree_flatten_with_path(ctrl)[0]:
+        base = "ctrl" + jax.tree_util.keystr(path).replace(".", "_")
+        shape = np.shape(leaf)
+        if shape == (4,):
+            names += [f"{base}_{c}" for c in Q_NAMES]
+        else:
+            names += [f"{base}[{i}]" for i in range(int(np.prod(shape, dtype=int)))]
+    return names
+
+
+def state_layout(state: ClosedLoopState, config: SimConfig, sigma: int, *, include_adaptive: bool = False,
+                 keep_lateral: bool | None = None) -> StateLayout:
+    """The kept coordinates of the full flat state (module docstring). Static: shapes and options only.
+
+    Args:
+        state: a closed-loop state of the configuration (its structure and shapes).
+        config: the configuration.
+        sigma: 0-based payload phase (the active adaptive subsystem is the controller's sigma_c).
+        include_adaptive: keep the moving adaptive gains of (9) as states.
+        keep_lateral: override the rule for x, y, x', y' (default: keep them only with ``config.lateral``).
+    """
+    _, ctrl, _, history, _ = _parts(state)
+    labels = list(PLANT_LABELS)
+    ctrl_labels = _controller_labels(ctrl)
+    labels += ctrl_labels
+    labels += [f"{c}_ddot_meas" for c in Q_NAMES]
+    d = int(np.shape(history)[0])
+    labels += [f"{c}_ddot_delay{d - j}" for j in range(d) for c in Q_NAMES]
+    labels += [f"f{i + 1}" for i in range(4)]
+    n_ctrl = len(ctrl_labels)
+    keep_lateral = config.lateral if keep_lateral is None else keep_lateral
+    lateral = np.array([PLANT_LABELS.index(c) for c in LATERAL_LABELS])
+    kept = [i for i in range(12) if keep_lateral or i not in lateral]
+    base = 12
+    if isinstance(ctrl, AdaptiveState):
+        if include_adaptive:
+            n = int(np.shape(ctrl.zeta)[0])
+            p = controller_mode(config, sigma)
+            kept += [base + 4 * p + j for j in range(4)]
+            kept += [base + 4 * n + p]
+            kept += [base + 5 * n + q for q in range(n) if q != p]
+    else:
+        kept += list(range(base, base + n_ctrl))
+    base += n_ctrl
+    kept += list(range(base, base + 4 + 4 * d))
+    base += 4 + 4 * d
+    if config.actuation == "rotors":
+        kept += list(range(base, base + 4))
+    assert base + 4 == len(labels)
+    return StateLayout(tuple(labels), np.array(sorted(kept), dtype=int), lateral, not keep_lateral)
+
+
+# ------------------------------------------------------------------------------------------------ modes
+
+
+@dataclasses.dataclass(frozen=True)
+class Mode:
+    """One mode of the sampled closed loop (one per conjugate pair).
+
+    Attributes:
+        eigenvalue: lambda (the one with Im >= 0 of a pair).
+        magnitude: |lambda|.
+        conjugate_pair: True for a complex pair.
+        time_constant_s: tau = -dt / ln|lambda| (0 for a deadbeat mode; None when |lambda| >= 1).
+        settle_time_s: time for |lambda|^k to fall below 2 %: tau ln 50 (dt for a deadbeat mode; None if unstable).
+        frequency_rad_s: |arg lambda| / dt (pi / dt: a sign-alternating mode at the Nyquist rate).
+        s: the continuous-time equivalent ln(lambda) / dt (None for a deadbeat mode).
+        coordinates: the largest components of the eigenvector, (label, share of |v|^2), largest first. The
+            components are in SI units (m, rad, m/s, rad/s^2, ...), so a fast mode's measured-q'' component
+            (s^2 times its angle component) dominates: ``axes`` says which coordinate the mode belongs to.
+        axes: the eigenvector's |v|^2 summed per coordinate group (``"z"``, ``"phi"``, ... with their rates,
+            measured and delayed q''; ``"x"``, ``"y"``; ``"adaptive"``; ``"rotors"``), largest first.
+    """
+
+    eigenvalue: complex
+    magnitude: float
+    conjugate_pair: bool
+    time_constant_s: float | None
+    settle_time_s: float | None
+    frequency_rad_s: float
+    s: complex | None
+    coordinates: tuple
+    axes: tuple = ()
+
+    @property
+    def stable(self) -> bool:
+        return self.magnitude < 1.0
+
+    @property
+    def deadbeat(self) -> bool:
+        return self.magnitude <= DEADBEAT
+
+    @property
+    def axis(self) -> str:
+        """The coordinate group holding most of the eigenvector (``"z"``, ``"psi"``, ...)."""
+        return self.axes[0][0] if self.axes else (self.coordinates[0][0] if self.coordinates else "-")
+
+    def describe(self) -> str:
+        """``|lambda| = 0.9988, tau 830.8 ms (psi 1.00)``-style one-liner."""
+        where = ", ".join(f"{name} {share:.2f}" for name, share in (self.axes or self.coordinates))
+        if self.deadbeat:
+            return f"|lambda| = 0 (deadbeat; {where})"
+        tau = "unstable" if self.time_constant_s is None else f"tau {_fmt_time(self.time_constant_s)}"
+        return f"|lambda| = {self.magnitude:.6g}, {tau} ({where})"
+
+
+def _fmt_time(t: float) -> str:
+    if t >= 1.0:
+        return f"{t:.4g} s"
+    return f"{t * 1e3:.4g} ms"
+
+
+def axis_of(label: str) -> str:
+    """The coordinate group of a state label: ``"psi_ddot_delay2"`` -> ``"psi"``, ``"gamma[2]"`` -> ``"adaptive"``."""
+    if label.startswith(("theta_hat", "zeta[", "gamma[")):
+        return "adaptive"
+    if label in ("f1", "f2", "f3", "f4"):
+        return "rotors"
+    if label.startswith("ctrl"):
+        for c in Q_NAMES:
+            if label.endswith("_" + c):
+                return c
+        return "controller"
+    return label.split("_")[0]
+
+
+def modes(jacobian: np.ndarray, labels, dt: float, *, top: int = 3) -> list[Mode]:
+    """The modes of a one-step Jacobian, by decreasing |lambda| (slowest first), one per conjugate pair."""
+    lam, vec = np.linalg.eig(np.asarray(jacobian, np.float64))
+    groups = [axis_of(label) for label in labels]
+    order = np.lexsort((-lam.imag, -np.abs(lam)))
+    out = []
+    scale = max(1.0, float(np.max(np.abs(lam))) if lam.size else 1.0)
+    for i in order:
+        z = complex(lam[i])
+        pair = abs(z.imag) > 1e-12 * scale
+        if pair and z.imag < 0:
+            continue
+        mag = abs(z)
+        w = np.abs(vec[:, i]) ** 2
+        w = w / w.sum()
+        idx = np.argsort(-w, kind="stable")[:top]
+        coords = tuple((labels[j], float(w[j])) for j in idx)
+        share: dict[str, float] = {}
+        for g, x in zip(groups, w):
+            share[g] = share.get(g, 0.0) + float(x)
+        axes = tuple(sorted(((g, x) for g, x in share.items() if x >= 0.01), key=lambda gx: -gx[1]))
+        if mag <= DEADBEAT:
+            out.append(Mode(z, mag, pair, 0.0, float(dt), 0.0, None, coords, axes))
+            continue
+        log_mag = math.log(mag)
+        tau = -dt / log_mag if mag < 1.0 else None
+        settle = dt * math.log(SETTLE_FRACTION) / log_mag if mag < 1.0 else None
+        s = complex(log_mag, math.atan2(z.imag, z.real)) / dt
+        out.append(Mode(z, mag, pair, tau, settle, abs(math.atan2(z.imag, z.real)) / dt, s, coords, axes))
+    return out
+
+
+def slowest_fastest(mode_list: list[Mode]) -> tuple[Mode | None, Mode | None]:
+    """(largest |lambda|, smallest non-deadbeat |lambda|)."""
+    live = [m for m in mode_list if not m.deadbeat]
+    return (mode_list[0] if mode_list else None), (live[-1] if live else None)
+
+
+# ------------------------------------------------------------------------------------- linearisation
+
+
+class Linearization(NamedTuple):
+    """The one-step Jacobian at a trim.
+
+    Attributes:
+        jacobian: ``(n, n)`` float64 NumPy, dF/dx on the kept coordinates.
+        labels: names of the kept coordinates.
+        dt: s, the control period F was built for.
+        trim: the trim point.
+        layout: the :class:`StateLayout`.
+        defect: ``(n,)`` F(x*) - x* on the kept coordinates (0 at an exact fixed point).
+        notes: what the analysis had to decide on this trim (lateral coordinates kept, ...).
+    """
+
+    jacobian: np.ndarray
+    labels: tuple
+    dt: float
+    trim: Trim
+    layout: StateLayout
+    defect: np.ndarray
+    notes: tuple
+
+    @property
+    def spectral_radius(self) -> float:
+        return float(np.max(np.abs(np.linalg.eigvals(self.jacobian)))) if self.jacobian.size else 0.0
+
+
+def checked_layout(trim: Trim, config: SimConfig, sigma: int, *, include_adaptive: bool, dt: float):
+    """(layout, notes): :func:`state_layout`, keeping x, y, x', y' when a kept state depends on them."""
+    layout = state_layout(trim.state, config, sigma, include_adaptive=include_adaptive)
+    notes = []
+    if layout.dropped_lateral:
+        j = full_jacobian(trim, config, dt)
+        others = np.setdiff1d(layout.kept, layout.lateral)
+        coupling = float(np.max(np.abs(j[np.ix_(others, layout.lateral)]))) if others.size else 0.0
+        if coupling != 0.0:
+            layout = state_layout(trim.state, config, sigma, include_adaptive=include_adaptive, keep_lateral=True)
+            notes.append(f"x, y, x', y' kept: a kept state depends on them (|dF/dx_lat| up to {coupling:.3g})")
+    return layout, tuple(notes)
+
+
+def linearize(scenario: Scenario, config: SimConfig, sigma: int, *, adaptive="initial", include_adaptive: bool = False,
+              dt: float | None = None, t_trim: float = 0.0, disturbance: str = "off",
+              settle_time: float = DEFAULT_SETTLE_TIME, trim: Trim | None = None) -> Linearization:
+    """The Jacobian of the one-step map at the trim of phase ``sigma`` (0-based), ``jax.jacfwd`` of
+    :func:`flat_step` (the project's ``step``), on the kept coordinates (module docstring).
+
+    Args:
+        scenario, config: the scenario and the configuration the map is built from.
+        sigma: 0-based payload phase.
+        adaptive: the adaptive states at the trim (:func:`~quadswitch_jax.analysis.trim.trim_point`).
+        include_adaptive: keep the moving adaptive gains of (9) as states (default: frozen, parameters of F).
+        dt: the control period (default ``config.dt``).
+        t_trim, disturbance, settle_time: see :func:`~quadswitch_jax.analysis.trim.trim_point`.
+        trim: a trim already built (then adaptive, t_trim, disturbance and settle_time are not used).
+    """
+    sigma = check_sigma(scenario, sigma)
+    dt = config.dt if dt is None else dt
+    check_options(adaptive=adaptive, disturbance=disturbance, t_trim=t_trim, settle_time=settle_time, dt=dt,
+                  include_adaptive=include_adaptive)
+    if trim is None:
+        trim = trim_point(scenario, config, sigma, adaptive=adaptive, t_trim=t_trim, disturbance=disturbance,
+                          settle_time=settle_time)
+    layout, notes = checked_layout(trim, config, sigma, include_adaptive=include_adaptive, dt=dt)
+    j = full_jacobian(trim, config, dt)[np.ix_(layout.kept, layout.kept)]
+    v0 = np.asarray(flat_state(trim.state), np.float64)
+    defect = (full_step(trim, config, dt) - v0)[layout.kept]
+    return Linearization(j, layout.kept_labels, float(dt), trim, layout, defect, notes)
+
+
+def radius_function(trim: Trim, config: SimConfig, layout: StateLayout) -> Callable[[float], float]:
+    """dt -> spectral radius of the kept one-step Jacobian at ``trim`` (the trim does not depend on dt)."""
+    idx = np.ix_(layout.kept, layout.kept)
+
+    def radius(dt: float) -> float:
+        j = full_jacobian(trim, config, dt)[idx]
+        return float(np.max(np.abs(np.linalg.eigvals(j)))) if j.size else 0.0
+
+    return radius
+
+
+# -------------------------------------------------------------------------- differentiable spectral radius
+
+
+def power_radius(jacobian, iterations: int = 16):
+    """Smooth surrogate of the spectral radius: ||J^k||_F^(1/k) with k = 2^iterations.
+
+    J^k is formed by repeated squaring, renormalised at every squaring (so it neither overflows nor
+    underflows): with A_0 = J / ||J||, A_i = A_{i-1}^2 / c_i, c_i = ||A_{i-1}^2||,
+    ||J^k||^(1/k) = ||J|| prod_i c_i^(2^-i). By Gelfand's formula it tends to rho(J) from above; the
+    excess is a factor C^(1/k), C of the order of the dominant modes' multiplicity and eigenvector
+    conditioning (k = 4096: a factor 1.0002 for C = 2, 1.0011 for C = 100). Smooth wherever J^k != 0,
+    also where eigenvalues coincide or cross (where max |eig| has no derivative).
+    """
+    norm = jnp.linalg.norm(jacobian)
+    a = jacobian / norm
+    log_r = jnp.log(norm)
+    for i in range(1, iterations + 1):
+        a = a @ a
+        c = jnp.linalg.norm(a)
+        a = a / c
+        log_r = log_r + jnp.log(c) / 2.0 ** i
+    return jnp.exp(log_r)
+
+
+def spectral_radius(scenario: Scenario, config: SimConfig, sigma: int, *, dt: float | None = None, adaptive="initial",
+                    include_adaptive: bool = False, method: str = "power", power_iterations: int = 16,
+                    t_trim: float = 0.0, disturbance: str = "off", settle_time: float = DEFAULT_SETTLE_TIME):
+    """The spectral radius of the one-step Jacobian at the trim of phase ``sigma``, as a JAX scalar that
+    ``jax.grad`` goes through (with respect to any leaf of ``scenario``: K1, K2, Q, D, the body, ...).
+
+    ``method="power"`` (default): the surrogate ||J^k||_F^(1/k), k = 2^power_iterations
+    (:func:`power_radius`): smooth everywhere, slightly above rho (relative excess ~1e-3 or less at
+    k = 4096). ``method="eig"``: max |jnp.linalg.eigvals(J)|, exact, but its derivative (JAX's CPU
+    eigenvalue JVP) needs simple eigenvalues: it is undefined where eigenvalues coincide (the PD's four
+    identical axes, every complex pair's tie in |lambda|) and jumps where the dominant mode changes.
+    A tuner's margin constraint: ``spectral_radius(s, config, sigma, dt=dt * (1 + margin)) < 1`` (the
+    sampled loop stays stable with the control period stretched by ``margin``).
+
+    Options are checked (``ValueError``) before tracing; the scenario's values are not (validate it
+    once, concretely, with ``validate_scenario``). Other arguments as in :func:`linearize`.
+    """
+    sigma = check_sigma(scenario, sigma)
+    dt = config.dt if dt is None else dt
+    check_options(adaptive=adaptive, disturbance=disturbance, t_trim=t_trim, settle_time=settle_time, dt=dt,
+                  include_adaptive=include_adaptive)
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}; got {method!r}")
+    if not (isinstance(power_iterations, int) and 1 <= power_iterations <= 40):
+        raise ValueError(f"power_iterations must be an integer in 1..40 (k = 2^power_iterations); got {power_iterations!r}")
+    trim = trim_point(scenario, config, sigma, adaptive=adaptive, t_trim=t_trim, disturbance=disturbance,
+                      settle_time=settle_time)
+    layout = state_layout(trim.state, config, sigma, include_adaptive=include_adaptive)
+    v = flat_state(trim.state)
+    j = _jac_traced(v, jnp.asarray(dt, v.dtype), trim.scenario, trim.state, config=_dt_free(config))
+    kept = jnp.asarray(layout.kept)
+    j = j[kept][:, kept]
+    if method == "eig":
+        return jnp.max(jnp.abs(jnp.linalg.eigvals(j)))
+    return power_radius(j, power_iterations)
+
+
+# ------------------------------------------------------------------------------------ the edge in dt
+
+
+class StabilityEdge(NamedTuple):
+    """The largest stable control period predicted from the spectral radius rho(dt) of the one-step Jacobian.
+
+    Attributes:
+        status: ``"edge"`` (found inside the bounds), ``"stable_throughout"`` (rho < 1 on the whole
+            grid: the edge is above the upper bound) or ``"unstable_throughout"`` (rho >= 1 at the lower bound).
+        dt_edge: s, largest dt with rho < 1 below the first crossing (``None`` if unstable throughout;
+            the upper bound if stable throughout).
+        dt_unstable: s, smallest dt found with rho >= 1 (``None`` if stable throughout).
+        bounds: (lower, upper) s, the bracket searched.
+        radius_at_edge: rho(dt_edge).
+        regained_at: a grid dt above the first crossing where rho < 1 again (non-monotone), else ``None``.
+        evaluations: Jacobians evaluated.
+        crossing_axis: the coordinate group of the mode that leaves the unit disc at ``dt_unstable``
+            (:attr:`Mode.axis`), when known.
+        crossing_eigenvalue: that mode's lambda at ``dt_unstable`` (near -1: a sign-alternating mode).
+    """
+
+    status: str
+    dt_edge: float | None
+    dt_unstable: float | None
+    bounds: tuple
+    radius_at_edge: float | None
+    regained_at: float | None
+    evaluations: int
+    crossing_axis: str | None = None
+    crossing_eigenvalue: complex | None = None
+
+
+def search_edge(radius: Callable[[float], float], bounds=DEFAULT_DT_BOUNDS, *, n_grid: int = 40,
+                rtol: float = 1e-4) -> StabilityEdge:
+    """The first crossing of rho(dt) = 1: a log-spaced grid of ``n_grid`` points over ``bounds``, then
+    bisection of the first bracket [stable, unstable] to a relative width ``rtol``."""
+    lo, hi = check_bounds(bounds)
+    if not (isinstance(n_grid, int) and n_grid >= 2):
+        raise ValueError(f"n_grid must be an integer >= 2; got {n_grid!r}")
+    if not (isinstance(rtol, float) and 0 < rtol < 1):
+        raise ValueError(f"rtol must be a float in (0, 1); got {rtol!r}")
+    grid = np.geomspace(lo, hi, n_grid)
+    rho = []
+    first = None
+    for i, dt in enumerate(grid):
+        rho.append(radius(float(dt)))
+        if rho[-1] >= 1.0:
+            first = i
+            break
+    evals = len(rho)
+    if first is None:
+        return StabilityEdge("stable_throughout", hi, None, (lo, hi), rho[-1], None, evals)
+    if first == 0:
+        return StabilityEdge("unstable_throughout", None, lo, (lo, hi), None, None, evals)
+    a, b, rho_a = float(grid[first - 1]), float(grid[first]), rho[first - 1]
+    while (b - a) > rtol * a:
+        mid = math.sqrt(a * b)
+        r = radius(mid)
+        evals += 1
+        if r < 1.0:
+            a, rho_a = mid, r
+        else:
+            b = mid
+    regained = None
+    for dt in grid[first + 1:]:
+        evals += 1
+        if radius(float(dt)) < 1.0:
+            regained = float(dt)
+            break
+    return StabilityEdge("edge", a, b, (lo, hi), rho_a, regained, evals)
+
+
+def with_crossing(edge: StabilityEdge, trim: Trim, config: SimConfig, layout: StateLayout) -> StabilityEdge:
+    """``edge`` with the mode that leaves the unit disc at ``edge.dt_unstable`` named (its largest |lambda|)."""
+    if edge.dt_unstable is None:
+        return edge
+    j = full_jacobian(trim, config, edge.dt_unstable)[np.ix_(layout.kept, layout.kept)]
+    top = modes(j, layout.kept_labels, edge.dt_unstable)[0]
+    return edge._replace(crossing_axis=top.axis, crossing_eigenvalue=top.eigenvalue)
+
+
+def check_bounds(bounds) -> tuple[float, float]:
+    try:
+        lo, hi = (float(b) for b in bounds)
+    except (TypeError, ValueError):
+        raise ValueError(f"dt_bounds must be two control periods (lower, upper) in s; got {bounds!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
+        raise ValueError(f"dt_bounds must satisfy 0 < lower < upper (s, finite); got {bounds!r}")
+    return lo, hi
+
+
+def stability_edge(scenario: Scenario, config: SimConfig, sigma: int, *, adaptive="initial",
+                   include_adaptive: bool = False, t_trim: float = 0.0, disturbance: str = "off",
+                   settle_time: float = DEFAULT_SETTLE_TIME, dt_bounds=DEFAULT_DT_BOUNDS, n_grid: int = 40,
+                   rtol: float = 1e-4, trim: Trim | None = None) -> StabilityEdge:
+    """The largest stable control period of phase ``sigma`` (0-based): :func:`search_edge` on the spectral
+    radius of the one-step Jacobian (:func:`linearize`) as a function of dt.
+
+    The trim does not depend on dt (e* and the hover command do not; adaptive values from
+    ``"settled"``/``"run_end"`` are those found at ``config.dt`` and held for every dt). One compile
+    serves every dt (dt is traced through ``step``).
+    """
+    sigma = check_sigma(scenario, sigma)
+    check_options(adaptive=adaptive, disturbance=disturbance, t_trim=t_trim, settle_time=settle_time,
+                  include_adaptive=include_adaptive)
+    check_bounds(dt_bounds)
+    if trim is None:
+        trim = trim_point(scenario, config, sigma, adaptive=adaptive, t_trim=t_trim, disturbance=disturbance,
+                          settle_time=settle_time)
+    layout, _ = checked_layout(trim, config, sigma, include_adaptive=include_adaptive, dt=config.dt)
+    edge = search_edge(radius_function(trim, config, layout), dt_bounds, n_grid=n_grid, rtol=rtol)
+    return with_crossing(edge, trim, config, layout)
+
+
+# ------------------------------------------------------------------------------ the edge in simulation
+
+
+class SimulatedEdge(NamedTuple):
+    """The largest stable control period found by simulation, restarting from a settled hover.
+
+    Attributes:
+        dt_stable: s, largest dt found stable (``None`` if the lower bound already grows).
+        dt_unstable: s, smallest dt found unstable (``None`` if stable up to the upper bound).
+        bounds: (lower, upper) s searched.
+        n_steps: steps of each restart.
+        growth: the rate growth factor that counts as unstable.
+        perturbation: the initial offset added to z (m) and to phi, theta, psi (rad) of the settled state.
+        settle_time: s, the settling run the restarts begin from (at ``config.dt``).
+    """
+
+    dt_stable: float | None
+    dt_unstable: float | None
+    bounds: tuple
+    n_steps: int
+    growth: float
+    perturbation: float
+    settle_time: float
+
+
+def _growth(dt, scenario, state, config, n_steps):
+    """(max ||q'|| over the last quarter of a restart) / (max over its first quarter), and divergence."""
+    cfg = dataclasses.replace(config, dt=dt)
+    derived = derive(scenario, dt)
+
+    def one(c, _):
+        s, _ = step((c, ()), scenario, derived, cfg, NULL_OBSERVER)
+        _, q_dot = actuated(s.plant)
+        return s, jnp.sqrt(jnp.sum(q_dot * q_dot))
+
+    final, rate = lax.scan(one, state, None, length=n_steps)
+    quarter = n_steps // 4
+    tiny = jnp.finfo(rate.dtype).tiny
+    return (jnp.max(rate[3 * quarter:]) + tiny) / (jnp.max(rate[:quarter]) + tiny), final.diverged
+
+
+@functools.partial(jax.jit, static_argnames=("config", "n_steps"))
+def _restarts(dts, scenario, state, config, n_steps):
+    return jax.vmap(lambda dt: _growth(dt, scenario, state, config, n_steps))(dts)
+
+
+def simulated_edge(scenario: Scenario, config: SimConfig, sigma: int, *, settle_time: float = DEFAULT_SETTLE_TIME,
+                   t_trim: float = 0.0, disturbance: str = "off", dt_bounds=(5e-4, 0.05), n_steps: int = 4000,
+                   perturbation: float = 1e-3, growth: float = 10.0, n_grid: int = 16,
+                   rounds: int = 3) -> SimulatedEdge:
+    """The stability edge in dt by simulation, where the linearisation applies: from a settled hover.
+
+    A constant-phase run of ``settle_time`` s at ``config.dt`` from the trim
+    (:func:`~quadswitch_jax.analysis.trim.settle_run`) gives a settled state (plant and adaptive gains,
+    which keep adapting during the restarts: nothing is frozen here). From it, offset by
+    ``perturbation`` in z and in each attitude angle, the closed loop is restarted for ``n_steps``
+    steps at each candidate dt (vmapped, one compile). A dt is unstable when the run diverges
+    (``SimConfig.divergence_bound``) or the largest ||q'|| of the last quarter of the restart exceeds
+    ``growth`` (10) times the largest of its first quarter. (A stable loop's rates decay towards the
+    hover whatever its exact offset; a slow, lightly damped mode may still swing its rate up by a
+    small factor within a short restart, which is why the test is a factor 10 and not 1. An
+    unstable mode is detected once |lambda|^(3 n_steps / 4) exceeds ~10: |lambda| > 1.0008 at 4000 steps.)
+    The search: a log-spaced grid of ``n_grid`` over ``dt_bounds``, then ``rounds - 1`` linear grids
+    inside the first [stable, unstable] bracket.
+    """
+    sigma = check_sigma(scenario, sigma)
+    check_options(disturbance=disturbance, t_trim=t_trim, settle_time=settle_time)
+    if not (isinstance(perturbation, (int, float)) and math.isfinite(perturbation) and perturbation > 0):
+        raise ValueError(f"perturbation must be a finite offset > 0 (m and rad); got {perturbation!r}")
+    lo, hi = check_bounds(dt_bounds)
+    for name, value, least in (("n_steps", n_steps, 8), ("n_grid", n_grid, 2), ("rounds", rounds, 1)):
+        if not (isinstance(value, int) and value >= least):
+            raise ValueError(f"{name} must be an integer >= {least}; got {value!r}")
+    if not (isinstance(growth, (int, float)) and growth > 1):
+        raise ValueError(f"growth must be a factor > 1; got {growth!r}")
+    settled = settle_run(scenario, config, sigma, t_trim=t_trim, disturbance=disturbance, settle_time=settle_time)
+    plant = settled.plant
+    plant = dataclasses.replace(plant, position=plant.position.at[2].add(perturbation), euler=plant.euler + perturbation)
+    start = dataclasses.replace(settled, plant=plant, step=jnp.zeros_like(settled.step))
+    frozen = frozen_scenario(scenario, sigma, t_trim=t_trim, disturbance=disturbance)
+    dtype = plant.position.dtype
+    grid = np.geomspace(lo, hi, n_grid)
+    stable, unstable = None, None
+    for _ in range(rounds):
+        ratio, diverged = _restarts(jnp.asarray(grid, dtype), frozen, start, config=_dt_free(config),
+                                    n_steps=n_steps)
+        bad = np.asarray(diverged) | ~(np.asarray(ratio, np.float64) <= growth)
+        if not bad.any():  # only in the first round: the refined grids end at a known unstable dt
+            stable = float(grid[-1])
+            break
+        first = int(np.argmax(bad))
+        unstable = float(grid[first])
+        if first == 0:  # in a refined grid the first point is the known stable one, so only in the first round
+            break
+        stable = float(grid[first - 1])
+        grid = np.linspace(stable, unstable, n_grid)
+    return SimulatedEdge(stable, unstable, (lo, hi), n_steps, float(growth), float(perturbation), float(settle_time))

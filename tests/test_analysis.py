@@ -1,0 +1,202 @@
+"""The design analysis (quadswitch_jax.analysis, docs/analysis.md): the one-step Jacobian against central
+differences of the step, the PD's modes against the hand-derived sampled double integrator, the
+differentiable spectral radius, the stability warning on a known divergence, the predicted edge
+against simulation from a settled hover, the report and its command. Float64 (conftest)."""
+
+import argparse
+import dataclasses
+import json
+import math
+import warnings
+
+import jax
+import numpy as np
+import pytest
+
+import quadswitch_jax as qs
+from quadswitch_jax import analysis as an
+from quadswitch_jax.analysis import command
+from quadswitch_jax.analysis import jacobian as jac
+
+warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return qs.paper_scenario()
+
+
+def _central_differences(trim, config, dt, rel=1e-6):
+    v0 = np.asarray(jac.flat_state(trim.state), np.float64)
+    out = np.zeros((v0.size, v0.size))
+    for i in range(v0.size):
+        h = rel * max(1.0, abs(v0[i]))
+        up, down = v0.copy(), v0.copy()
+        up[i] += h
+        down[i] -= h
+        out[:, i] = (jac.full_step(trim, config, dt, up) - jac.full_step(trim, config, dt, down)) / (2 * h)
+    return out
+
+
+@pytest.mark.parametrize("options", [
+    {},  # the paper's loop: switched adaptive law, (A1), ideal actuation, q'' of the previous step
+    {"actuation": "rotors", "accel_delay": 1},  # state leaves the default loop does not have
+])
+def test_jacobian_matches_central_differences(paper, options):
+    config = qs.paper_config(**options)
+    lin = an.linearize(paper, config, 1, include_adaptive=True)
+    full = jac.full_jacobian(lin.trim, config, config.dt)
+    fd = _central_differences(lin.trim, config, config.dt)
+    scale = np.abs(full).max()
+    np.testing.assert_allclose(full, fd, rtol=1e-6, atol=1e-8 * scale)
+    np.testing.assert_array_equal(lin.jacobian, full[np.ix_(lin.layout.kept, lin.layout.kept)])
+    # the kept state: no x, y (no outer loop), the moving adaptive gains of subsystem 2 only
+    assert "x" not in lin.labels and "y_dot" not in lin.labels
+    assert {"theta_hat0[2]", "theta_hat3[2]", "zeta[2]", "gamma[1]", "gamma[3]"} <= set(lin.labels)
+    assert not {"theta_hat0[1]", "zeta[1]", "gamma[2]"} & set(lin.labels)
+    assert ("f1" in lin.labels) == (config.actuation == "rotors")
+    assert ("psi_ddot_delay1" in lin.labels) == (config.accel_delay == 1)
+
+
+def _pd_matrix(kp, kd, dt):
+    """The ZOH'd double integrator e'' = u, u_k = -Kp e_k - Kd e'_k held over [t_k, t_k + dt]:
+    x_{k+1} = [[1, dt], [0, 1]] x_k + [dt^2 / 2, dt] u_k (exact; RK2 integrates it exactly too)."""
+    a = np.array([[1.0, dt], [0.0, 1.0]])
+    b = np.array([[dt * dt / 2.0], [dt]])
+    return a - b @ np.array([[kp, kd]])
+
+
+@pytest.mark.parametrize("dt", [1e-3, 1e-2, 1.9e-2])
+def test_pd_modes_match_the_sampled_double_integrator(paper, dt):
+    # phase 1 is the PD's nominal body, so inverse dynamics makes every axis e'' = v exactly; the
+    # measured q'' (not read by the PD) adds four deadbeat registers, x and y are left out
+    config = qs.paper_config(controller="pd")
+    lin = an.linearize(paper, config, 0, dt=dt)
+    assert lin.labels[:8] == ("z", "phi", "theta", "psi", "z_dot", "phi_dot", "theta_dot", "psi_dot")
+    b = paper.baseline
+    expected = []
+    for i in range(4):
+        expected += list(np.linalg.eigvals(_pd_matrix(float(b.kp[i]), float(b.kd[i]), dt)))
+    expected = np.sort_complex(np.array(expected + [0.0] * 4, complex))
+    got = np.sort_complex(np.linalg.eigvals(lin.jacobian))
+    np.testing.assert_allclose(got, expected, atol=1e-9)
+    np.testing.assert_allclose(lin.defect, 0.0, atol=1e-12)  # the PD's registry e* = 0 on its nominal body
+    mode_list = an.modes(lin.jacobian, lin.labels, dt)
+    slow = mode_list[0]
+    lam = float(np.max(np.abs(expected)))
+    assert slow.time_constant_s == pytest.approx(-dt / math.log(lam), rel=1e-9)
+    assert slow.settle_time_s == pytest.approx(slow.time_constant_s * math.log(50.0), rel=1e-12)
+    assert sum(m.deadbeat for m in mode_list) == 4
+
+
+def test_pd_edge_is_two_over_kd(paper):
+    # Jury on the 2x2 matrix: det = 1 - Kd dt + Kp dt^2/2, tr = 2 - Kd dt - Kp dt^2/2; the first bound
+    # met is 1 + det + tr = 4 - 2 Kd dt > 0, i.e. dt < 2 / Kd = 20 ms (a real eigenvalue through -1)
+    edge = an.stability_edge(paper, qs.paper_config(controller="pd"), 0)
+    assert edge.status == "edge"
+    assert edge.dt_edge == pytest.approx(2.0 / 100.0, rel=2e-4)
+    assert edge.dt_edge < 0.02 <= edge.dt_unstable * (1 + 1e-12)
+
+
+def test_bad_input_is_refused_before_tracing(paper):
+    config = qs.paper_config()
+    cases = [
+        (lambda: an.linearize(paper, config, 3), "sigma"),
+        (lambda: an.linearize(paper, config, -1), "sigma"),
+        (lambda: an.linearize(paper, config, 1.5), "sigma"),
+        (lambda: an.linearize(paper, config, 0, dt=0.0), "dt"),
+        (lambda: an.linearize(paper, config, 0, dt=-1e-3), "dt"),
+        (lambda: an.trim_point(paper, config, 0, adaptive="frozen"), "adaptive"),
+        (lambda: an.trim_point(paper, config, 0, disturbance="on"), "disturbance"),
+        (lambda: an.linearize(paper, config, 0, include_adaptive="yes"), "include_adaptive"),
+        (lambda: an.spectral_radius(paper, config, 0, method="svd"), "method"),
+        (lambda: an.spectral_radius(paper, config, 0, dt=float("nan")), "dt"),
+        (lambda: an.stability_edge(paper, config, 0, dt_bounds=(0.1, 0.01)), "dt_bounds"),
+        (lambda: an.design_report(paper, config, sigmas=[3]), "sigmas"),
+        (lambda: an.stability_warning(paper, qs.paper_config(dt=-1.0)), "dt"),
+    ]
+    for call, name in cases:
+        with pytest.raises(ValueError, match=name):
+            call()
+    batch = dataclasses.replace(paper, vehicle=dataclasses.replace(paper.vehicle, mass=np.stack([paper.vehicle.mass] * 2)))
+    with pytest.raises(ValueError, match="scenario"):
+        an.stability_warning(batch, config)
+
+
+def test_warning_for_a_known_divergence(paper):
+    # D_psi x 8 multiplies the yaw loop's gain D_psi / Izz by 8: the predicted edge of phase 1 falls
+    # below 1 ms, and the run does diverge
+    s8 = dataclasses.replace(paper, gains=dataclasses.replace(paper.gains, d=paper.gains.d.at[:, 3].multiply(8)))
+    config = qs.paper_config(t_final=0.1)
+    message = an.stability_warning(s8, config)
+    assert message is not None and "beyond" in message and "phase 1" in message and "\n" not in message
+    assert bool(qs.simulate(s8, config).metrics.diverged)
+    assert an.stability_warning(paper, config) is None
+    near = an.stability_warning(paper, qs.paper_config(dt=6e-3, t_final=6.0))
+    assert near is not None and "within 20 %" in near and "phase 1" in near
+
+
+def test_spectral_radius_is_differentiable(paper):
+    config = qs.paper_config()
+    exact = float(an.spectral_radius(paper, config, 0, method="eig"))
+    lin = an.linearize(paper, config, 0)
+    assert exact == pytest.approx(lin.spectral_radius, rel=1e-12)
+    surrogate = float(an.spectral_radius(paper, config, 0))
+    assert exact <= surrogate <= exact * (1 + 1e-4)
+
+    def radius(k2_psi):  # near the phase-1 edge the yaw mode dominates
+        s = dataclasses.replace(paper, gains=dataclasses.replace(paper.gains, k2=paper.gains.k2.at[0, 3].set(k2_psi)))
+        return an.spectral_radius(s, config, 0, dt=6.5e-3)
+
+    grad = float(jax.jit(jax.grad(radius))(100.0))
+    h = 1e-3
+    radius = jax.jit(radius)
+    fd = (float(radius(100.0 + h)) - float(radius(100.0 - h))) / (2 * h)
+    assert math.isfinite(grad) and grad > 0  # more yaw damping pushes the Nyquist-side mode out
+    assert grad == pytest.approx(fd, rel=1e-5)
+
+
+def test_predicted_edge_agrees_with_simulation_from_a_settled_hover(paper):
+    config = qs.paper_config()
+    predicted = an.stability_edge(paper, config, 0, adaptive="settled")
+    simulated = an.simulated_edge(paper, config, 0)
+    assert predicted.status == "edge" and simulated.dt_stable is not None and simulated.dt_unstable is not None
+    assert simulated.dt_stable == pytest.approx(predicted.dt_edge, rel=0.10)
+    assert simulated.dt_unstable == pytest.approx(predicted.dt_edge, rel=0.10)
+
+
+def test_report_and_command(paper, tmp_path):
+    report = an.design_report(paper, qs.paper_config(), sigmas=[0])
+    data = json.loads(report.to_json())
+    (phase,) = data["phases"]
+    assert phase["phase"] == 1 and phase["static_error_z_m"] == pytest.approx(-1.5 * 9.81 / (2.0 * 120.0))
+    assert data["adt"]["threshold_s"] == pytest.approx(float(qs.adt_threshold(paper.gains).threshold))
+    assert phase["in_boundary_layer"] is True and phase["n_deadbeat"] == 4
+    assert report.phases[0].fastest.axis == "psi"  # D_psi / Izz ~ 3: the phase-1 yaw loop is the fastest
+    text = report.to_markdown()
+    assert "## Phase 1" in text and "6.7597" in text and "Assumptions" in text
+    (figure,) = an.save_figures(report, tmp_path / "fig")
+    assert figure.name == "eigenvalues_phase1.png" and figure.stat().st_size > 0
+
+    ap = argparse.ArgumentParser()
+    command.add_arguments(ap)
+    argv = ["--phase", "2", "--x64", "--no-plots", "--controller", "pd", "--out", str(tmp_path / "cli")]
+    out = command.analyze_main(ap.parse_args(argv), argv)
+    assert [p["phase"] for p in out["phases"]] == [2] and out["config"]["controller"] == "pd"
+    assert json.loads((tmp_path / "cli" / "report.json").read_text())["phases"][0]["phase"] == 2
+    assert (tmp_path / "cli" / "report.md").read_text().startswith("# Design report: pd controller")
+    with pytest.raises(ValueError, match="--phase"):
+        bad = ["--phase", "4", "--no-plots", "--out", str(tmp_path / "bad")]
+        command.analyze_main(ap.parse_args(bad), bad)
+
+
+def test_quadswitch_analyze_sub_command(tmp_path, capsys):
+    """``quadswitch analyze`` is registered and reports; a bad phase exits 2 naming it, nothing written."""
+    from quadswitch_jax.cli import main
+
+    out = tmp_path / "a"
+    assert main(["analyze", "--phase", "1", "--x64", "--no-plots", "--controller", "pd", "--out", str(out)]) == 0
+    assert json.loads((out / "report.json").read_text())["phases"][0]["phase"] == 1
+    assert "# Design report" in capsys.readouterr().out
+    assert main(["analyze", "--phase", "7", "--no-plots", "--out", str(tmp_path / "bad")]) == 2
+    assert "phase" in capsys.readouterr().err and not (tmp_path / "bad").exists()
