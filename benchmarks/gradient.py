@@ -13,6 +13,7 @@ gradient without rematerialisation is only *run* where that estimate fits ``--me
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import resource
 import sys
@@ -25,6 +26,7 @@ sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from _common import machine, time_call  # noqa: E402
 
 import quadswitch_jax as qs  # noqa: E402
+from quadswitch_jax import sweep as sw  # noqa: E402
 from quadswitch_jax import tune  # noqa: E402
 
 warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
@@ -45,7 +47,9 @@ def _rss_gib() -> float:
 
 
 def measure(base, batch, t_final, dt, repeats, mem_limit_gib):
-    variants = tune.with_vehicles(base, tune.sample_payload_variants(jax.random.PRNGKey(0), base.vehicle, batch))
+    # the sweep's default variants (masses and inertias +-20 %); only the vehicle batched, as before
+    spec = sw.validate_spec(sw.spec_from_dict(sw.DEFAULT_SPEC), base, qs.paper_config())
+    variants = dataclasses.replace(base, vehicle=tune.sample_pool(spec, base, 0, batch).vehicle)
     params = tune.to_unconstrained(base.gains)
     spec = tune.LossSpec()
     out = {"batch": batch, "t_final_s": t_final, "dt_s": dt, "steps": int(round(t_final / dt))}

@@ -96,10 +96,10 @@ from quadswitch_jax.sweep import (
 )
 from quadswitch_jax.tune import (
     CostWeights,
+    MissionWeights,
     TuneResult,
     TuneSettings,
     batch_loss,
-    sample_payload_variants,
     step_size_check,
     to_gains,
     to_unconstrained,

@@ -115,11 +115,46 @@ def load_json(path) -> dict:
         raise ValueError(f"{path} is not valid JSON: {err}") from None
 
 
+GAINS_GROUPS = ("gains", "baseline")
+"""The Scenario groups a gains file may hold: the adaptive law's ``gains``, the baselines' ``baseline``."""
+
+
 def load_gains(path, base: GainParams) -> GainParams:
-    """Read controller gains (the tuner's ``tuned_gains.json``: ``{"gains": {...}}`` or the bare fields)."""
+    """Read the adaptive law's gains (the tuner's ``tuned_gains.json``: ``{"gains": {...}}`` or the bare fields)."""
     data = load_json(path)
     data = data.get("gains", data) if isinstance(data, dict) else data
     return _override_group(base, data, "gains")
+
+
+def gains_file_groups(path) -> tuple[str, ...]:
+    """The groups of :data:`GAINS_GROUPS` a gains file holds (a file of bare fields holds ``gains``)."""
+    data = load_json(path)
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: a gains file must hold a JSON object; got {type(data).__name__}")
+    groups = tuple(g for g in GAINS_GROUPS if g in data)
+    return groups or ("gains",)
+
+
+def apply_gains_file(scenario: Scenario, path) -> Scenario:
+    """``scenario`` with every group a gains file holds (``gains`` and/or ``baseline``) overridden."""
+    data = load_json(path)
+    groups = gains_file_groups(path)
+    changes = {}
+    for g in groups:
+        values = data.get(g, data) if g == "gains" else data[g]
+        changes[g] = _override_group(getattr(scenario, g), values, g)
+    return dataclasses.replace(scenario, **changes)
+
+
+def check_gains_file_controller(path, controller: str) -> None:
+    """Refuse a gains file whose groups the controller does not read (they would be silently ignored)."""
+    from quadswitch_jax.controllers import CONTROLLERS
+
+    need = CONTROLLERS[controller].gains_group
+    groups = gains_file_groups(path)
+    if need not in groups:
+        raise ValueError(f"--gains {path} holds {', '.join(groups)} gains, which the {controller} controller does not read "
+                         f"(it reads '{need}'); pass the matching --controller or another gains file")
 
 
 def load_scenario(scenario_file=None, gains_file=None, preset: str | None = None) -> tuple[Scenario, SimConfig]:
@@ -134,12 +169,15 @@ def load_scenario(scenario_file=None, gains_file=None, preset: str | None = None
     if scenario_file is not None:
         scenario, config = apply_overrides(scenario, config, load_json(scenario_file))
     if gains_file is not None:
-        scenario = dataclasses.replace(scenario, gains=load_gains(gains_file, scenario.gains))
+        scenario = apply_gains_file(scenario, gains_file)
     return scenario, config
 
 
-def save_gains(path, gains: GainParams, **extra) -> None:
-    payload = {"gains": {f.name: _tolist(getattr(gains, f.name)) for f in dataclasses.fields(gains)}, **extra}
+def save_gains(path, gains, group: str = "gains", **extra) -> None:
+    """Write a gains file: ``{group: {field: value}}`` (``group`` of :data:`GAINS_GROUPS`) and ``extra`` keys."""
+    if group not in GAINS_GROUPS:
+        raise ValueError(f"save_gains: group must be one of {GAINS_GROUPS}; got {group!r}")
+    payload = {group: {f.name: _tolist(getattr(gains, f.name)) for f in dataclasses.fields(gains)}, **extra}
     Path(path).write_text(json.dumps(payload, indent=1))
 
 

@@ -18,6 +18,7 @@ import pytest
 
 import quadswitch_jax as qs
 from quadswitch_jax import io, tune
+from quadswitch_jax import sweep as sw
 from quadswitch_jax.cli import main as cli_main
 
 # 0.6 s at 2 ms: 300 steps, switches 1 -> 2 -> 3 inside the horizon (every subsystem's gains matter).
@@ -35,11 +36,17 @@ def switching_base(**initial):
     return base
 
 
+def scaled_vehicles(vehicle, scales):
+    """A batch of vehicles: every mass and inertia of variant b times ``scales[b]`` (no PRNG, so float32
+    and float64 runs see the same bodies)."""
+    scale = jnp.asarray(scales, jnp.asarray(vehicle.mass).dtype)
+    return dataclasses.replace(vehicle, mass=vehicle.mass * scale[:, None], inertia=vehicle.inertia * scale[:, None, None])
+
+
 def pair(base, boundary_layers):
-    """Two payload variants (+-20 %) of ``base`` with a per-variant boundary layer (batched leaf)."""
-    vehicles = tune.sample_payload_variants(jax.random.PRNGKey(3), base.vehicle, 2, 0.2)
+    """Two payload variants (-15 %, +12 %) of ``base`` with a per-variant boundary layer (batched leaf)."""
     gains = dataclasses.replace(base.gains, boundary_layer=jnp.asarray(boundary_layers, dtype=jnp.float64))
-    return dataclasses.replace(base, vehicle=vehicles, gains=gains)
+    return dataclasses.replace(base, vehicle=scaled_vehicles(base.vehicle, [0.85, 1.12]), gains=gains)
 
 
 def grad_of(base, variants, params):
@@ -51,17 +58,17 @@ def all_finite(tree):
     return all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(tree))
 
 
-def test_sampler_shapes_bounds_and_determinism():
+def test_pools_are_exactly_the_sweeps_variants():
+    """``tune --spec`` draws its pools with the sweep's sampler: the training pool of seed s is the first
+    n variants ``quadswitch sweep --seed s`` runs (compared through the sweep's own output columns)."""
     base = qs.paper_scenario()
-    v = tune.sample_payload_variants(jax.random.PRNGKey(0), base.vehicle, 50, 0.2)
-    assert v.mass.shape == (50, 3) and v.inertia.shape == (50, 3, 3)
-    ratio_m, ratio_i = np.asarray(v.mass / base.vehicle.mass), np.asarray(v.inertia / base.vehicle.inertia)
-    assert ratio_m.min() >= 0.8 and ratio_m.max() <= 1.2 and ratio_i.min() >= 0.8 and ratio_i.max() <= 1.2
-    assert ratio_m.std() > 0.05  # really spread, not constant
-    again = tune.sample_payload_variants(jax.random.PRNGKey(0), base.vehicle, 50, 0.2)
-    np.testing.assert_array_equal(np.asarray(v.inertia), np.asarray(again.inertia))
-    with pytest.raises(ValueError, match="spread"):
-        tune.sample_payload_variants(jax.random.PRNGKey(0), base.vehicle, 2, 1.5)
+    config = qs.paper_config(t_final=1.0, metrics_start=0.2)
+    spec = sw.validate_spec(sw.spec_from_dict(sw.DEFAULT_SPEC), base, config)
+    pool = tune.sample_pool(spec, base, 7, 5)
+    swept = sw.run_sweep(spec, 5, 7, config, base, progress=False)
+    for k in range(3):
+        np.testing.assert_array_equal(np.asarray(pool.vehicle.mass[:, k]), swept.columns[f"mass_{k + 1}_kg"])
+    assert np.ptp(np.asarray(pool.vehicle.mass[:, 0])) > 0.01  # really drawn, not the nominal body
 
 
 def test_parametrisation_round_trip_and_constraints_by_construction():
@@ -173,69 +180,181 @@ def test_cvar_aggregate():
     assert float(tune.aggregate(costs, "cvar", 0.4)) == pytest.approx(4.5)
 
 
-# One config for the tuning tests (the CLI builds the same one, so compiled code is shared).
-TUNE_ARGS = ["--t-final", "1.0", "--dt", "2e-3", "--n-train", "8", "--n-test", "4", "--batch-size", "4",
-             "--eval-every", "2", "--lr", "0.1", "--check-t-final", "1.0", "--quiet"]
+# ---------------------------------------------------------------------------------------------- the mission tuner
+# A short mission for the tests: 3 s at 2 ms, metrics after 0.5 s, a yaw pulse on [1, 2) s and two
+# switches 1 -> 2 -> 3 (every subsystem's gains matter; with N0 = 2 two switches never constrain the ADT).
+MISSION_CONFIG = qs.paper_config(t_final=3.0, dt=2e-3, metrics_start=0.5)
 
 
-def test_cli_tune_lowers_heldout_cost_and_keeps_constraints(tmp_path):
+def short_mission():
+    base = qs.paper_scenario()
+    sched = qs.make_schedule([1.2, 2.2], [1, 2, 3])
+    dist = dataclasses.replace(base.disturbance, pulse_start=jnp.asarray(1.0), pulse_width=jnp.asarray(1.0))
+    return dataclasses.replace(base, plant_schedule=sched, controller_schedule=sched, disturbance=dist)
+
+
+def test_mission_objective_terms_are_the_sweeps_metrics():
+    """The objective's metrics (its observer, the tuner's remat config) equal the sweep's columns of the
+    same variants and window."""
+    base = short_mission()
+    spec = sw.validate_spec(sw.spec_from_dict(sw.DEFAULT_SPEC), base, MISSION_CONFIG)
+    pool = tune.sample_pool(spec, base, 3, 4)
+    metrics, diverged = tune.variant_metrics(pool, base, tune.mission_config(MISSION_CONFIG))
+    swept = sw.run_sweep(spec, 4, 3, MISSION_CONFIG, base, progress=False)
+    assert not diverged.any()
+    for i, name in enumerate(tune.OBJECTIVE_METRICS):
+        np.testing.assert_allclose(metrics[:, i], swept.columns[name], rtol=1e-12, err_msg=name)
+    # each term is relative to the same variant under the base gains: the base gains cost sum(w) exactly
+    weights = tune.MissionWeights(growth_weight=0.0)
+    params = tune.to_unconstrained(base.gains)
+    loss, aux = tune.mission_loss_jit(params, pool, jnp.asarray(metrics), base, tune.mission_config(MISSION_CONFIG),
+                                      tune.MissionLoss(weights))
+    np.testing.assert_allclose(np.asarray(aux.costs), sum(weights.metrics), rtol=1e-12)
+    # the guard hinge starts at (1 - margin) x base: at the base gains each guarded ratio exceeds it by the margin
+    hinge = weights.guard_weight * len(weights.guarded) * weights.guard_margin ** 2
+    assert float(loss) == pytest.approx(sum(weights.metrics) + hinge, rel=1e-12)  # no ADT penalty (limit inf)
+
+
+def test_mission_objective_gradient_matches_central_finite_differences():
+    base = short_mission()
+    base = dataclasses.replace(base, gains=generic_gains(base.gains, seed=2))
+    config = tune.mission_config(qs.paper_config(t_final=0.8, dt=2e-3, metrics_start=0.1))
+    variants = dataclasses.replace(base, vehicle=scaled_vehicles(base.vehicle, [0.9, 1.1]))
+    ref, _ = tune.variant_metrics(variants, base, config)
+    ref = jnp.asarray(ref)
+    spec = tune.MissionLoss(adt_limit=0.9 * 18.5)
+    params = tune.to_unconstrained(base.gains, GRAD_LEAVES)
+    (loss, aux), grad = tune.mission_value_and_grad_jit(params, variants, ref, base, config, spec)
+    assert not np.asarray(aux.diverged).any() and np.isfinite(float(loss))
+    h, rng, errors = 1e-5, np.random.default_rng(1), {}
+    for name in GRAD_LEAVES:
+        direction = jnp.asarray(rng.standard_normal(params[name].shape))
+        f = lambda u: float(tune.mission_loss_jit(dict(params, **{name: u}), variants, ref, base, config, spec)[0])  # noqa: E731
+        fd = (f(params[name] + h * direction) - f(params[name] - h * direction)) / (2 * h)
+        ad = float(jnp.sum(grad[name] * direction))
+        assert abs(fd) > 1e-8, name
+        errors[name] = abs(ad - fd) / abs(fd)
+    assert max(errors.values()) < 1e-4, errors
+
+
+def test_verdict_refuses_gains_worse_on_a_guarded_metric():
+    """Gains with a quarter of the yaw input scaling D_psi leave the height unchanged but make the yaw
+    pulse's error larger: the verdict fails on rms_e_psi_rad and says so (in this short mission the
+    largest attitude error is the initial roll/pitch transient, which D_psi does not touch)."""
+    base = short_mission()
+    spec = sw.spec_from_dict(sw.DEFAULT_SPEC)
+    worse = dataclasses.replace(base, gains=dataclasses.replace(base.gains, d=base.gains.d.at[:, 3].multiply(0.25)))
+    a, b = (sw.run_sweep(spec, 8, 11, MISSION_CONFIG, scn, progress=False) for scn in (base, worse))
+    verdict = tune.verdict_from_summaries(a.summary, b.summary, seed=11)
+    failed = {g["metric"] for g in verdict.guards if not g["pass"]}
+    assert not verdict.passed and "rms_e_psi_rad" in failed and "rms_e_phi_rad" not in failed
+    assert "GUARD FAILED" in verdict.last_line() and "rms_e_psi_rad" in verdict.last_line()
+    same = tune.verdict_from_summaries(a.summary, a.summary, seed=11)
+    assert same.passed and same.headline["change"] == 0.0  # the base against itself passes
+    # the floors: a rise below 1e-3 deg on a tiny metric is not a regression, above it is
+    s = json.loads(json.dumps(a.summary))
+    s["metrics"]["rms_e_phi_rad"]["q50"] += 0.5 * tune.GUARD_FLOORS["rms_e_phi_rad"]
+    assert all(g["pass"] for g in tune.guard_check(a.summary, s) if g["metric"] == "rms_e_phi_rad")
+    s["metrics"]["rms_e_phi_rad"]["q50"] += tune.GUARD_FLOORS["rms_e_phi_rad"] + 0.05 * abs(s["metrics"]["rms_e_phi_rad"]["q50"])
+    assert not all(g["pass"] for g in tune.guard_check(a.summary, s) if g["metric"] == "rms_e_phi_rad")
+
+
+def _mission_file(tmp_path):
+    f = tmp_path / "mission.json"
+    f.write_text(json.dumps({"plant_schedule": {"switch_times": [1.2, 2.2], "subsystems": [1, 2, 3]},
+                             "disturbance": {"pulse_start": 1.0, "pulse_width": 1.0},
+                             "config": {"t_final": 3.0, "dt": 2e-3, "metrics_start": 0.5}}))
+    return f
+
+
+TUNE_ARGS = ["--n-train", "8", "--n-val", "4", "--n-test", "8", "--batch-size", "4", "--eval-every", "2",
+             "--lr", "0.1", "--quiet"]
+
+
+def test_cli_tune_on_the_mission_writes_the_verdict(tmp_path, capsys):
     out = tmp_path / "run"
-    assert cli_main(["tune"] + TUNE_ARGS + ["--steps", "6", "--out", str(out)]) == 0
+    assert cli_main(["tune", "--scenario", str(_mission_file(tmp_path))] + TUNE_ARGS + ["--steps", "4", "--out", str(out)]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
     data = json.loads((out / "tuned_gains.json").read_text())
     summary = data["tune"]
-    # a real decrease of the held-out cost (4 variants never trained on), not a constant
-    assert summary["test_cost_after"] < 0.9 * summary["test_cost_before"]
+    ev = json.loads((out / "evaluation.json").read_text())
+    assert ev == summary["verdict"] and ev["n_variants"] == 8 and ev["seed"] == 2  # held out: seed + 2
+    assert last.startswith("held-out sweep (8 variants, seed 2): median rms_e_z_m")
+    assert ("every guard holds" in last) == ev["passed"]
+    assert (out / "evaluation.md").read_text().count("| rms_e_z_m (cm) |") == 1
     hist = json.loads((out / "history.json").read_text())["history"]
-    train = [r["train_cost"] for r in hist if "train_cost" in r]
-    assert len(train) == 6 and len(set(train)) == 6
-    assert all("grad_norm" in r and "adt_threshold_s" in r for r in hist[1:])
-    for name in ("cost_curves.png", "tracking_before_after.png", "test_cost_distribution.png", "checkpoint.npz"):
+    assert [r["step"] for r in hist] == [0, 1, 2, 3, 4] and all("validation_loss" in r for r in hist if r["step"] % 2 == 0)
+    for name in ("loss_curves.png", "tracking_before_after.png", "evaluation.png", "checkpoint.npz"):
         assert (out / name).stat().st_size > 0
-
     paper = qs.paper_scenario()
     gains = io.load_gains(out / "tuned_gains.json", paper.gains)  # the `quadswitch simulate --gains` path
-    assert not np.allclose(np.asarray(gains.k1), np.asarray(paper.gains.k1))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
         qs.validate_scenario(dataclasses.replace(paper, gains=gains))  # K1, K2, Q, D > 0; (9e); (9f)
-    half = 0.5 * np.asarray(qs.lyapunov_bounds(gains.k1, gains.k2, gains.q).varrho_sigma)[:, None]
-    assert np.all(np.asarray(gains.alpha) > half)  # (9e)
-    eig = np.linalg.eigvalsh(np.asarray(qs.lyapunov_matrix(gains.k1, gains.k2, gains.q)))
-    assert np.all(eig > 0)  # P_sigma > 0
-    # the ADT promise (penalty policy): the paper schedule (ADT 18.5 s with N0 = 2) stays feasible
+    assert np.all(np.linalg.eigvalsh(np.asarray(qs.lyapunov_matrix(gains.k1, gains.k2, gains.q))) > 0)  # P > 0
     threshold = float(qs.adt_threshold(gains).threshold)
-    assert summary["adt_satisfied"] and threshold < 18.5
-    assert threshold == pytest.approx(summary["adt_threshold_after_s"], rel=1e-6)
-    # step re-check at dt vs dt/2 was done and passed
-    assert summary["step_check"]["stable"] and summary["step_check"]["accurate"]
+    assert summary["adt_satisfied"] and threshold == pytest.approx(summary["adt_threshold_after_s"], rel=1e-6)
+    assert summary["step_check"]["stable"]
+    # the chosen gains are the best passing validation evaluation (or the base gains, said so)
+    passing = [r for r in hist if "validation_loss" in r and not r["guards_failed"]]
+    assert summary["best_step"] == min(passing, key=lambda r: r["validation_loss"])["step"]
+    assert summary["chose_base_gains"] == (summary["best_step"] == 0)
+
+
+def test_tune_a_baseline_alike_and_its_gains_file(tmp_path):
+    out = tmp_path / "pd"
+    assert cli_main(["tune", "--controller", "pd", "--scenario", str(_mission_file(tmp_path))] + TUNE_ARGS
+                    + ["--steps", "2", "--n-test", "0", "--no-plots", "--no-step-check", "--out", str(out)]) == 0
+    data = json.loads((out / "tuned_gains.json").read_text())
+    assert data["controller"] == "pd" and set(data["baseline"]) >= {"kp", "kd", "ki"} and "gains" not in data
+    assert data["tune"]["leaves"] == ["kp", "kd"] and data["tune"]["verdict"] is None
+    scn, _ = io.load_scenario(None, out / "tuned_gains.json")
+    assert not np.allclose(np.asarray(scn.baseline.kp), 120.0) and np.all(np.asarray(scn.baseline.kp) > 0)
+    io.check_gains_file_controller(out / "tuned_gains.json", "pd")
+    with pytest.raises(ValueError, match="does not read"):  # baseline gains for the adaptive law: refused, not ignored
+        io.check_gains_file_controller(out / "tuned_gains.json", "switched_adaptive")
 
 
 def test_resume_continues_exactly(tmp_path):
-    base = qs.paper_scenario()
-    sched = qs.make_schedule(np.asarray(qs.scenarios.PAPER_SWITCH_TIMES) / 60.0, qs.scenarios.PAPER_SUBSYSTEMS)
-    base = dataclasses.replace(base, plant_schedule=sched, controller_schedule=sched)
-    config = tune.tune_config(t_final=1.0, dt=2e-3)  # as the CLI test: shared compilation
-    settings = tune.TuneSettings(n_train=8, n_test=4, batch_size=4, steps=4, eval_every=2, learning_rate=0.1)
-    kw = dict(progress=False, step_check=False, adt_schedule=qs.paper_scenario().plant_schedule)
-    direct = tune.tune(base, config, settings, out_dir=tmp_path / "a", **kw)
-    part = tune.tune(base, config, settings, out_dir=tmp_path / "b", stop_after=3, **kw)
-    assert part.steps_done == 3
-    resumed = tune.tune(base, config, settings, out_dir=tmp_path / "b", resume=True, **kw)
+    base = short_mission()
+    settings = tune.TuneSettings(n_train=8, n_val=4, n_test=0, batch_size=4, steps=4, eval_every=2, learning_rate=0.1)
+    kw = dict(progress=False, step_check=False)
+    direct = tune.tune(base, MISSION_CONFIG, settings, out_dir=tmp_path / "a", **kw)
+    part = tune.tune(base, MISSION_CONFIG, settings, out_dir=tmp_path / "b", stop_after=3, **kw)
+    assert part.steps_done == 3 and part.verdict is None
+    resumed = tune.tune(base, MISSION_CONFIG, settings, out_dir=tmp_path / "b", resume=True, **kw)
     assert resumed.steps_done == 4
     for name in direct.params:
         np.testing.assert_allclose(np.asarray(resumed.params[name]), np.asarray(direct.params[name]), rtol=1e-12)
-    costs = lambda res: [r["train_cost"] for r in res.history if "train_cost" in r]  # noqa: E731
-    assert costs(resumed) == pytest.approx(costs(direct), rel=1e-12)
-    with pytest.raises(ValueError, match="other settings"):
-        tune.tune(base, config, dataclasses.replace(settings, learning_rate=0.2), out_dir=tmp_path / "b", resume=True, **kw)
+    losses = lambda res: [r["train_loss"] for r in res.history if "train_loss" in r]  # noqa: E731
+    assert losses(resumed) == pytest.approx(losses(direct), rel=1e-12)
+    with pytest.raises(ValueError, match="another tuning run"):
+        tune.tune(base, MISSION_CONFIG, dataclasses.replace(settings, learning_rate=0.2), out_dir=tmp_path / "b",
+                  resume=True, **kw)
+
+
+@pytest.mark.parametrize("change, match", [
+    (dict(n_val=0), "n_val"), (dict(batch_size=9), "batch_size"), (dict(learning_rate=-1.0), "learning_rate"),
+    (dict(learning_rate=float("nan")), "learning_rate"), (dict(cvar_fraction=0.0), "cvar_fraction"),
+    (dict(patience=-1), "patience"), (dict(seed=-3), "seed"), (dict(risk="max"), "risk"),
+    (dict(guards=("rms_e_q",)), "guards"), (dict(eval_every=0), "eval_every"), (dict(steps=2.5), "steps"),
+])
+def test_bad_settings_are_refused_before_any_work(change, match):
+    settings = dataclasses.replace(tune.TuneSettings(n_train=8, batch_size=4), **change)
+    with pytest.raises(ValueError, match=match):
+        tune.tune(short_mission(), MISSION_CONFIG, settings, progress=False)
+
+
+def test_a_spec_that_samples_a_tuned_leaf_is_refused():
+    spec = sw.spec_from_dict({"params": {"gains.k1": {"dist": "uniform", "low": 0.9, "high": 1.1, "relative": True}}})
+    with pytest.raises(ValueError, match="gains.k1"):
+        tune.tune(short_mission(), MISSION_CONFIG, tune.TuneSettings(n_train=8, batch_size=4), spec=spec, progress=False)
 
 
 def fixed_pair(base):
     """Two fixed payload variants of ``base`` (every mass and inertia -15 % and +15 %), drawn without a
     PRNG so that float32 and float64 runs see the same vehicles."""
-    v = base.vehicle
-    scale = jnp.asarray([0.85, 1.15], v.mass.dtype)
-    return tune.with_vehicles(base, dataclasses.replace(v, mass=v.mass * scale[:, None], inertia=v.inertia * scale[:, None, None]))
+    return dataclasses.replace(base, vehicle=scaled_vehicles(base.vehicle, [0.85, 1.15]))
 
 
 # the float32 side, in a fresh process (x64 off), from this module's own helpers
@@ -266,3 +385,22 @@ def test_float32_gradient_through_the_rollout_matches_float64():
         g64 = np.asarray(g64)
         err = np.linalg.norm(np.asarray(f32["grad"][name]) - g64) / np.linalg.norm(g64)
         assert err < 1e-5, (name, err)  # measured 2e-7 to 8e-7; a sign slip in d cos gives 2e-4
+
+
+def test_pareto_front_points_are_loadable_and_non_dominated(tmp_path, capsys):
+    assert tune.thrust_weights(3) == pytest.approx((0.0, 0.01, 1.0))
+    pts = [{"rms_e_z_m_q50": 1.0, "max_thrust_N_q50": 5.0}, {"rms_e_z_m_q50": 2.0, "max_thrust_N_q50": 1.0},
+           {"rms_e_z_m_q50": 2.0, "max_thrust_N_q50": 6.0}]
+    assert tune.non_dominated(pts) == [0, 1]  # the third is beaten on both by the first
+    out = tmp_path / "front"
+    args = ["tune", "--scenario", str(_mission_file(tmp_path))] + TUNE_ARGS + ["--steps", "2", "--no-plots", "--pareto", "2",
+                                                                              "--no-step-check", "--out", str(out)]
+    assert cli_main(args) == 0
+    rows = json.loads((out / "pareto.json").read_text())
+    assert [r["thrust_weight"] for r in rows] == [0.0, 0.01] and any(r["on_front"] for r in rows)
+    for r in rows:  # each point: a gains file simulate can load, judged by its own held-out sweep
+        scn, _ = io.load_scenario(None, r["gains_file"])
+        assert np.all(np.asarray(scn.gains.k1) > 0)
+        assert json.loads((Path(r["gains_file"]).parent / "evaluation.json").read_text())["n_variants"] == 8
+    assert cli_main(["tune", "--pareto", "1", "--out", str(tmp_path / "x")]) == 2
+    assert "--pareto needs at least 2 points" in capsys.readouterr().err and not (tmp_path / "x").exists()

@@ -2,16 +2,18 @@
 
 Written by ``python tools/make_notebooks.py``; the test suite executes the notebook. With
 ``QUADSWITCH_T_FINAL`` below 60 (the suite sets 15) or ``QUADSWITCH_TUNE_FAST=1`` it tunes a tiny
-problem (1 s horizon, 8 variants, 6 steps) so that it runs in well under a minute.
+problem (a 3 s mission, 8 variants, 4 steps, an 8-variant verdict) so that it runs in well under a minute.
 """
 
 from nbformat.v4 import new_code_cell, new_markdown_cell
 
 CELLS = [
     new_markdown_cell(
-        "# Tuning the gains by gradient descent through the simulator\n\n"
-        "`quadswitch_jax.tune` differentiates a tracking cost through the whole closed-loop rollout and tunes "
-        "K1, K2 (per subsystem), D and alpha with optax, over payload variants (masses and inertias +-20 %).\n\n"
+        "# Tuning the gains by gradient descent on the mission, judged by a held-out sweep\n\n"
+        "`quadswitch_jax.tune` differentiates the metrics a user reads of a sweep of the mission (RMS of each "
+        "error coordinate and the largest attitude error after the transient, each relative to the base gains) "
+        "through the whole closed-loop rollout, tunes K1, K2 (per subsystem), D and alpha with optax over variants "
+        "drawn from a sweep spec, chooses the gains on a validation pool, and judges them by a held-out sweep.\n\n"
         "Set `QUADSWITCH_T_FINAL` (< 60) or `QUADSWITCH_TUNE_FAST=1` for a tiny, fast run (the test suite does)."
     ),
     new_code_cell(
@@ -20,25 +22,28 @@ CELLS = [
         "import jax, jax.numpy as jnp\n"
         "import matplotlib.pyplot as plt\n"
         "import quadswitch_jax as qs\n"
-        "from quadswitch_jax import tune\n"
+        "from quadswitch_jax import sweep as sw, tune\n"
         "warnings.simplefilter('ignore', qs.PhysicalPlausibilityWarning)\n\n"
-        "T_FINAL = float(os.environ.get('QUADSWITCH_T_FINAL', '60'))  # horizon of the paper-scenario check\n"
+        "T_FINAL = float(os.environ.get('QUADSWITCH_T_FINAL', '60'))\n"
         "FAST = os.environ.get('QUADSWITCH_TUNE_FAST', '1' if T_FINAL < 60 else '0') == '1'\n"
-        "T_TUNE, DT, STEPS, N_TRAIN, N_TEST, BATCH = (1.0, 2e-3, 6, 8, 4, 4) if FAST else (5.0, 1e-3, 60, 64, 32, 16)\n"
-        "print('fast' if FAST else 'full', 'run:', T_TUNE, 's horizon,', STEPS, 'steps')"
+        "print('fast' if FAST else 'full (the default tune: several minutes)', 'run')"
     ),
     new_markdown_cell(
-        "## 1. Training scenario and payload variants\n\n"
-        "The paper scenario with its switching signal compressed into the training horizon (so every phase is "
-        "trained); the ADT constraint below is checked against the *uncompressed* paper schedule (ADT 18.5 s)."
+        "## 1. The mission and its variants\n\n"
+        "The paper scenario is the mission (60 s, its schedule and disturbances, metrics after 5 s). The fast run "
+        "compresses it to 3 s (switches and the yaw pulse moved inside). Variants come from the sweep's default spec "
+        "(masses and inertias +-20 %), drawn by the sweep's own sampler."
     ),
     new_code_cell(
-        "paper = qs.paper_scenario()\n"
-        "sched = qs.make_schedule(np.asarray(qs.scenarios.PAPER_SWITCH_TIMES) * T_TUNE / 60, qs.scenarios.PAPER_SUBSYSTEMS)\n"
-        "base = dataclasses.replace(paper, plant_schedule=sched, controller_schedule=sched)\n"
-        "config = tune.tune_config(t_final=T_TUNE, dt=DT)  # checkpointed chunks, low divergence bound\n"
-        "vehicles = tune.sample_payload_variants(jax.random.PRNGKey(0), base.vehicle, 4, spread=0.2)\n"
-        "print('masses of 4 variants (kg):\\n', np.asarray(vehicles.mass))"
+        "base, config = qs.paper_scenario(), qs.paper_config()\n"
+        "if FAST:\n"
+        "    sched = qs.make_schedule([1.2, 2.2], [1, 2, 3])\n"
+        "    dist = dataclasses.replace(base.disturbance, pulse_start=jnp.asarray(1.0), pulse_width=jnp.asarray(1.0))\n"
+        "    base = dataclasses.replace(base, plant_schedule=sched, controller_schedule=sched, disturbance=dist)\n"
+        "    config = qs.paper_config(t_final=3.0, dt=2e-3, metrics_start=0.5)\n"
+        "spec = sw.validate_spec(sw.spec_from_dict(sw.DEFAULT_SPEC), base, config)\n"
+        "pool = tune.sample_pool(spec, base, 0, 4)\n"
+        "print('masses of 4 training variants (kg):\\n', np.asarray(pool.vehicle.mass))"
     ),
     new_markdown_cell(
         "## 2. Constraints by construction\n\n"
@@ -51,51 +56,45 @@ CELLS = [
         "half = 0.5 * np.asarray(qs.lyapunov_bounds(g.k1, g.k2, g.q).varrho_sigma)[:, None]\n"
         "print('alpha - varrho/2 > 0:', bool(np.all(np.asarray(g.alpha) > half)))"
     ),
-    new_markdown_cell("## 3. One gradient of the batch cost"),
+    new_markdown_cell(
+        "## 3. The objective is the sweep's metrics\n\n"
+        "Its terms are the sweep's own columns for the same variants and window, each relative to the same variant "
+        "under the base gains: the base gains cost the sum of the weights (5 by default) plus the growth hinge."
+    ),
     new_code_cell(
-        "variants = tune.with_vehicles(base, vehicles)\n"
-        "(loss, aux), grad = tune.value_and_grad_jit(params, variants, base, config, tune.LossSpec())\n"
-        "print('loss', float(loss), 'diverged', int(aux.n_diverged), 'ADT threshold', float(aux.adt_threshold))\n"
+        "train_cfg = tune.mission_config(config)  # the mission, rematerialised per chunk of ~sqrt(n) steps\n"
+        "ref, _ = tune.variant_metrics(pool, base, train_cfg)\n"
+        "print(dict(zip(tune.OBJECTIVE_METRICS, np.round(ref[0], 6))))\n"
+        "(loss, aux), grad = tune.mission_value_and_grad_jit(params, pool, jnp.asarray(ref), base, train_cfg, tune.MissionLoss())\n"
+        "print('loss of the base gains', float(loss))\n"
         "for k, v in grad.items():\n"
         "    print(k, 'finite:', bool(jnp.all(jnp.isfinite(v))), 'norm', float(jnp.linalg.norm(v)))"
     ),
     new_markdown_cell(
-        "## 4. Tune\n\n"
-        "Adam with clipping and a warm-up + cosine schedule, a fresh mini-batch from the training pool every step, "
-        "early stopping on the held-out test set, then a re-check of the tuned gains at dt against dt/2."
+        "## 4. Tune, choose on validation, judge on a held-out sweep\n\n"
+        "Adam with clipping and a warm-up + cosine schedule, a fresh mini-batch every step; the chosen gains are the "
+        "best validation loss whose guards hold; the verdict is a sweep of the base and the tuned gains on held-out variants."
     ),
     new_code_cell(
-        "settings = tune.TuneSettings(n_train=N_TRAIN, n_test=N_TEST, batch_size=BATCH, steps=STEPS,\n"
-        "                             eval_every=2 if FAST else 5, learning_rate=0.1 if FAST else 0.05)\n"
-        "result = tune.tune(base, config, settings, adt_schedule=paper.plant_schedule)\n"
-        "summary = result.summary()\n"
-        "print({k: summary[k] for k in ('test_cost_before', 'test_cost_after', 'adt_threshold_before_s',\n"
-        "                               'adt_threshold_after_s', 'schedule_adt_s', 'adt_satisfied')})\n"
-        "print('step check:', summary['step_check'])"
+        "settings = (tune.TuneSettings(n_train=8, n_val=4, n_test=8, batch_size=4, steps=4, eval_every=2, learning_rate=0.1)\n"
+        "            if FAST else tune.TuneSettings())\n"
+        "result = tune.tune(base, config, settings, spec=spec)\n"
+        "print(result.verdict.to_markdown())"
     ),
     new_code_cell(
         "h = result.history\n"
-        "plt.plot([r['step'] for r in h if 'train_cost' in r], [r['train_cost'] for r in h if 'train_cost' in r], label='train')\n"
-        "plt.plot([r['step'] for r in h if 'test_cost' in r], [r['test_cost'] for r in h if 'test_cost' in r], 'o-', label='test')\n"
-        "plt.yscale('log'); plt.xlabel('step'); plt.ylabel('cost'); plt.legend(); plt.show()"
+        "plt.plot([r['step'] for r in h if 'train_loss' in r], [r['train_loss'] for r in h if 'train_loss' in r], label='train')\n"
+        "plt.plot([r['step'] for r in h if 'validation_loss' in r], [r['validation_loss'] for r in h if 'validation_loss' in r], 'o-', label='validation')\n"
+        "plt.yscale('log'); plt.xlabel('step'); plt.ylabel('mission loss'); plt.legend(); plt.show()"
     ),
-    new_markdown_cell("## 5. The paper scenario before and after"),
+    new_markdown_cell("## 5. The held-out variants, base vs tuned"),
     new_code_cell(
-        "check = qs.paper_config(t_final=T_FINAL, save_every=20)\n"
-        "before = qs.simulate(paper, check)\n"
-        "after = qs.simulate(dataclasses.replace(paper, gains=result.gains), check)\n"
-        "for name, run in (('paper', before), ('tuned', after)):\n"
-        "    rms = np.asarray(qs.rms_error(run.metrics))\n"
-        "    print(f'{name}: diverged {bool(run.metrics.diverged)}, RMS e_z {rms[0]*100:.2f} cm, attitude {np.degrees(rms[1:])} deg')\n"
-        "fig, ax = plt.subplots(2, 1, sharex=True)\n"
-        "for name, run in (('paper', before), ('tuned', after)):\n"
-        "    ax[0].plot(run.trajectory.t, np.asarray(run.trajectory.error)[:, 0], label=name)\n"
-        "    ax[1].plot(run.trajectory.t, np.degrees(np.asarray(run.trajectory.error)[:, 1]), label=name)\n"
-        "ax[0].set_ylabel('$e_z$ (m)'); ax[1].set_ylabel(r'$e_\\phi$ (deg)'); ax[1].set_xlabel('t (s)'); ax[0].legend(); plt.show()"
-    ),
-    new_code_cell(
-        "plt.hist(result.test_costs_before, alpha=0.6, label='paper gains')\n"
-        "plt.hist(result.test_costs_after, alpha=0.6, label='tuned gains')\n"
-        "plt.xlabel('per-variant test cost'); plt.legend(); plt.show()"
+        "b, t = result.verdict_columns\n"
+        "fig, ax = plt.subplots(1, 2, figsize=(9, 3.5))\n"
+        "ax[0].hist(100 * b['rms_e_z_m'], alpha=0.6, label='base'); ax[0].hist(100 * t['rms_e_z_m'], alpha=0.6, label='tuned')\n"
+        "ax[0].set_xlabel('RMS $e_z$ (cm)'); ax[0].legend()\n"
+        "ax[1].hist(np.degrees(b['max_e_att_rad']), alpha=0.6, label='base'); ax[1].hist(np.degrees(t['max_e_att_rad']), alpha=0.6, label='tuned')\n"
+        "ax[1].set_xlabel('max attitude error (deg)'); ax[1].legend(); plt.show()\n"
+        "print(result.verdict.last_line())"
     ),
 ]

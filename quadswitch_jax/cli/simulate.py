@@ -49,6 +49,8 @@ def simulate_main(args, argv) -> dict:
     overrides = {k: v for k, v in (("t_final", args.t_final), ("dt", args.dt), ("save_every", args.save_every)) if v is not None}
     config = dataclasses.replace(config, **overrides)
     scenario, config = cli_options.apply_model_arguments(args, scenario, config)
+    if args.gains is not None:
+        io.check_gains_file_controller(args.gains, config.controller)
     chatter = qs.DEFAULT_CHATTER_BOUND if args.chatter_bound is None else args.chatter_bound
 
     qs.validate_config(config)

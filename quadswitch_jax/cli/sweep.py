@@ -99,6 +99,8 @@ def _prepare(args, controller):
                               ("divergence_bound", args.divergence_bound)) if v is not None}
     config = dataclasses.replace(config, **over)
     base, config = apply_model_arguments(args, base, config, controller)
+    if args.gains is not None:
+        io.check_gains_file_controller(args.gains, config.controller)
     spec = sweep.load_spec(args.spec) if args.spec is not None else sweep.spec_from_dict(sweep.DEFAULT_SPEC)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)  # warned once, and kept, by the sweep itself

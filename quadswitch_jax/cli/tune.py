@@ -1,9 +1,10 @@
-"""``quadswitch tune``: gradient-based gain tuning over payload variants (thin argparse over ``tune``).
+"""``quadswitch tune``: gradient-based gain tuning on the mission, judged by a held-out sweep of it.
 
-Writes into ``--out``: ``tuned_gains.json`` (``{"gains": {...}, "tune": summary, ...}``, loadable by
-``quadswitch simulate --gains FILE``), ``history.json`` (train/test cost per step, gradient norm,
-ADT threshold), ``checkpoint.npz``/``checkpoint.json`` (resume with ``--resume``) and the figures
-``cost_curves.png``, ``tracking_before_after.png``, ``test_cost_distribution.png``.
+Writes into ``--out``: ``tuned_gains.json`` (``{"controller", "<group>": {...}, "tune": summary, ...}``,
+loadable by ``quadswitch simulate --gains FILE`` and ``quadswitch sweep --gains FILE``), ``history.json``
+(train and validation loss per step, gradient norm, ADT threshold, guards), ``checkpoint.npz``/``.json``
+(``--resume``), the verdict ``evaluation.json``, ``evaluation.md``, ``evaluation.png``, and the figures
+``loss_curves.png`` and ``tracking_before_after.png`` (the mission's base scenario, one run each).
 """
 
 from __future__ import annotations
@@ -12,52 +13,89 @@ import argparse
 import dataclasses
 import datetime as _dt
 import json
+import math
 import platform
 import sys
 import time
 import warnings
 from pathlib import Path
 
+# (TuneSettings field, option, type, help); the defaults are TuneSettings' own (one place)
+_SETTINGS = (
+    ("n_train", "--n-train", int, "training pool of variants of the spec (seed --seed)"),
+    ("n_val", "--n-val", int, "validation pool (seed --seed + 1): early stopping, guards, the choice of gains"),
+    ("n_test", "--n-test", int, "variants of the held-out verdict sweep (seed --seed + 2; 0: no verdict)"),
+    ("steps", "--steps", int, "optimiser steps"),
+    ("batch_size", "--batch-size", int, "variants per step, re-drawn from the training pool each step"),
+    ("learning_rate", "--lr", float, "peak Adam learning rate in the free (log) parameters"),
+    ("clip_norm", "--clip", float, "global-norm gradient clip"),
+    ("eval_every", "--eval-every", int, "validation period in steps"),
+    ("patience", "--patience", int, "stop after this many validations without a better passing loss (0: off)"),
+    ("risk", "--risk", str, "batch aggregate: mean or cvar"),
+    ("cvar_fraction", "--cvar-fraction", float, "worst fraction averaged by --risk cvar"),
+    ("guard_tolerance", "--guard-tolerance", float, "relative rise allowed of each guarded metric's q50 and q99"),
+    ("adt_margin", "--adt-margin", float, "the ADT penalty acts once vartheta* > this x the schedule's ADT"),
+    ("seed", "--seed", int, "seed of the pools and mini-batches"),
+)
+
+
+def _description() -> str:
+    from quadswitch_jax.tune import MissionWeights, TuneSettings
+    from quadswitch_jax.tune.verdict import GUARD_FLOORS
+
+    s = TuneSettings()
+    return (
+        "Tune a controller's gains by gradient descent through the whole mission (the scenario's own horizon, "
+        "schedule, disturbances and transient window), over variants drawn from a sweep spec. "
+        f"Objective: {MissionWeights().describe()}. "
+        "Selection: the best validation loss among the evaluations whose guards hold on the validation pool. "
+        f"Verdict: a held-out sweep ({s.n_test} variants by default) of the base and the tuned gains on the same "
+        f"variants; guards {', '.join(s.guards)} and the failure rate: q50 and q99 may rise by at most "
+        f"{100 * s.guard_tolerance:g} % or an absolute floor ({GUARD_FLOORS['rms_e_phi_rad']:.3g} rad = 1e-3 deg on angles); "
+        "the improvement printed last is the sweep's median RMS e_z.")
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    """Add the ``tune`` sub-command to an ``argparse`` sub-parsers object and return its parser."""
-    ap = subparsers.add_parser("tune", help="tune gains by gradient descent through the simulator over payload variants",
-                               description=__doc__.splitlines()[0])
-    _arguments(ap)
-    return ap
+    """Register ``tune`` on the ``quadswitch`` sub-parsers."""
+    from quadswitch_jax.cli.options import add_model_arguments
+    from quadswitch_jax.tune import TuneSettings
 
-
-def _arguments(ap: argparse.ArgumentParser) -> None:
-    ap.add_argument("--n-train", type=int, default=64, help="training pool of payload variants (default 64)")
-    ap.add_argument("--n-test", type=int, default=32, help="held-out test variants, never trained on (default 32)")
-    ap.add_argument("--steps", type=int, default=100, help="optimiser steps (default 100)")
+    ap = subparsers.add_parser("tune", help="tune gains by gradient descent on the mission, judged by a held-out sweep",
+                               description=_description())
+    defaults = TuneSettings()
+    for field, flag, kind, text in _SETTINGS:
+        ap.add_argument(flag, dest=field, type=kind, default=None, help=f"{text} (default {getattr(defaults, field)})")
+    ap.add_argument("--leaves", nargs="+", default=None,
+                    help="gain leaves to tune (default: k1 k2 d alpha for the adaptive laws, also q, boundary_layer; "
+                         "kp kd for pd, kp kd ki for pid)")
+    ap.add_argument("--spec", type=Path, default=None, help="sweep spec JSON of the variants (default: masses and inertias +-20 %%)")
+    ap.add_argument("--scenario", type=Path, default=None, help="JSON overriding the mission (as `simulate --scenario`)")
+    ap.add_argument("--gains", type=Path, default=None, help="starting gains (the tuner's own format)")
+    ap.add_argument("--t-final", type=float, default=None, help="mission horizon in s (default: the scenario's, 60)")
+    ap.add_argument("--dt", type=float, default=None, help="control step in s (default: the scenario's, 1e-3)")
+    ap.add_argument("--transient", type=float, default=None, help="metrics ignore t < this (s; default: the scenario's, 5)")
     ap.add_argument("--out", type=Path, default=None, help="output directory (default runs/tune-<timestamp>/)")
-    ap.add_argument("--t-final", type=float, default=5.0, help="horizon of the training cost in s (default 5)")
-    ap.add_argument("--dt", type=float, default=1e-3, help="step of the training rollouts in s (default 1e-3)")
-    ap.add_argument("--seed", type=int, default=0, help="PRNG seed of variants and mini-batches (default 0)")
-    ap.add_argument("--resume", action="store_true", help="continue from --out's checkpoint (same settings)")
-    ap.add_argument("--batch-size", type=int, default=16, help="variants per step, re-drawn each step (default 16)")
-    ap.add_argument("--lr", type=float, default=0.05, help="peak Adam learning rate in the free parameters (default 0.05)")
-    ap.add_argument("--clip", type=float, default=1.0, help="global-norm gradient clip (default 1)")
-    ap.add_argument("--spread", type=float, default=0.2, help="payload variants: masses/inertias within +-spread (default 0.2)")
-    ap.add_argument("--leaves", nargs="+", default=None, help="gain leaves to tune (default k1 k2 d alpha; also q, boundary_layer)")
-    ap.add_argument("--risk", choices=("mean", "cvar"), default="mean", help="batch aggregate of the cost (default mean)")
-    ap.add_argument("--cvar-fraction", type=float, default=0.2, help="worst fraction averaged by --risk cvar (default 0.2)")
-    ap.add_argument("--eval-every", type=int, default=5, help="test-set evaluation period in steps (default 5)")
-    ap.add_argument("--patience", type=int, default=4, help="early stop after this many evaluations without improvement (0: off)")
-    ap.add_argument("--boundary-layer", type=float, default=None, help="varpi of the base scenario (default the paper scenario's)")
-    ap.add_argument("--schedule-scale", type=float, default=None,
-                    help="training schedule = paper switch times x this (default t_final/60: all phases inside the horizon); "
-                         "the ADT constraint always uses the unscaled paper schedule")
-    ap.add_argument("--check-t-final", type=float, default=60.0,
-                    help="horizon of the before/after run of the paper scenario in s (default 60)")
+    ap.add_argument("--resume", action="store_true", help="continue from --out's checkpoint (same settings, spec, config)")
+    ap.add_argument("--host-devices", type=int, default=None, help="split the CPU into this many JAX devices (the verdict's sweeps)")
     ap.add_argument("--x64", action="store_true", help="run in float64 (default float32)")
     ap.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     ap.add_argument("--no-step-check", action="store_true", help="skip the dt vs dt/2 re-check of the tuned gains")
     ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
-    from quadswitch_jax.cli.options import add_model_arguments
+    ap.add_argument("--pareto", type=int, default=None, metavar="K",
+                    help="tune K times with an increasing weight on peak thrust (0, then 0.01 .. 1 geometric), each judged "
+                         "by its own held-out sweep: --out/point_<k>/tuned_gains.json, pareto.json, pareto.png")
+    return add_model_arguments(ap)
 
-    add_model_arguments(ap)
+
+def _settings(args):
+    from quadswitch_jax.tune import TuneSettings
+
+    given = {field: getattr(args, field) for field, *_ in _SETTINGS if getattr(args, field) is not None}
+    if args.leaves:
+        given["leaves"] = tuple(args.leaves)
+    settings = dataclasses.replace(TuneSettings(), **given)
+    settings.validate()
+    return settings
 
 
 def tune_main(args, argv) -> dict:
@@ -65,100 +103,129 @@ def tune_main(args, argv) -> dict:
 
     if args.x64:
         jax.config.update("jax_enable_x64", True)
-    import numpy as np
+    if args.host_devices is not None:
+        if not args.host_devices >= 1:
+            raise ValueError(f"--host-devices must be >= 1; got {args.host_devices}")
+        jax.config.update("jax_num_cpu_devices", args.host_devices)  # before any computation creates the backend
 
     import quadswitch_jax as qs
-    from quadswitch_jax import io, tune
+    from quadswitch_jax import io, sweep, tune
     from quadswitch_jax.cli.options import apply_model_arguments
 
-    warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
-    paper = qs.paper_scenario() if args.boundary_layer is None else qs.paper_scenario(args.boundary_layer)
-    scale = args.t_final / 60.0 if args.schedule_scale is None else args.schedule_scale
-    if not scale > 0:
-        raise ValueError(f"--schedule-scale must be > 0; got {scale}")
-    sched = qs.make_schedule(np.asarray(qs.scenarios.PAPER_SWITCH_TIMES) * scale, qs.scenarios.PAPER_SUBSYSTEMS)
-    train_base = dataclasses.replace(paper, plant_schedule=sched, controller_schedule=sched)
-    config = tune.tune_config(t_final=args.t_final, dt=args.dt)
-    train_base, config = apply_model_arguments(args, train_base, config)
+    settings = _settings(args)  # every input checked before any work
+    base, config = io.load_scenario(args.scenario, args.gains, args.scenario_preset)
+    over = {k: v for k, v in (("t_final", args.t_final), ("dt", args.dt), ("metrics_start", args.transient)) if v is not None}
+    config = dataclasses.replace(config, **over)
+    base, config = apply_model_arguments(args, base, config)
+    if args.gains is not None:
+        io.check_gains_file_controller(args.gains, config.controller)
+    spec = sweep.load_spec(args.spec) if args.spec is not None else None
     qs.validate_config(config)
-    qs.validate_scenario(train_base)
-    qs.validate_options(train_base, config)
-    settings = tune.TuneSettings(
-        leaves=tuple(args.leaves) if args.leaves else tune.DEFAULT_LEAVES, n_train=args.n_train, n_test=args.n_test,
-        batch_size=min(args.batch_size, args.n_train), steps=args.steps, learning_rate=args.lr, clip_norm=args.clip,
-        spread=args.spread, eval_every=args.eval_every, patience=args.patience, risk=args.risk,
-        cvar_fraction=args.cvar_fraction, seed=args.seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
+        qs.validate_scenario(base)
+        qs.validate_options(base, config)
 
+    from quadswitch_jax.cli.common import warn_if_near_stability_edge
+
+    warn_if_near_stability_edge(base, config)  # the starting gains
     out = args.out or Path("runs") / _dt.datetime.now().strftime("tune-%Y%m%d-%H%M%S")
-    out.mkdir(parents=True, exist_ok=True)
     if not args.quiet:
-        print(f"quadswitch tune: {config.n_steps} steps of {config.dt:g} s per rollout, batch {settings.batch_size} of "
-              f"{settings.n_train} training variants, {settings.n_test} test variants, {settings.steps} optimiser steps, "
-              f"leaves {list(settings.leaves)}, {'float64' if args.x64 else 'float32'}; output in {out}", file=sys.stderr)
+        print(f"quadswitch tune: {config.controller} controller on the mission ({config.t_final:g} s, dt {config.dt:g} s, "
+              f"metrics after {config.metrics_start:g} s); {settings.steps} steps of batch {settings.batch_size} from "
+              f"{settings.n_train} training variants, {settings.n_val} validation, {settings.n_test} held-out; "
+              f"{len(jax.devices())} device(s), {'float64' if args.x64 else 'float32'}; output in {out}", file=sys.stderr)
+    if args.pareto is not None:
+        return _pareto(args, base, config, settings, spec, out)
     t0 = time.perf_counter()
-    result = tune.tune(train_base, config, settings, out_dir=out, resume=args.resume, progress=not args.quiet,
-                       step_check=not args.no_step_check, adt_schedule=paper.plant_schedule)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
+        result = tune.tune(base, config, settings, spec=spec, out_dir=out, resume=args.resume, progress=not args.quiet,
+                           step_check=not args.no_step_check, plots=not args.no_plots)
     wall = time.perf_counter() - t0
     summary = result.summary()
     summary["wall_time_s"] = wall
-
-    # The paper scenario (its own 60 s schedule) before and after, at the training step.
-    check_cfg = qs.paper_config(t_final=args.check_t_final, dt=args.dt,
-                                save_every=max(1, int(round(args.check_t_final / args.dt / 600))))
-    paper, check_cfg = apply_model_arguments(args, paper, check_cfg)
-    before = qs.simulate(paper, check_cfg)
-    after = qs.simulate(dataclasses.replace(paper, gains=result.gains), check_cfg)
-    summary["paper_scenario"] = {
-        "t_final_s": args.check_t_final,
-        "rms_error_before": np.asarray(qs.rms_error(before.metrics)).tolist(),
-        "rms_error_after": np.asarray(qs.rms_error(after.metrics)).tolist(),
-        "diverged_before": bool(before.metrics.diverged), "diverged_after": bool(after.metrics.diverged),
-    }
     provenance = {"command": ["quadswitch", "tune"] + list(argv), "package_version": qs.__version__,
-                  "jax_version": jax.__version__, "python": platform.python_version(),
+                  "jax_version": jax.__version__, "python": platform.python_version(), "devices": len(jax.devices()),
                   "dtype": "float64" if args.x64 else "float32", "config": dataclasses.asdict(config),
                   "settings": tune.settings_to_dict(settings)}
-    io.save_gains(out / "tuned_gains.json", result.gains, tune=summary, provenance=provenance)
+    io.save_gains(out / "tuned_gains.json", result.gains, group=result.group, controller=result.controller,
+                  tune=summary, provenance=provenance)
     (out / "history.json").write_text(json.dumps({"history": result.history, "summary": summary}, indent=1))
     if not args.no_plots:
-        _plots(result, before, after, out)
-    step = summary["step_check"]
-    print(f"test cost {summary['test_cost_before']:.5g} -> {summary['test_cost_after']:.5g} "
-          f"({100 * summary['relative_improvement']:.1f} % lower) after {summary['steps_done']} steps"
-          f"{' (early stop)' if summary['stopped_early'] else ''}, {wall:.1f} s")
-    print(f"ADT threshold (10): {summary['adt_threshold_before_s']:.4g} -> {summary['adt_threshold_after_s']:.4g} s; "
-          f"paper schedule ADT {summary['schedule_adt_s']} s: "
-          + ("feasible" if summary["adt_satisfied"] else f"VIOLATED, needs {summary['slower_schedule_needed']}"))
-    if step is not None:
-        print(f"step re-check dt={args.dt:g} vs dt/2: stable {step['stable']}, accurate {step['accurate']} "
-              f"(max |e(dt) - e(dt/2)| = {step['max_error_difference']:.3g})")
-    print(f"wrote {out}/tuned_gains.json, history.json, checkpoint.npz" + ("" if args.no_plots else ", figures"))
+        _plots(result, base, config, out)
+    v = result.verdict
+    print(f"tune: {result.steps_done} steps{' (early stop)' if result.stopped_early else ''} in {wall:.1f} s; "
+          f"validation loss {result.val_loss_before:.4g} -> {result.val_loss_after:.4g} (best at step {result.best_step}"
+          f"{', the base gains: no evaluation passed the guards' if result.chose_base else ''})")
+    if result.group == "gains":
+        print(f"ADT threshold (10): {result.adt_threshold_before:.4g} -> {result.adt_threshold_after:.4g} s; schedule ADT "
+              f"{result.schedule_adt:.4g} s: " + ("respected" if result.adt_satisfied else
+                                                 f"VIOLATED, needs {summary['slower_schedule_needed']}"))
+    if result.step_check is not None:
+        c = result.step_check
+        print(f"step re-check dt={config.dt:g} vs dt/2: stable {c.stable}, accurate {c.accurate} "
+              f"(max |e(dt) - e(dt/2)| = {c.max_error_difference:.3g})")
+    print(f"wrote {out}/tuned_gains.json, history.json" + ("" if v is None else ", evaluation.json, evaluation.md"))
+    if v is not None:
+        print(v.to_markdown().split("\n\n", 2)[2].split("\n\nGuards")[0])
+        print(v.last_line())
+    else:
+        print("no held-out verdict (--n-test 0 or a stopped run): the gains are unjudged on the mission")
     return summary
 
 
-def _plots(result, before, after, out: Path) -> None:
+def _pareto(args, base, config, settings, spec, out: Path) -> dict:
+    import quadswitch_jax as qs
+    from quadswitch_jax.tune import pareto
+
+    pareto.thrust_weights(args.pareto)  # refuses K < 2 before any work
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
+        rows = pareto.pareto_front(base, config, settings, spec=spec, out_dir=out, points=args.pareto,
+                                   progress=not args.quiet, plots=not args.no_plots)
+    print("| point | thrust weight | RMS e_z q50 (cm) | peak thrust q50 (N) | max e_att q50 (deg) | vartheta* (s) | guards | front |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['point']} | {r['thrust_weight']:.3g} | {100 * r['rms_e_z_m_q50']:.3g} | {r['max_thrust_N_q50']:.4g} | "
+              f"{math.degrees(r['max_e_att_rad_q50']):.3g} | {r['adt_threshold_s']:.4g} | {'pass' if r['guards_pass'] else 'FAIL'} | "
+              f"{'yes' if r['on_front'] else ''} |")
+    b = rows[0]
+    print(f"base gains: RMS e_z q50 {100 * b['base_rms_e_z_m_q50']:.3g} cm, peak thrust q50 {b['base_max_thrust_N_q50']:.4g} N; "
+          f"wrote {out}/pareto.json" + ("" if args.no_plots else ", pareto.png") + f" and {len(rows)} gains files")
+    return {"pareto": rows}
+
+
+def _plots(result, base, config, out: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
+    import quadswitch_jax as qs
+
     h = result.history
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    tr = [(r["step"], r["train_cost"]) for r in h if "train_cost" in r]
-    te = [(r["step"], r["test_cost"]) for r in h if "test_cost" in r]
+    tr = [(r["step"], r["train_loss"]) for r in h if "train_loss" in r]
+    va = [(r["step"], r["validation_loss"]) for r in h if "validation_loss" in r]
     if tr:
         ax.plot(*zip(*tr), lw=1, label="train (mini-batch)")
-    ax.plot(*zip(*te), "o-", label="test (held out)")
-    ax.set(xlabel="optimiser step", ylabel="cost", yscale="log", title="Tuning cost")
+    ax.plot(*zip(*va), "o-", label="validation")
+    ax.set(xlabel="optimiser step", ylabel="mission loss (1 = base gains per term)", yscale="log", title="Tuning loss")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(out / "cost_curves.png", dpi=120)
+    fig.savefig(out / "loss_curves.png", dpi=120)
     plt.close(fig)
 
+    cfg = dataclasses.replace(config, save_every=max(1, config.n_steps // 3000))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
+        runs = [(qs.simulate(base, cfg), "base gains"),
+                (qs.simulate(dataclasses.replace(base, **{result.group: result.gains}), cfg), "tuned gains")]
     fig, axes = plt.subplots(4, 1, figsize=(7, 7), sharex=True)
     labels = ("$e_z$ (m)", r"$e_\phi$ (deg)", r"$e_\theta$ (deg)", r"$e_\psi$ (deg)")
-    for run, name in ((before, "paper gains"), (after, "tuned gains")):
+    for run, name in runs:
         t, e = np.asarray(run.trajectory.t), np.asarray(run.trajectory.error).copy()
         e[:, 1:] = np.degrees(e[:, 1:])
         for i, a in enumerate(axes):
@@ -167,20 +234,8 @@ def _plots(result, before, after, out: Path) -> None:
         a.set_ylabel(labels[i])
         a.grid(alpha=0.3)
     axes[0].legend()
-    axes[0].set_title("Paper scenario: tracking before / after tuning")
+    axes[0].set_title("The mission's base scenario: tracking with the base and the tuned gains")
     axes[-1].set_xlabel("t (s)")
     fig.tight_layout()
     fig.savefig(out / "tracking_before_after.png", dpi=120)
-    plt.close(fig)
-
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    lo = min(result.test_costs_before.min(), result.test_costs_after.min())
-    hi = max(result.test_costs_before.max(), result.test_costs_after.max())
-    bins = np.geomspace(max(lo, 1e-12), max(hi, lo * 1.01, 1e-12), 25)
-    ax.hist(result.test_costs_before, bins=bins, alpha=0.6, label="paper gains")
-    ax.hist(result.test_costs_after, bins=bins, alpha=0.6, label="tuned gains")
-    ax.set(xscale="log", xlabel="per-variant cost", ylabel="test variants", title="Test-set cost distribution")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "test_cost_distribution.png", dpi=120)
     plt.close(fig)

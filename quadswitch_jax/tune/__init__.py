@@ -1,44 +1,42 @@
-"""Gradient-based gain tuning through the simulator, robust over payload variants (optax).
+"""Gradient-based gain tuning through the simulator, judged on the mission the user evaluates (optax).
 
-The tuner minimises a tracking cost averaged (or CVaR-averaged) over a batch of payload variants,
-by ``jax.grad`` through the whole closed-loop rollout, with respect to a chosen subset of the gain
-leaves of :class:`~quadswitch_jax.core.params.GainParams`.
+The tuner moves a chosen subset of a controller's gain leaves (the adaptive law's K1, K2, D, alpha by
+default; a baseline's Kp, Kd, Ki) by ``jax.grad`` through the whole closed-loop rollout of the mission.
 
-* **Cost** (:func:`tracking_observer`, a streaming :class:`~quadswitch_jax.core.metrics.Observer`): per
-  variant, time-averaged over the horizon,
-  ``(1/T) int [ e^T W e + (tau - tau_hover)^T C (tau - tau_hover) + w_g max(||xi|| - xi_thr, 0)^2 ] dt``
-  plus a constant ``divergence_cost`` for a variant that diverged. tau_hover = (m_sigma g, 0, 0, 0)
-  of the active payload phase. The constant has zero gradient (it only makes the reported value
-  honest); the growth hinge is what pushes the tuner away from fragile gains, since it is active
-  (and differentiable) while the error grows and before the core freezes the variant.
-* **Constraints by construction** (:func:`to_gains`): K1, K2, Q, D and the boundary layer are
-  ``exp`` of free parameters (diagonal, positive definite); alpha = varrho_sigma / 2 + floor +
-  softplus(u), so (9e) alpha > varrho_sigma / 2 holds for every parameter value, also when K1, K2,
-  Q move varrho. When alpha is not among the tuned leaves its *excess* over varrho/2 is frozen
-  (so alpha equals the base value until K1, K2, Q move, and then follows varrho to keep (9e)).
-* **ADT policy** (switching law (10)): a **penalty** keeps the given schedule ADT-feasible:
-  ``adt_weight * max(vartheta*/limit - 1, 0)^2`` with ``limit = adt_margin * ADT(schedule)``
-  (Definition 1 with chatter bound N0). After tuning, :func:`tune` checks the hard constraint
-  vartheta* < ADT(schedule) and, if it is broken, says so and reports the slower schedule needed
-  (an average dwell time above the tuned vartheta*).
-* **Divergence**: the core flags a variant whose ||xi|| exceeds ``SimConfig.divergence_bound`` or
-  whose state is non-finite and freezes it with ``jnp.where``. The tuner's config uses a low bound
-  (:data:`TUNE_DIVERGENCE_BOUND`) so that the frozen state, and the discarded step recomputed from
-  it, stay finite: a NaN/inf in the unselected branch of that ``where`` would otherwise turn the
-  zero cotangent into NaN in reverse mode.
-* **Variants**: :func:`sample_payload_variants` draws masses and inertias uniformly within
-  +-``spread`` of nominal from a JAX PRNG key (independent per phase and per axis; the triangle
-  inequality of a rigid body is not imposed, as the paper's own phases 2, 3 break it).
-* **Optimiser** (:func:`tune`): optax Adam with global-norm clipping and a warm-up + cosine
-  schedule; each step draws a fresh mini-batch from the training pool; a held-out test set (other
-  key, never trained on) is evaluated every ``eval_every`` steps for early stopping; progress on
-  stderr; the optimiser state, parameters, PRNG key and history are checkpointed as ``.npz`` +
-  JSON (no pickle) and a run resumes from them.
+* **Objective** (:mod:`.mission`, the default and the only one :func:`tune` optimises): the metrics a
+  user reads of a sweep of the mission -- RMS of each error coordinate and the largest attitude error
+  after the transient window, with peak thrust and effort available as terms -- on the scenario's own
+  horizon, schedule and disturbances, streamed (no stored trajectories) with a checkpoint per chunk of
+  ~sqrt(n) steps (memory ~ sqrt(n)). Each term is relative to the base gains on the same variant; a
+  hinge on the guarded metrics (attitude RMS and maximum by default) pushes back before they get worse.
+  The weights are :class:`MissionWeights` (stated in ``quadswitch tune --help`` and docs/tuning.md).
+* **Variants** come from a :class:`~quadswitch_jax.sweep.SweepSpec`, drawn by the sweep's own sampler
+  (:func:`sample_pool`): training (seed), validation (seed + 1) and the held-out verdict (seed + 2).
+* **Constraints by construction** (:func:`to_gains`): K1, K2, Q, D, the boundary layer (and the
+  baselines' Kp, Kd, Ki) are ``exp`` of free parameters; alpha = varrho_sigma / 2 + floor + softplus(u),
+  so (9e) holds for every parameter value, also when K1, K2, Q move varrho.
+* **ADT policy** (switching law (10)): a penalty ``adt_weight * max(vartheta*/limit - 1, 0)^2`` with
+  ``limit = adt_margin * ADT(schedule)`` (the spec's dwell time for random schedules); after tuning the
+  hard constraint vartheta* < ADT is checked and reported.
+* **Selection** on the validation pool: the best validation loss among the evaluations whose guards hold
+  there (q50/q99 within the tolerance of the base gains'; no more divergences); early stopping.
+* **Verdict** (:mod:`.verdict`): a held-out sweep (:func:`~quadswitch_jax.sweep.run_sweep`, full mission)
+  of the base and the chosen gains on the same variants; ``evaluation.json``/``.md``/``.png``; the
+  reported improvement is the sweep's median RMS e_z, and a failed guard is said in the last line.
+* **Divergence**: the tuner's config uses a low bound (:data:`TUNE_DIVERGENCE_BOUND`) so that a frozen
+  diverging variant stays finite and its zero cotangent stays zero (a NaN in the unselected branch of
+  the core's ``where`` would otherwise poison the gradient).
+* Checkpoint and resume (``.npz`` + JSON, no pickle), refused when settings, spec, controller or config differ.
+
+:mod:`.cost` keeps the earlier short-horizon tracking cost (:func:`batch_loss`: time-averaged e^T W e
+plus effort and a growth hinge) as a library function, used by the gradient benchmark and the gradient
+tests; it is not what :func:`tune` optimises (a 5 s proxy of it made the 60 s mission worse: docs/tuning.md).
 
 Gradients through switch instants are pathwise (d/d switch time = 0, see ``switching``).
 
-Files: :mod:`.reparam` (the parametrisation), :mod:`.cost` (observer, aggregate, ADT penalty, loss),
-:mod:`.loop` (variants, optimiser loop, checkpoints, step re-check, result).
+Files: :mod:`.reparam` (the parametrisation), :mod:`.mission` (the objective), :mod:`.cost` (the
+short-horizon cost, aggregate, ADT penalty), :mod:`.loop` (pools, optimiser loop, selection,
+checkpoints, step re-check), :mod:`.verdict` (the held-out sweep's comparison and guards), :mod:`.pareto` (tracking vs peak thrust).
 """
 
 from quadswitch_jax.tune.cost import (
@@ -58,26 +56,40 @@ from quadswitch_jax.tune.cost import (
 )
 from quadswitch_jax.tune.loop import (
     CHECKPOINT_NAME,
+    SEED_OFFSETS,
     StepCheck,
     TuneResult,
     TuneSettings,
-    loss_spec,
     make_optimizer,
-    sample_payload_variants,
+    mission_config,
+    sample_pool,
     settings_to_dict,
     step_size_check,
     tune,
-    with_vehicles,
+    validation_guards,
 )
+from quadswitch_jax.tune.mission import (
+    DEFAULT_GUARDED,
+    OBJECTIVE_METRICS,
+    MissionAux,
+    MissionLoss,
+    MissionWeights,
+    mission_loss,
+    mission_loss_jit,
+    mission_metrics,
+    mission_observer,
+    mission_value_and_grad_jit,
+    variant_metrics,
+    with_tuned,
+)
+from quadswitch_jax.tune.pareto import non_dominated, pareto_front, thrust_weights
 from quadswitch_jax.tune.reparam import (
     ALPHA_FLOOR,
+    BASELINE_TUNABLE,
     DEFAULT_LEAVES,
     TUNABLE,
+    default_leaves,
     to_gains,
     to_unconstrained,
 )
-
-__all__ = ["ALPHA_FLOOR", "CHECKPOINT_NAME", "DEFAULT_LEAVES", "TUNABLE", "TUNE_DIVERGENCE_BOUND", "CostWeights",
-           "LossAux", "LossSpec", "StepCheck", "TrackingCost", "TuneResult", "TuneSettings", "adt_penalty", "aggregate",
-           "batch_loss", "loss_jit", "loss_spec", "make_optimizer", "sample_payload_variants", "settings_to_dict", "step_size_check", "to_gains",
-           "to_unconstrained", "tracking_observer", "tune", "tune_config", "value_and_grad_jit", "variant_cost", "with_vehicles"]
+from quadswitch_jax.tune.verdict import DEFAULT_GUARDS, GUARD_FLOORS, Verdict, guard_check, verdict_from_summaries, write_verdict

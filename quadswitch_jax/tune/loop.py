@@ -1,12 +1,12 @@
-"""The tuning loop: variants, optax optimiser, held-out evaluation, early stopping, checkpoint and resume,
-the dt vs dt/2 re-check, and the result record (see :mod:`quadswitch_jax.tune`)."""
+"""The tuning loop: variant pools from a sweep spec, optax optimiser on the mission objective,
+selection on a validation pool, checkpoint and resume, the dt vs dt/2 re-check, and the held-out
+verdict (see :mod:`quadswitch_jax.tune`)."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
 import math
-import sys
 import warnings
 from pathlib import Path
 from typing import NamedTuple
@@ -18,109 +18,65 @@ import optax
 
 from quadswitch_jax.controllers import CONTROLLERS
 from quadswitch_jax.core.metrics import STANDARD
-from quadswitch_jax.core.params import (
-    GainParams,
-    PhysicalPlausibilityWarning,
-    Scenario,
-    SimConfig,
-    VehicleParams,
-)
+from quadswitch_jax.core.params import PhysicalPlausibilityWarning, Scenario, SimConfig
 from quadswitch_jax.core.rollout import batch_in_axes, rollout
-from quadswitch_jax.core.switching import (
-    DEFAULT_CHATTER_BOUND,
-    Schedule,
-    schedule_average_dwell_time,
-)
-from quadswitch_jax.core.validation import (
-    validate_config,
-    validate_options,
-    validate_scenario,
-)
+from quadswitch_jax.core.switching import DEFAULT_CHATTER_BOUND, schedule_average_dwell_time
+from quadswitch_jax.core.validation import validate_config, validate_options, validate_scenario
 from quadswitch_jax.progress import Progress
-from quadswitch_jax.tune.cost import (
-    CostWeights,
-    LossSpec,
-    loss_jit,
-    value_and_grad_jit,
+from quadswitch_jax.tune.cost import TUNE_DIVERGENCE_BOUND
+from quadswitch_jax.tune.mission import (
+    OBJECTIVE_METRICS,
+    MissionLoss,
+    MissionWeights,
+    mission_loss_jit,
+    mission_value_and_grad_jit,
+    variant_metrics,
+    with_tuned,
 )
-from quadswitch_jax.tune.reparam import (
-    DEFAULT_LEAVES,
-    _check_leaves,
-    to_gains,
-    to_unconstrained,
-)
+from quadswitch_jax.tune.reparam import TUNABLE_BY_GROUP, _check_leaves, default_leaves, to_gains, to_unconstrained
+from quadswitch_jax.tune.verdict import DEFAULT_GUARDS, GUARD_FLOORS, Verdict, verdict_from_summaries, write_verdict
 
-# ----------------------------------------------------------------------------------------------
-# Payload variants
-# ----------------------------------------------------------------------------------------------
-
-
-def sample_payload_variants(key, vehicle: VehicleParams, n: int, spread: float = 0.2) -> VehicleParams:
-    """``n`` payload variants: every mass and inertia scaled by an independent U(1 - spread, 1 + spread).
-
-    Args:
-        key: JAX PRNG key (fixes the variants).
-        vehicle: nominal, unbatched ``VehicleParams`` (mass ``(N,)``, inertia ``(N, 3)``).
-        n: number of variants.
-        spread: relative half-width, in [0, 1).
-
-    Returns:
-        ``VehicleParams`` with mass ``(n, N)`` and inertia ``(n, N, 3)``; arm and gravity shared.
-    """
-    if not 0.0 <= spread < 1.0:
-        raise ValueError(f"spread must lie in [0, 1) (relative half-width); got {spread}")
-    km, ki = jax.random.split(key)
-    mass = jnp.asarray(vehicle.mass)
-    inertia = jnp.asarray(vehicle.inertia)
-    sm = jax.random.uniform(km, (n,) + mass.shape, mass.dtype, 1.0 - spread, 1.0 + spread)
-    si = jax.random.uniform(ki, (n,) + inertia.shape, inertia.dtype, 1.0 - spread, 1.0 + spread)
-    return dataclasses.replace(vehicle, mass=mass * sm, inertia=inertia * si)
-
-
-def with_vehicles(base: Scenario, vehicles: VehicleParams) -> Scenario:
-    """``base`` with a batch of vehicles (other leaves unbatched)."""
-    return dataclasses.replace(base, vehicle=vehicles)
-
-
-
-# The optimiser loop
-# ----------------------------------------------------------------------------------------------
+SEED_OFFSETS = {"train": 0, "validation": 1, "test": 2}
+"""The pools' seeds are ``seed + offset``: training, validation (selection) and the held-out verdict never share a variant."""
 
 
 @dataclasses.dataclass(frozen=True)
 class TuneSettings:
-    """Settings of :func:`tune` (not traced).
+    """Settings of :func:`tune` (not traced). The CLI's defaults are these.
 
     Attributes:
-        leaves: gain leaves to tune (subset of :data:`TUNABLE`).
-        n_train: size of the training pool of variants.
-        n_test: size of the held-out test set (never trained on).
-        batch_size: variants per step, drawn afresh from the pool each step (<= n_train).
+        leaves: gain leaves to tune (None: the controller's default, :func:`~quadswitch_jax.tune.reparam.default_leaves`).
+        n_train: training pool (variants of the spec, seed ``seed``).
+        n_val: validation pool (seed ``seed + 1``): early stopping, guards and the choice of the gains.
+        n_test: held-out sweep of the verdict (seed ``seed + 2``), base and tuned gains on the same variants; 0: none.
+        batch_size: variants per optimiser step, drawn afresh from the training pool (<= n_train).
         steps: optimiser steps.
         learning_rate: peak Adam step (in the free, mostly log, parameters).
         warmup_steps: linear warm-up; then cosine decay to ``final_lr_fraction`` of the peak.
         final_lr_fraction: end of the cosine schedule, relative.
         clip_norm: global-norm gradient clipping.
-        spread: payload variants within +-spread of nominal.
-        eval_every: evaluate the test set every this many steps (and at the end).
-        patience: stop after this many evaluations without a test improvement (0: never stop early).
-        adt_margin: the penalty acts once vartheta* > adt_margin * ADT(schedule).
+        eval_every: evaluate the validation pool every this many steps (and at the end).
+        patience: stop after this many evaluations without a better passing validation loss (0: never).
+        adt_margin: the ADT penalty acts once vartheta* > adt_margin * ADT(schedule) (switched controllers).
         adt_weight: weight of that penalty.
         chatter_bound: N0 of Definition 1 for the schedule's ADT.
         risk: ``"mean"`` or ``"cvar"``; cvar_fraction: worst fraction averaged by CVaR.
-        seed: PRNG seed (pools, mini-batches).
+        weights: the mission objective's weights (:class:`~quadswitch_jax.tune.mission.MissionWeights`).
+        guards: metrics (sweep columns) that must not get worse, on validation and in the verdict.
+        guard_tolerance: their q50 and q99 may rise by at most this (relative) or their absolute floor.
+        seed: base seed of the pools and mini-batches.
     """
 
-    leaves: tuple = DEFAULT_LEAVES
+    leaves: tuple | None = None
     n_train: int = 64
-    n_test: int = 32
+    n_val: int = 32
+    n_test: int = 1000
     batch_size: int = 16
     steps: int = 100
     learning_rate: float = 0.05
     warmup_steps: int = 5
     final_lr_fraction: float = 0.1
     clip_norm: float = 1.0
-    spread: float = 0.2
     eval_every: int = 5
     patience: int = 4
     adt_margin: float = 0.9
@@ -128,8 +84,37 @@ class TuneSettings:
     chatter_bound: float = DEFAULT_CHATTER_BOUND
     risk: str = "mean"
     cvar_fraction: float = 0.2
-    weights: CostWeights = CostWeights()
+    weights: MissionWeights = MissionWeights()
+    guards: tuple = DEFAULT_GUARDS
+    guard_tolerance: float = 0.05
     seed: int = 0
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the setting and its rule (before any work)."""
+        def integer(name, low):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+                raise ValueError(f"TuneSettings.{name} must be an integer >= {low}; got {v!r}")
+
+        for name, low in (("n_train", 1), ("n_val", 1), ("n_test", 0), ("batch_size", 1), ("steps", 0),
+                          ("warmup_steps", 0), ("eval_every", 1), ("patience", 0), ("seed", 0)):
+            integer(name, low)
+        if self.batch_size > self.n_train:
+            raise ValueError(f"TuneSettings.batch_size must lie in [1, n_train={self.n_train}]; got {self.batch_size}")
+        for name, ok, rule in (("learning_rate", self.learning_rate > 0, "> 0"), ("clip_norm", self.clip_norm > 0, "> 0"),
+                               ("final_lr_fraction", 0 <= self.final_lr_fraction <= 1, "in [0, 1]"),
+                               ("adt_margin", 0 < self.adt_margin <= 1, "in (0, 1]"), ("adt_weight", self.adt_weight >= 0, ">= 0"),
+                               ("chatter_bound", self.chatter_bound >= 1, ">= 1"),
+                               ("cvar_fraction", 0 < self.cvar_fraction <= 1, "in (0, 1]"),
+                               ("guard_tolerance", self.guard_tolerance >= 0, ">= 0")):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and ok):
+                raise ValueError(f"TuneSettings.{name} must be a finite number {rule}; got {value!r}")
+        if self.risk not in ("mean", "cvar"):
+            raise ValueError(f"TuneSettings.risk must be 'mean' or 'cvar'; got {self.risk!r}")
+        unknown = [g for g in self.guards if g not in GUARD_FLOORS and g not in OBJECTIVE_METRICS]
+        if unknown:
+            raise ValueError(f"TuneSettings.guards names unknown metrics {unknown}; known: {sorted(set(GUARD_FLOORS) | set(OBJECTIVE_METRICS))}")
 
 
 def make_optimizer(settings: TuneSettings) -> optax.GradientTransformation:
@@ -142,10 +127,48 @@ def make_optimizer(settings: TuneSettings) -> optax.GradientTransformation:
     return optax.chain(optax.clip_by_global_norm(settings.clip_norm), optax.adam(schedule))
 
 
-def loss_spec(settings: TuneSettings, adt_schedule: Schedule) -> LossSpec:
-    """The static loss description; the ADT limit is ``adt_margin`` times ``adt_schedule``'s ADT."""
-    adt = schedule_average_dwell_time(adt_schedule, settings.chatter_bound)
-    return LossSpec(settings.weights, settings.risk, settings.cvar_fraction, settings.adt_margin * adt, settings.adt_weight)
+def mission_config(config: SimConfig) -> SimConfig:
+    """The config the tuner differentiates: the mission's own (horizon, dt, transient window, options),
+    with every saved chunk of ~sqrt(n) steps rematerialised in reverse mode (memory ~ sqrt(n)) and the
+    low divergence bound :data:`~quadswitch_jax.tune.cost.TUNE_DIVERGENCE_BOUND` (a frozen diverging
+    variant stays finite, so its zero cotangent stays zero)."""
+    n = config.n_steps
+    save_every = min((d for d in range(1, n + 1) if n % d == 0), key=lambda d: abs(d - math.sqrt(n)))
+    return dataclasses.replace(config, save_every=save_every, checkpoint=True,
+                               divergence_bound=min(config.divergence_bound, TUNE_DIVERGENCE_BOUND))
+
+
+def sample_pool(spec, base: Scenario, seed: int, n: int) -> Scenario:
+    """Variants 0..n-1 of the (resolved) sweep ``spec`` with ``seed``: exactly the variants
+    ``quadswitch sweep --seed SEED`` runs first (every leaf with a leading axis)."""
+    from quadswitch_jax.sweep.sampling import sample_variants
+
+    return sample_variants(spec, base, jax.random.key(seed), jnp.arange(n))
+
+
+def _take(tree, idx):
+    return jax.tree.map(lambda x: x[idx], tree)
+
+
+def _quantiles(x: np.ndarray) -> tuple[float, float]:
+    x = x[np.isfinite(x)]
+    return (float(np.quantile(x, 0.5)), float(np.quantile(x, 0.99))) if x.size else (math.nan, math.nan)
+
+
+def validation_guards(metrics: np.ndarray, diverged: np.ndarray, ref: np.ndarray, ref_diverged: np.ndarray,
+                      guards, tolerance: float) -> list[str]:
+    """Names of the guards the validation pool breaks (q50/q99 of the live variants against the base
+    gains' on the same pool, with the verdict's tolerance and floors; more divergences than the base)."""
+    failed = [] if int(diverged.sum()) <= int(ref_diverged.sum()) else ["failure_rate"]
+    for g in guards:
+        if g not in OBJECTIVE_METRICS:
+            continue
+        i = OBJECTIVE_METRICS.index(g)
+        for t, b in zip(_quantiles(metrics[~diverged, i]), _quantiles(ref[~ref_diverged, i])):
+            if not t <= b + max(tolerance * abs(b), GUARD_FLOORS.get(g, 0.0)):
+                failed.append(g)
+                break
+    return failed
 
 
 def _save_tree(path: Path, trees: dict, meta: dict) -> None:
@@ -183,10 +206,10 @@ class StepCheck(NamedTuple):
     diverged_half_dt: int
 
 
-def step_size_check(gains: GainParams, variants: Scenario, base: Scenario, config: SimConfig,
+def step_size_check(variants: Scenario, base: Scenario, config: SimConfig,
                     rtol: float = 1e-2, atol: float = 1e-4) -> StepCheck:
-    """Run ``variants`` with ``gains`` at ``config.dt`` and at dt/2 (same save instants) and compare."""
-    scn = dataclasses.replace(variants, gains=gains)
+    """Run ``variants`` (with the gains to check) at ``config.dt`` and at dt/2 (same save instants) and compare."""
+    scn = variants
     runs = []
     for k in (1, 2):
         cfg = dataclasses.replace(config, dt=config.dt / k, save_every=config.save_every * k, checkpoint=False)
@@ -202,18 +225,27 @@ def step_size_check(gains: GainParams, variants: Scenario, base: Scenario, confi
     return StepCheck(bool(stable), bool(stable and diff <= atol + rtol * scale), diff, scale, d1, d2)
 
 
+
+
 @dataclasses.dataclass
 class TuneResult:
-    """What :func:`tune` returns (plain Python / NumPy, JSON-ready through :meth:`summary`)."""
+    """What :func:`tune` returns (plain Python / NumPy, JSON-ready through :meth:`summary`).
 
-    gains: GainParams  # best gains on the test set
-    base_gains: GainParams
+    ``gains`` are the chosen gains of ``group``: the best validation loss among the evaluations that
+    pass the guards on the validation pool (the base gains when none does, ``chose_base``). The
+    improvement to report is the verdict's, a held-out sweep of the mission, not the loss."""
+
+    controller: str
+    group: str
+    leaves: tuple
+    gains: object
+    base_gains: object
     params: dict
     history: list
-    test_cost_before: float
-    test_cost_after: float
-    test_costs_before: np.ndarray
-    test_costs_after: np.ndarray
+    val_loss_before: float
+    val_loss_after: float
+    best_step: int
+    chose_base: bool
     adt_threshold_before: float
     adt_threshold_after: float
     schedule_adt: float
@@ -221,157 +253,188 @@ class TuneResult:
     step_check: StepCheck | None
     stopped_early: bool
     steps_done: int
-    n_diverged_test_before: int
-    n_diverged_test_after: int
+    verdict: Verdict | None
+    verdict_columns: tuple | None  # (base columns, tuned columns) of the held-out sweeps
+    objective: str
 
     def summary(self) -> dict:
         need = None if self.adt_satisfied else f"a schedule with average dwell time > {self.adt_threshold_after:.4g} s"
+        finite = lambda x: float(x) if math.isfinite(x) else None  # noqa: E731
         return {
-            "test_cost_before": self.test_cost_before,
-            "test_cost_after": self.test_cost_after,
-            "relative_improvement": 1.0 - self.test_cost_after / self.test_cost_before,
-            "adt_policy": "penalty (keeps the given schedule feasible), hard-checked after tuning",
-            "adt_threshold_before_s": self.adt_threshold_before,
-            "adt_threshold_after_s": self.adt_threshold_after,
-            "schedule_adt_s": float(self.schedule_adt) if math.isfinite(self.schedule_adt) else None,
-            "adt_satisfied": self.adt_satisfied,
+            "controller": self.controller, "gains_group": self.group, "leaves": list(self.leaves),
+            "objective": self.objective,
+            "validation_loss_before": self.val_loss_before, "validation_loss_after": self.val_loss_after,
+            "best_step": self.best_step, "chose_base_gains": self.chose_base,
+            "adt_policy": "penalty (keeps the schedule's ADT feasible), hard-checked after tuning",
+            "adt_threshold_before_s": finite(self.adt_threshold_before),
+            "adt_threshold_after_s": finite(self.adt_threshold_after),
+            "schedule_adt_s": finite(self.schedule_adt), "adt_satisfied": self.adt_satisfied,
             "slower_schedule_needed": need,
             "step_check": None if self.step_check is None else self.step_check._asdict(),
-            "stopped_early": self.stopped_early,
-            "steps_done": self.steps_done,
-            "n_diverged_test_before": self.n_diverged_test_before,
-            "n_diverged_test_after": self.n_diverged_test_after,
+            "stopped_early": self.stopped_early, "steps_done": self.steps_done,
+            "verdict": None if self.verdict is None else self.verdict.to_dict(),
         }
 
 
-def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSettings(), *, out_dir=None,
-         resume: bool = False, progress: bool = True, step_check: bool = True,
-         stop_after: int | None = None, adt_schedule: Schedule | None = None) -> TuneResult:
-    """Tune ``settings.leaves`` of ``base.gains`` over payload variants (see the module docstring).
+def _schedule_adt(base: Scenario, spec, config: SimConfig, chatter_bound: float) -> float:
+    """The ADT the tuned gains must respect: the spec's dwell time for random schedules, else the base
+    plant schedule's (switches before t_final)."""
+    if spec is not None and spec.schedule is not None:
+        return float(spec.schedule.dwell_time)
+    return schedule_average_dwell_time(base.plant_schedule, chatter_bound, config.t_final)
+
+
+def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSettings(), *, spec=None, out_dir=None,
+         resume: bool = False, progress: bool = True, step_check: bool = True, stop_after: int | None = None,
+         plots: bool = True, devices=None) -> TuneResult:
+    """Tune the gains of ``config.controller`` on the mission ``(base, config)`` over the variants of ``spec``.
 
     Args:
-        base: nominal scenario (its gains are the starting point; its plant schedule sets the ADT limit).
-        config: rollout config of the cost (use :func:`tune_config`).
-        settings: optimiser and cost settings.
-        out_dir: where ``checkpoint.npz``/``.json`` are written after every evaluation (None: nowhere).
-        resume: continue from ``out_dir``'s checkpoint if there is one.
-        progress: progress bar and evaluation lines on stderr.
-        step_check: re-check the tuned gains at dt vs dt/2 on the test set.
-        stop_after: take at most this many optimiser steps in this call, checkpoint and return
-            (a time-boxed job; ``resume=True`` continues it exactly).
-        adt_schedule: the schedule the tuned gains must keep ADT-feasible (default ``base``'s plant
-            schedule; pass the deployment schedule when ``base`` uses a compressed training one).
+        base: the mission's scenario (its gains are the starting point and the verdict's baseline).
+        config: the mission's config as a user runs it (``quadswitch simulate`` / ``sweep``): horizon,
+            dt, transient window, model options. The tuner differentiates :func:`mission_config` of it.
+        settings: pools, optimiser, objective, guards.
+        spec: a :class:`~quadswitch_jax.sweep.SweepSpec` (default the sweep's: masses and inertias +-20 %).
+        out_dir: checkpoint (``checkpoint.npz``/``.json``) after every evaluation, the verdict's files.
+        resume: continue from ``out_dir``'s checkpoint (same settings and spec).
+        progress: progress bar on stderr.
+        step_check: re-check the chosen gains at dt vs dt/2 on validation variants.
+        stop_after: take at most this many optimiser steps in this call, checkpoint and return without a
+            verdict (a time-boxed job; ``resume=True`` continues it exactly).
+        plots: the verdict's figure.
+        devices: devices of the held-out sweeps (default all).
     """
+    from quadswitch_jax.sweep import DEFAULT_SPEC, run_sweep, spec_from_dict, spec_to_dict, validate_spec
+
     s = settings
-    leaves = _check_leaves(s.leaves)
+    s.validate()
     validate_config(config)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", PhysicalPlausibilityWarning)  # e.g. the paper's phases 2 and 3
         validate_scenario(base)
-    validate_options(base, config)
-    if not CONTROLLERS[config.controller].adaptive:
-        raise ValueError(f"SimConfig.controller={config.controller!r}: tune optimises the adaptive law's gains "
-                         f"({', '.join(leaves)}), which the {config.controller} baseline does not use; tune the "
-                         "'switched_adaptive' or 'single_mode_adaptive' controller (every other model option is accepted)")
-    if not 1 <= s.batch_size <= s.n_train:
-        raise ValueError(f"batch_size must lie in [1, n_train={s.n_train}]; got {s.batch_size}")
-    if s.n_test < 1 or s.steps < 0:
-        raise ValueError(f"n_test must be >= 1 and steps >= 0; got n_test={s.n_test}, steps={s.steps}")
-    adt_schedule = base.plant_schedule if adt_schedule is None else adt_schedule
-    spec = loss_spec(s, adt_schedule)
-    key = jax.random.PRNGKey(s.seed)
-    k_train, k_test, k_batches = jax.random.split(key, 3)
-    train = with_vehicles(base, sample_payload_variants(k_train, base.vehicle, s.n_train, s.spread))
-    test = with_vehicles(base, sample_payload_variants(k_test, base.vehicle, s.n_test, s.spread))
+        validate_options(base, config)
+        spec = validate_spec(spec_from_dict(DEFAULT_SPEC) if spec is None else spec, base, config)
+    controller = CONTROLLERS[config.controller]
+    group = controller.gains_group
+    leaves = _check_leaves(default_leaves(controller.name) if s.leaves is None else s.leaves, TUNABLE_BY_GROUP[group])
+    sampled = sorted(path for path, _ in spec.params if path.split("[")[0] in {f"{group}.{leaf}" for leaf in leaves})
+    if sampled:
+        raise ValueError(f"the spec samples {sampled}, which the tuner tunes; leave them out of the spec or of the tuned leaves")
+    train_cfg = mission_config(config)
+    schedule_adt = _schedule_adt(base, spec, config, s.chatter_bound)
+    switched = controller.switched and group == "gains"
+    loss_spec = MissionLoss(s.weights, group, s.risk, s.cvar_fraction,
+                            s.adt_margin * schedule_adt if switched else math.inf, s.adt_weight)
+
+    train = sample_pool(spec, base, s.seed + SEED_OFFSETS["train"], s.n_train)
+    val = sample_pool(spec, base, s.seed + SEED_OFFSETS["validation"], s.n_val)
+    ref_train, ref_train_div = variant_metrics(train, base, train_cfg, s.weights.growth_threshold)
+    ref_val, ref_val_div = variant_metrics(val, base, train_cfg, s.weights.growth_threshold)
+    for ref, div in ((ref_train, ref_train_div), (ref_val, ref_val_div)):  # a base variant that diverged has no reference
+        if div.any():
+            ref[div] = np.median(ref[~div], axis=0) if (~div).any() else 1.0
+    ref_train_j = jnp.asarray(ref_train, jnp.asarray(base.vehicle.mass).dtype)
+    ref_val_j = jnp.asarray(ref_val, ref_train_j.dtype)
+
     optimizer = make_optimizer(s)
-    params = to_unconstrained(base.gains, leaves)
+    params = to_unconstrained(getattr(base, group), leaves)
     opt_state = optimizer.init(params)
 
     def evaluate(p):
-        loss, aux = loss_jit(p, test, base, config, spec)
-        return float(loss), np.asarray(aux.costs), float(aux.adt_threshold), int(aux.n_diverged)
+        loss, aux = mission_loss_jit(p, val, ref_val_j, base, train_cfg, loss_spec)
+        metrics, diverged = np.asarray(aux.metrics), np.asarray(aux.diverged)
+        failed = validation_guards(metrics, diverged, ref_val, ref_val_div, s.guards, s.guard_tolerance)
+        return float(loss), float(aux.adt_threshold), failed, metrics
 
-    test_before, costs_before, adt_before, div_before = evaluate(params)
-    best = {"params": params, "test": test_before, "step": 0}
-    history: list = [{"step": 0, "test_cost": test_before, "adt_threshold_s": adt_before}]
+    val_before, adt_before, _, _ = evaluate(params)
+    best = {"params": params, "val": val_before, "step": 0}
+    history: list = [{"step": 0, "validation_loss": val_before, "adt_threshold_s": adt_before, "guards_failed": []}]
     start, bad_evals, stopped = 0, 0, False
+    identity = {"settings": settings_to_dict(s), "spec": spec_to_dict(spec), "controller": controller.name,
+                "leaves": list(leaves), "config": json.loads(json.dumps(dataclasses.asdict(config)))}
 
     ckpt = None if out_dir is None else Path(out_dir) / CHECKPOINT_NAME
     if resume and ckpt is not None and ckpt.exists():
         trees, meta = _load_tree(ckpt, {"params": params, "opt_state": opt_state, "best": params})
-        if meta.get("settings") != settings_to_dict(s):
-            raise ValueError(f"{ckpt} was written with other settings; resume needs the same ones")
+        if meta.get("identity") != identity:
+            differs = sorted(k for k in identity if meta.get("identity", {}).get(k) != identity[k])
+            raise ValueError(f"{ckpt} was written by another tuning run ({', '.join(differs)} differ); "
+                             "resume needs the same settings, spec, controller and config")
         params, opt_state = trees["params"], trees["opt_state"]
-        best = {"params": trees["best"], "test": meta["best_test"], "step": meta["best_step"]}
-        history, start, bad_evals = meta["history"], meta["step"], meta["bad_evals"]
-        test_before, adt_before = meta["test_cost_before"], meta["adt_threshold_before"]
-        stopped = meta.get("stopped", False)
+        best = {"params": trees["best"], "val": meta["best_val"], "step": meta["best_step"]}
+        history, start, bad_evals, stopped = meta["history"], meta["step"], meta["bad_evals"], meta["stopped"]
 
-    def save():
+    def save(step):
         if ckpt is None:
             return
         ckpt.parent.mkdir(parents=True, exist_ok=True)
         _save_tree(ckpt, {"params": params, "opt_state": opt_state, "best": best["params"]},
-                   {"step": k + 1, "history": history, "best_test": best["test"], "best_step": best["step"],
-                    "bad_evals": bad_evals, "stopped": stopped, "test_cost_before": test_before,
-                    "adt_threshold_before": adt_before, "settings": settings_to_dict(s)})
+                   {"step": step, "history": history, "best_val": best["val"], "best_step": best["step"],
+                    "bad_evals": bad_evals, "stopped": stopped, "identity": identity})
 
+    key = jax.random.key(s.seed)
     bar = Progress(s.steps, "steps", done=start, enabled=progress)
     end = s.steps if stop_after is None else min(s.steps, start + stop_after)
     for k in range(start, end):
         if stopped:
             break
-        idx = jax.random.choice(jax.random.fold_in(k_batches, k), s.n_train, (s.batch_size,), replace=False)
-        v = train.vehicle
-        batch = with_vehicles(base, dataclasses.replace(v, mass=v.mass[idx], inertia=v.inertia[idx]))
-        (loss, aux), grad = value_and_grad_jit(params, batch, base, config, spec)
+        idx = jax.random.choice(jax.random.fold_in(key, k), s.n_train, (s.batch_size,), replace=False)
+        (loss, aux), grad = mission_value_and_grad_jit(params, _take(train, idx), ref_train_j[idx], base, train_cfg, loss_spec)
         gnorm = float(optax.tree.norm(grad))
         finite = math.isfinite(float(loss)) and math.isfinite(gnorm)
         if finite:  # never let a non-finite gradient into Adam's moments
             updates, opt_state = optimizer.update(grad, opt_state, params)
             params = optax.apply_updates(params, updates)
-        rec = {"step": k + 1, "train_cost": float(loss), "grad_norm": gnorm, "n_diverged_train": int(aux.n_diverged),
-               "adt_threshold_s": float(aux.adt_threshold), "skipped_nonfinite": not finite}
-        text = f"train {float(loss):.5g} |g| {gnorm:.3g} div {int(aux.n_diverged)}"
-        last = k + 1 == s.steps
-        if (k + 1) % s.eval_every == 0 or last:
-            test_cost, _, adt_now, _ = evaluate(params)
-            rec["test_cost"] = test_cost
-            rec["adt_threshold_s"] = adt_now
-            if test_cost < best["test"]:
-                best, bad_evals = {"params": params, "test": test_cost, "step": k + 1}, 0
+        rec = {"step": k + 1, "train_loss": float(loss), "grad_norm": gnorm,
+               "n_diverged_train": int(np.sum(np.asarray(aux.diverged))), "adt_threshold_s": float(aux.adt_threshold),
+               "skipped_nonfinite": not finite}
+        text = f"train {float(loss):.4g} |g| {gnorm:.3g}"
+        if (k + 1) % s.eval_every == 0 or k + 1 == s.steps:
+            val_loss, adt_now, failed, _ = evaluate(params)
+            rec.update(validation_loss=val_loss, adt_threshold_s=adt_now, guards_failed=failed)
+            if not failed and val_loss < best["val"]:
+                best, bad_evals = {"params": params, "val": val_loss, "step": k + 1}, 0
             else:
                 bad_evals += 1
             stopped = s.patience > 0 and bad_evals >= s.patience
-            text += f" test {test_cost:.5g} (best {best['test']:.5g} @ {best['step']})"
+            text += f" val {val_loss:.4g}{' guard ' + ','.join(failed) if failed else ''} (best {best['val']:.4g} @ {best['step']})"
             history.append(rec)
             bar.update(k + 1, text, force=True)
-            save()
+            save(k + 1)
         else:
             history.append(rec)
             bar.update(k + 1, text)
             if k + 1 == end:
-                save()
-    steps_done = history[-1]["step"] if history else 0
+                save(k + 1)
+    bar.close()
+    steps_done = history[-1]["step"]
+    finished = stopped or steps_done >= s.steps
 
-    gains = to_gains(best["params"], base.gains)
-    test_after, costs_after, adt_after, div_after = evaluate(best["params"])
-    sched = schedule_average_dwell_time(adt_schedule, s.chatter_bound)
-    adt_ok = bool(adt_after < sched)
-    check = step_size_check(gains, test, base, dataclasses.replace(config, save_every=max(1, config.save_every)))\
-        if step_check else None
-    if progress:
-        print(f"tune: test cost {test_before:.5g} -> {test_after:.5g}; vartheta* {adt_before:.4g} -> {adt_after:.4g} s "
-              f"(schedule ADT {sched:.4g} s: {'feasible' if adt_ok else 'needs a slower schedule'})"
-              + ("" if check is None else f"; dt vs dt/2: stable {check.stable}, accurate {check.accurate} "
-                 f"(max diff {check.max_error_difference:.2e})"), file=sys.stderr)
-    return TuneResult(gains, base.gains, best["params"], history, test_before, test_after, costs_before, costs_after,
-                      adt_before, adt_after, sched, adt_ok, check, stopped, steps_done, div_before, div_after)
+    base_group = getattr(base, group)
+    gains = to_gains(best["params"], base_group)
+    val_after, adt_after, _, _ = evaluate(best["params"])
+    adt_ok = bool(adt_after < schedule_adt or not math.isfinite(schedule_adt)) if switched else True
+    check = None
+    if step_check and finished:
+        few = _take(val, jnp.arange(min(4, s.n_val)))
+        tuned_val, _ = with_tuned(best["params"], few, base, group)
+        check = step_size_check(tuned_val, base, train_cfg)
+    verdict = columns = None
+    if finished and s.n_test > 0:
+        seed = s.seed + SEED_OFFSETS["test"]
+        tuned_base = dataclasses.replace(base, **{group: gains})
+        runs = [run_sweep(spec, s.n_test, seed, config, scn, progress=progress, devices=devices) for scn in (base, tuned_base)]
+        adt = {"base_s": adt_before, "tuned_s": adt_after, "schedule_s": schedule_adt, "respected": adt_ok} if switched else {}
+        verdict = verdict_from_summaries(runs[0].summary, runs[1].summary, seed=seed, guards=s.guards,
+                                         tolerance=s.guard_tolerance, adt=adt)
+        columns = (runs[0].columns, runs[1].columns)
+        if out_dir is not None:
+            write_verdict(verdict, *columns, Path(out_dir), plots=plots)
+    return TuneResult(controller.name, group, leaves, gains, base_group, best["params"], history, val_before, val_after,
+                      best["step"], best["step"] == 0, adt_before, adt_after, schedule_adt, adt_ok, check,
+                      stopped, steps_done, verdict, columns, s.weights.describe())
 
 
 def settings_to_dict(s: TuneSettings) -> dict:
     d = dataclasses.asdict(s)
-    d["leaves"] = list(d["leaves"])
-    d["weights"] = {k: list(v) if isinstance(v, tuple) else v for k, v in d["weights"].items()}
-    return json.loads(json.dumps(d))
-
+    return json.loads(json.dumps(d, default=list))

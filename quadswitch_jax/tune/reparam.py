@@ -14,10 +14,22 @@ from quadswitch_jax.core.params import (
 )
 
 TUNABLE = ("k1", "k2", "q", "d", "alpha", "boundary_layer")
-"""Gain leaves the tuner can move (eps, eps_bar and kappa_fraction stay fixed)."""
+"""Gain leaves of the adaptive law the tuner can move (eps, eps_bar and kappa_fraction stay fixed)."""
 
 DEFAULT_LEAVES = ("k1", "k2", "d", "alpha")
-"""The issue's choice: K1, K2 per subsystem, D and alpha."""
+"""The default for the adaptive law: K1, K2 per subsystem, D and alpha."""
+
+BASELINE_TUNABLE = ("kp", "kd", "ki")
+"""Gain leaves of the PD/PID baselines the tuner can move (all > 0, by exp; the nominal body stays)."""
+
+TUNABLE_BY_GROUP = {"gains": TUNABLE, "baseline": BASELINE_TUNABLE}
+"""The Scenario group a controller reads its design from (``Controller.gains_group``) -> its tunable leaves."""
+
+
+def default_leaves(controller_name: str) -> tuple[str, ...]:
+    """The leaves tuned by default for a controller: the adaptive law's K1, K2, D, alpha; the PD's Kp, Kd;
+    the PID's Kp, Kd, Ki."""
+    return {"pd": ("kp", "kd"), "pid": ("kp", "kd", "ki")}.get(controller_name, DEFAULT_LEAVES)
 
 ALPHA_FLOOR = 1e-6
 """alpha - varrho/2 >= this (strict (9e) even where softplus underflows)."""
@@ -36,21 +48,22 @@ def _half_varrho(gains: GainParams):
     return 0.5 * lyapunov_bounds(gains.k1, gains.k2, gains.q).varrho_sigma[..., None]
 
 
-def _check_leaves(leaves) -> tuple[str, ...]:
+def _check_leaves(leaves, allowed: tuple = TUNABLE) -> tuple[str, ...]:
     leaves = tuple(leaves)
-    bad = [x for x in leaves if x not in TUNABLE]
+    bad = [x for x in leaves if x not in allowed]
     if bad or not leaves or len(set(leaves)) != len(leaves):
-        raise ValueError(f"tuned leaves must be a non-empty set of distinct names from {TUNABLE}; got {leaves}")
+        raise ValueError(f"tuned leaves must be a non-empty set of distinct names from {allowed}; got {leaves}")
     return leaves
 
 
-def to_unconstrained(gains: GainParams, leaves=DEFAULT_LEAVES) -> dict:
+def to_unconstrained(gains, leaves=DEFAULT_LEAVES) -> dict:
     """Free parameters ``{leaf: array}`` whose :func:`to_gains` image is ``gains``.
 
     Positive leaves map by ``log``; alpha by ``softplus^-1(alpha - varrho/2 - floor)``, which needs
     ``gains`` to satisfy (9e) with margin above ``ALPHA_FLOOR``.
     """
-    leaves = _check_leaves(leaves)
+    allowed = BASELINE_TUNABLE if not isinstance(gains, GainParams) else TUNABLE
+    leaves = _check_leaves(leaves, allowed)
     out = {}
     for name in leaves:
         if name == "alpha":
@@ -63,13 +76,16 @@ def to_unconstrained(gains: GainParams, leaves=DEFAULT_LEAVES) -> dict:
     return out
 
 
-def to_gains(params: dict, base: GainParams) -> GainParams:
+def to_gains(params: dict, base):
     """Gains from free parameters: the tuned leaves replace those of ``base`` (see module docstring).
 
-    Every output satisfies K1, K2, Q, D > 0 (diagonal) and (9e), whatever ``params`` is.
+    Every output satisfies K1, K2, Q, D > 0 (diagonal) and (9e), whatever ``params`` is; for
+    :class:`~quadswitch_jax.controllers.BaselineGains` Kp, Kd, Ki > 0.
     """
     changes = {name: jnp.exp(u) for name, u in params.items() if name != "alpha"}
     new = dataclasses.replace(base, **changes)
+    if not isinstance(base, GainParams):
+        return new
     if "alpha" in params:
         u_alpha = params["alpha"]
     else:  # keep alpha's excess over varrho/2 at the base value, so (9e) survives K1, K2, Q moves

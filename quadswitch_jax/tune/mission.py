@@ -1,0 +1,236 @@
+"""The tuner's default objective: the metrics a user reads of a sweep of the mission, made a loss.
+
+Per variant the rollout runs the whole mission (the scenario's own horizon, schedule, disturbances
+and transient window ``SimConfig.metrics_start``), streamed: its carry is the core's standard
+:class:`~quadswitch_jax.core.metrics.Metrics` (the same running sums and maxima the sweep's observer
+folds) plus the integral of a growth hinge on ||xi||. From it :func:`mission_metrics` gives the sweep's
+own columns (:data:`OBJECTIVE_METRICS`: ``rms_e_z_m``, ..., ``max_e_att_rad``, ``max_thrust_N``), so the
+objective's terms *are* the sweep's metrics for the same variants and window (tested).
+
+Each term is divided by the same metric of the same variant under the base gains (computed once per
+pool), so the weights are dimensionless and a value of 1 means "as good as the base gains":
+
+    cost_b = sum_i w_i m_bi / m0_bi + w_g int max(||xi|| - xi_thr, 0)^2 dt / T + c_div [diverged_b]
+    loss   = aggregate_b(cost_b) + w_guard sum_{i in guarded} max(mean_b(m_bi / m0_bi) - (1 - margin), 0)^2
+             + ADT penalty
+
+The guard hinge pushes back as soon as a guarded metric (default: RMS of each attitude angle and the
+largest attitude error) comes within ``guard_margin`` of getting worse than the base gains; the hard
+check is the held-out verdict (:mod:`quadswitch_jax.tune.verdict`). Maxima enter as maxima (their
+gradient flows to the sample that attains them). The growth hinge gives fragile gains a gradient
+before they diverge; the divergence constant has none and keeps the value honest.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from quadswitch_jax.core.linalg import safe_norm
+from quadswitch_jax.core.metrics import Metrics, Observer, Sample, init_metrics, update_metrics
+from quadswitch_jax.core.rollout import batch_in_axes, rollout
+from quadswitch_jax.core.switching import adt_threshold
+from quadswitch_jax.tune.cost import adt_penalty, aggregate
+from quadswitch_jax.tune.reparam import to_gains
+
+OBJECTIVE_METRICS = ("rms_e_z_m", "rms_e_phi_rad", "rms_e_theta_rad", "rms_e_psi_rad", "max_e_z_m", "max_e_att_rad",
+                     "max_thrust_N", "effort_T_N2s")
+"""The sweep columns the objective is built from, in the order of :func:`mission_metrics`."""
+
+DEFAULT_GUARDED = ("rms_e_phi_rad", "rms_e_theta_rad", "rms_e_psi_rad", "max_e_att_rad")
+"""Metrics that must not get worse than the base gains' (the failure rate is guarded too, separately)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class MissionWeights:
+    """Weights of the mission objective (static, hashable). Every term is relative to the base gains.
+
+    Attributes:
+        metrics: weight of each of :data:`OBJECTIVE_METRICS` (default: RMS of z and of each attitude
+            angle and the largest attitude error 1 each; max |e_z|, peak thrust and thrust effort 0:
+            reported, not optimised; give them weight for a trade-off, as ``tune --pareto`` does).
+        guarded: names (of :data:`OBJECTIVE_METRICS`) the guard hinge protects.
+        guard_weight: w_guard.
+        guard_margin: the hinge starts at (1 - margin) x the base value.
+        growth_threshold: xi_thr of the growth hinge (||xi|| of (8), mixed units).
+        growth_weight: w_g.
+        divergence_cost: c_div per diverged variant.
+    """
+
+    metrics: tuple = (1.0, 1.0, 1.0, 1.0, 0.0, 1.0, 0.0, 0.0)
+    guarded: tuple = DEFAULT_GUARDED
+    guard_weight: float = 100.0
+    guard_margin: float = 0.02
+    growth_threshold: float = 5.0
+    growth_weight: float = 10.0
+    divergence_cost: float = 100.0
+
+    def __post_init__(self):
+        if len(self.metrics) != len(OBJECTIVE_METRICS):
+            raise ValueError(f"MissionWeights.metrics needs {len(OBJECTIVE_METRICS)} weights ({', '.join(OBJECTIVE_METRICS)}); "
+                             f"got {len(self.metrics)}")
+        if any(not (w >= 0) for w in self.metrics):
+            raise ValueError(f"MissionWeights.metrics must be >= 0; got {self.metrics}")
+        unknown = [g for g in self.guarded if g not in OBJECTIVE_METRICS]
+        if unknown:
+            raise ValueError(f"MissionWeights.guarded names unknown metrics {unknown}; known: {list(OBJECTIVE_METRICS)}")
+        for name in ("guard_weight", "guard_margin", "growth_threshold", "growth_weight", "divergence_cost"):
+            if not (getattr(self, name) >= 0):
+                raise ValueError(f"MissionWeights.{name} must be >= 0; got {getattr(self, name)!r}")
+
+    def describe(self) -> str:
+        """The weighting in words (for ``--help``, the docs and the outputs)."""
+        terms = " + ".join(f"{w:g} {n}" for w, n in zip(self.metrics, OBJECTIVE_METRICS) if w)
+        return (f"per variant, each metric over its value with the base gains: {terms}; plus a hinge of weight "
+                f"{self.guard_weight:g} on {', '.join(self.guarded)} rising above {1 - self.guard_margin:g} x base; "
+                f"a growth hinge ({self.growth_weight:g} x max(||xi|| - {self.growth_threshold:g}, 0)^2) and "
+                f"{self.divergence_cost:g} per diverged variant")
+
+
+class MissionCarry(NamedTuple):
+    """Observer carry of :func:`mission_observer`: the standard metrics and the growth integral."""
+
+    standard: Metrics
+    growth: jax.Array
+
+
+def _init(scenario, config) -> MissionCarry:
+    m = init_metrics(scenario, config)
+    return MissionCarry(m, jnp.zeros((), m.max_thrust.dtype))
+
+
+def mission_observer(growth_threshold: float) -> Observer:
+    """The objective's observer: the standard metrics (exactly as the sweep folds them) and
+    int max(||xi|| - growth_threshold, 0)^2 dt over the live samples."""
+
+    def update(c: MissionCarry, s: Sample, scenario, config) -> MissionCarry:
+        xi = safe_norm(jnp.concatenate([s.error, s.error_rate]))
+        excess = jnp.maximum(xi - growth_threshold, 0.0)
+        growth = c.growth + jnp.where(s.live, config.dt * excess * excess, 0.0)
+        return MissionCarry(update_metrics(c.standard, s, scenario, config), growth)
+
+    return Observer(_init, update)
+
+
+_OBSERVERS: dict = {}
+
+
+def cached_observer(growth_threshold: float) -> Observer:
+    """One observer object per threshold (a jit-static argument: equal thresholds never recompile)."""
+    if growth_threshold not in _OBSERVERS:
+        _OBSERVERS[growth_threshold] = mission_observer(growth_threshold)
+    return _OBSERVERS[growth_threshold]
+
+
+def mission_metrics(m: Metrics, config) -> jax.Array:
+    """``(..., len(OBJECTIVE_METRICS))`` the sweep's columns of :data:`OBJECTIVE_METRICS` from the standard metrics."""
+    n = jnp.maximum(jnp.asarray(m.n_samples), 1)[..., None].astype(m.sum_sq_error.dtype)
+    rms = jnp.sqrt(m.sum_sq_error / n)
+    max_att = jnp.max(m.max_abs_error[..., 1:], axis=-1)
+    effort_t = m.sum_sq_control[..., 0] * config.dt
+    return jnp.concatenate([rms, m.max_abs_error[..., :1], max_att[..., None], m.max_thrust[..., None],
+                            effort_t[..., None]], axis=-1)
+
+
+def mission_cost(carry: MissionCarry, reference, config, weights: MissionWeights):
+    """(cost per variant ``(B,)``, ratios ``(B, M)``) of a batch: ``reference`` ``(B, M)`` holds each
+    variant's metrics under the base gains."""
+    metrics = mission_metrics(carry.standard, config)
+    ratios = metrics / jnp.maximum(reference, jnp.finfo(metrics.dtype).tiny)
+    w = jnp.asarray(weights.metrics, metrics.dtype)
+    cost = jnp.sum(w * ratios, axis=-1) + weights.growth_weight * carry.growth / config.t_final
+    cost = cost + weights.divergence_cost * carry.standard.diverged.astype(cost.dtype)
+    return cost, ratios
+
+
+def guard_penalty(ratios, live, weights: MissionWeights):
+    """w_guard sum_g max(mean_b ratio_bg - (1 - margin), 0)^2 over the guarded metrics, the mean taken
+    over the live (not diverged) variants of the batch ``live`` ``(B,)``."""
+    if not weights.guarded:
+        return jnp.zeros((), ratios.dtype)
+    idx = jnp.asarray([OBJECTIVE_METRICS.index(g) for g in weights.guarded], jnp.int32)
+    w = live.astype(ratios.dtype)[:, None]
+    mean = jnp.sum(jnp.where(live[:, None], ratios[:, idx], 0.0), axis=0) / jnp.maximum(jnp.sum(w), 1.0)
+    excess = jnp.maximum(mean - (1.0 - weights.guard_margin), 0.0)
+    return weights.guard_weight * jnp.sum(excess * excess)
+
+
+@dataclasses.dataclass(frozen=True)
+class MissionLoss:
+    """Static description of the mission loss (hashable; a jit static argument).
+
+    Attributes:
+        weights: the objective's weights.
+        group: the Scenario field the tuned leaves belong to (``"gains"`` or ``"baseline"``).
+        risk, cvar_fraction: the batch aggregate (:func:`quadswitch_jax.tune.cost.aggregate`).
+        adt_limit: the ADT penalty acts once vartheta* of (10) exceeds this (s; inf: no penalty, as for
+            a controller that does not switch).
+        adt_weight: its weight.
+    """
+
+    weights: MissionWeights = MissionWeights()
+    group: str = "gains"
+    risk: str = "mean"
+    cvar_fraction: float = 0.2
+    adt_limit: float = math.inf
+    adt_weight: float = 10.0
+
+
+class MissionAux(NamedTuple):
+    costs: jax.Array  # (B,) per-variant cost
+    metrics: jax.Array  # (B, M) the sweep's columns of OBJECTIVE_METRICS
+    diverged: jax.Array  # (B,) bool
+    adt_threshold: jax.Array  # () s (inf for the baselines)
+
+
+def with_tuned(params: dict, variants, base, group: str):
+    """``variants`` with the tuned leaves (free parameters ``params``) of ``group`` replaced, and those gains."""
+    current = getattr(base, group)
+    tuned = to_gains(params, current)
+    names = set(params) | ({"alpha"} if group == "gains" and {"k1", "k2", "q"} & set(params) else set())
+    new_group = dataclasses.replace(getattr(variants, group), **{n: getattr(tuned, n) for n in names})
+    return dataclasses.replace(variants, **{group: new_group}), tuned
+
+
+def mission_loss(params: dict, variants, reference, base, config, spec: MissionLoss = MissionLoss()):
+    """Loss of the free parameters on a batch of variants (leading axis; ``reference`` ``(B, M)`` their
+    metrics under the base gains) and :class:`MissionAux`. Pure: jit and grad it."""
+    scn, tuned = with_tuned(params, variants, base, spec.group)
+    observer = cached_observer(spec.weights.growth_threshold)
+    out = jax.vmap(lambda s: rollout(s, config, observer), in_axes=(batch_in_axes(scn, base),))(scn)
+    costs, ratios = mission_cost(out.metrics, reference, config, spec.weights)
+    live = ~out.metrics.standard.diverged
+    loss = aggregate(costs, spec.risk, spec.cvar_fraction) + guard_penalty(ratios, live, spec.weights)
+    if spec.group == "gains":
+        loss = loss + adt_penalty(tuned, spec.adt_limit, spec.adt_weight)  # zero for an infinite limit
+        threshold = adt_threshold(tuned).threshold
+    else:
+        threshold = jnp.full((), jnp.inf, costs.dtype)
+    metrics = mission_metrics(out.metrics.standard, config)
+    return loss, MissionAux(costs, metrics, out.metrics.standard.diverged, threshold)
+
+
+mission_loss_jit = jax.jit(mission_loss, static_argnames=("config", "spec"))
+"""``mission_loss`` compiled per (config, spec, shapes)."""
+
+mission_value_and_grad_jit = jax.jit(jax.value_and_grad(mission_loss, has_aux=True), static_argnames=("config", "spec"))
+"""``(loss, aux), grad`` of :func:`mission_loss` with respect to the free parameters."""
+
+
+def variant_metrics(variants, base, config, growth_threshold: float = 5.0):
+    """``(B, M)`` metrics and ``(B,)`` diverged of a batch under its own gains (NumPy; jitted inside)."""
+    out = _forward(variants, base, config, growth_threshold)
+    return np.asarray(out[0]), np.asarray(out[1])
+
+
+@functools.partial(jax.jit, static_argnames=("config", "growth_threshold"))
+def _forward(variants, base, config, growth_threshold):
+    observer = cached_observer(growth_threshold)
+    out = jax.vmap(lambda s: rollout(s, config, observer), in_axes=(batch_in_axes(variants, base),))(variants)
+    return mission_metrics(out.metrics.standard, config), out.metrics.standard.diverged

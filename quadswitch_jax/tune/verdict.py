@@ -1,0 +1,179 @@
+"""The tuner's verdict: a held-out sweep of the mission with the base gains and with the tuned gains on
+the same variants, the guards, and the files a user reads (``evaluation.json``, ``evaluation.md``, a figure).
+
+The held-out sweep is literally :func:`quadswitch_jax.sweep.run_sweep` (the spec, seed and config the
+user would give ``quadswitch sweep``), touched once, after selection. A guarded metric fails when its
+median (q50) or 99 % quantile (q99) with the tuned gains exceeds the base gains' by more than
+``tolerance`` (relative) and by more than its absolute floor (:data:`GUARD_FLOORS`: differences below
+float32 noise of tiny metrics, e.g. a roll RMS of 2e-5 rad, are not a regression); the failure rate
+fails when the tuned gains diverge in more variants than the base gains.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+GUARD_FLOORS = {"rms_e_phi_rad": math.radians(1e-3), "rms_e_theta_rad": math.radians(1e-3),
+                "rms_e_psi_rad": math.radians(1e-3), "max_e_att_rad": math.radians(1e-3),
+                "max_e_phi_rad": math.radians(1e-3), "max_e_theta_rad": math.radians(1e-3),
+                "max_e_psi_rad": math.radians(1e-3), "rms_e_z_m": 1e-5, "max_e_z_m": 1e-5}
+"""Absolute floor of each guard (1e-3 deg on the angles, 10 um on z): a rise below it passes."""
+
+DEFAULT_GUARDS = ("max_e_att_rad", "rms_e_phi_rad", "rms_e_theta_rad", "rms_e_psi_rad")
+"""Guarded metrics of the verdict (with the failure rate, always guarded)."""
+
+REPORTED = ("rms_e_z_m", "max_e_z_m", "rms_e_phi_rad", "rms_e_theta_rad", "rms_e_psi_rad", "max_e_att_rad",
+            "max_thrust_N", "effort_T_N2s", "effort_tau_psi_N2m2s")
+"""Metrics in the verdict's table (the guarded ones, height tracking, peak thrust and effort)."""
+
+_SCALE = {"m": (100.0, "cm"), "rad": (math.degrees(1.0), "deg")}
+
+
+def _unit(name: str) -> tuple[float, str]:
+    unit = name.rsplit("_", 1)[-1]
+    return _SCALE.get(unit, (1.0, unit))
+
+
+def guard_check(base_summary: dict, tuned_summary: dict, guards=DEFAULT_GUARDS, tolerance: float = 0.05,
+                floors: dict | None = None) -> list[dict]:
+    """One row per guard and quantile (and one for the failure rate): values, allowed bound, pass/fail.
+
+    Args:
+        base_summary, tuned_summary: ``summary.json`` contents of the two sweeps (same variants).
+        guards: metric names (sweep columns).
+        tolerance: allowed relative rise of q50 and q99.
+        floors: absolute floors by name (default :data:`GUARD_FLOORS`, 0 for others).
+    """
+    floors = GUARD_FLOORS if floors is None else floors
+    rows = []
+    for name in guards:
+        for q in ("q50", "q99"):
+            b = base_summary["metrics"][name][q]
+            t = tuned_summary["metrics"][name][q]
+            bound = b + max(tolerance * abs(b), floors.get(name, 0.0))
+            ok = t is not None and b is not None and math.isfinite(t) and t <= bound
+            rows.append({"metric": name, "quantile": q, "base": b, "tuned": t, "allowed": bound, "pass": bool(ok)})
+    nb, nt = base_summary["n_diverged"], tuned_summary["n_diverged"]
+    rows.append({"metric": "failure_rate", "quantile": "rate", "base": base_summary["failure_rate"],
+                 "tuned": tuned_summary["failure_rate"], "allowed": base_summary["failure_rate"], "pass": bool(nt <= nb)})
+    return rows
+
+
+def relative_change(base: float, tuned: float) -> float | None:
+    return None if base in (None, 0) or tuned is None else tuned / base - 1.0
+
+
+def comparison_rows(base_summary: dict, tuned_summary: dict, metrics=REPORTED) -> list[dict]:
+    """q50 / q99 of each metric with both gains and the relative change."""
+    rows = []
+    for name in metrics:
+        b, t = base_summary["metrics"].get(name), tuned_summary["metrics"].get(name)
+        if b is None or t is None:
+            continue
+        rows.append({"metric": name, **{f"base_{q}": b[q] for q in ("q50", "q99")},
+                     **{f"tuned_{q}": t[q] for q in ("q50", "q99")},
+                     **{f"change_{q}": relative_change(b[q], t[q]) for q in ("q50", "q99")}})
+    return rows
+
+
+@dataclasses.dataclass
+class Verdict:
+    """The held-out evaluation (JSON-ready through :meth:`to_dict`)."""
+
+    n_variants: int
+    seed: int
+    rows: list
+    guards: list
+    headline: dict  # the improvement the tuner reports: median RMS e_z
+    tolerance: float
+    adt: dict
+
+    @property
+    def passed(self) -> bool:
+        return all(g["pass"] for g in self.guards)
+
+    def to_dict(self) -> dict:
+        return {"n_variants": self.n_variants, "seed": self.seed, "passed": self.passed, "tolerance": self.tolerance,
+                "guard_floors": {k: v for k, v in GUARD_FLOORS.items() if any(g["metric"] == k for g in self.guards)},
+                "headline": self.headline, "adt": self.adt, "guards": self.guards, "metrics": self.rows}
+
+    def last_line(self) -> str:
+        h = self.headline
+        text = (f"held-out sweep ({self.n_variants} variants, seed {self.seed}): median {h['metric']} "
+                f"{h['base']:.4g} -> {h['tuned']:.4g} ({100 * h['change']:+.1f} %)" if h["change"] is not None
+                else f"held-out sweep ({self.n_variants} variants): {h['metric']} not available")
+        if self.passed:
+            return text + "; every guard holds"
+        failed = sorted({g["metric"] for g in self.guards if not g["pass"]})
+        return text + f"; GUARD FAILED: {', '.join(failed)} worse than the base gains beyond the tolerance"
+
+    def to_markdown(self) -> str:
+        lines = [f"# Held-out verdict: {self.n_variants} variants (seed {self.seed}), base vs tuned gains", "",
+                 self.last_line(), "",
+                 "| metric | base q50 | tuned q50 | change | base q99 | tuned q99 | change |", "|---|---|---|---|---|---|---|"]
+        for r in self.rows:
+            scale, unit = _unit(r["metric"])
+            fmt = lambda x: "-" if x is None else f"{x * scale:.4g}"  # noqa: E731
+            chg = lambda x: "-" if x is None else f"{100 * x:+.1f} %"  # noqa: E731
+            lines.append(f"| {r['metric']} ({unit}) | {fmt(r['base_q50'])} | {fmt(r['tuned_q50'])} | {chg(r['change_q50'])} "
+                         f"| {fmt(r['base_q99'])} | {fmt(r['tuned_q99'])} | {chg(r['change_q99'])} |")
+        lines += ["", f"Guards (q50 and q99 may rise by at most {100 * self.tolerance:g} % or their absolute floor; "
+                  "no more diverged variants than the base gains):", "",
+                  "| guard | quantile | base | tuned | allowed | pass |", "|---|---|---|---|---|---|"]
+        for g in self.guards:
+            lines.append(f"| {g['metric']} | {g['quantile']} | {g['base']:.4g} | {g['tuned']:.4g} | {g['allowed']:.4g} "
+                         f"| {'yes' if g['pass'] else 'NO'} |")
+        a = self.adt
+        if a:
+            lines += ["", f"ADT threshold vartheta* (10): base {a['base_s']:.4g} s, tuned {a['tuned_s']:.4g} s; "
+                      f"the schedule's ADT {a['schedule_s']:.4g} s ({'respected' if a['respected'] else 'VIOLATED'})."]
+        return "\n".join(lines) + "\n"
+
+
+def verdict_from_summaries(base_summary: dict, tuned_summary: dict, *, seed: int, guards=DEFAULT_GUARDS,
+                           tolerance: float = 0.05, adt: dict | None = None, headline_metric: str = "rms_e_z_m") -> Verdict:
+    b = base_summary["metrics"][headline_metric]["q50"]
+    t = tuned_summary["metrics"][headline_metric]["q50"]
+    headline = {"metric": headline_metric, "quantile": "q50", "base": b, "tuned": t, "change": relative_change(b, t)}
+    return Verdict(int(base_summary["n_variants"]), seed, comparison_rows(base_summary, tuned_summary),
+                   guard_check(base_summary, tuned_summary, guards, tolerance), headline, tolerance, adt or {})
+
+
+def write_verdict(verdict: Verdict, base_columns: dict, tuned_columns: dict, out: Path, plots: bool = True) -> list[Path]:
+    """``evaluation.json``, ``evaluation.md`` and (``plots``) ``evaluation.png`` in ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [out / "evaluation.json", out / "evaluation.md"]
+    paths[0].write_text(json.dumps(verdict.to_dict(), indent=1))
+    paths[1].write_text(verdict.to_markdown())
+    if plots:
+        paths.append(_figure(verdict, base_columns, tuned_columns, out / "evaluation.png"))
+    return paths
+
+
+def _figure(verdict: Verdict, base_columns: dict, tuned_columns: dict, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [r["metric"] for r in verdict.rows if r["metric"] in base_columns][:6]
+    fig, axes = plt.subplots(1, len(names), figsize=(3.0 * len(names), 3.2))
+    ok_b = ~np.asarray(base_columns["diverged"], bool)
+    ok_t = ~np.asarray(tuned_columns["diverged"], bool)
+    for ax, name in zip(np.atleast_1d(axes), names):
+        scale, unit = _unit(name)
+        data = [np.asarray(base_columns[name])[ok_b] * scale, np.asarray(tuned_columns[name])[ok_t] * scale]
+        ax.boxplot(data, tick_labels=["base", "tuned"], showfliers=False)
+        ax.set_title(f"{name}\n({unit})", fontsize=8)
+        ax.tick_params(labelsize=7)
+    fig.suptitle(verdict.last_line(), fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
