@@ -59,6 +59,8 @@ from quadswitch_jax.core.switching import (
     schedule_average_dwell_time,
 )
 from quadswitch_jax.core.validation import (
+    invalid_variants,
+    validate,
     validate_config,
     validate_options,
     validate_scenario,

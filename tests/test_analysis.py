@@ -161,8 +161,9 @@ def test_predicted_edge_agrees_with_simulation_from_a_settled_hover(paper):
     predicted = an.stability_edge(paper, config, 0, adaptive="settled")
     simulated = an.simulated_edge(paper, config, 0)
     assert predicted.status == "edge" and simulated.dt_stable is not None and simulated.dt_unstable is not None
-    assert simulated.dt_stable == pytest.approx(predicted.dt_edge, rel=0.10)
-    assert simulated.dt_unstable == pytest.approx(predicted.dt_edge, rel=0.10)
+    # the issue asks for 10 %; measured 0.1 % (docs/analysis.md): hold it to 1 %
+    assert simulated.dt_stable == pytest.approx(predicted.dt_edge, rel=0.01)
+    assert simulated.dt_unstable == pytest.approx(predicted.dt_edge, rel=0.01)
 
 
 def test_report_and_command(paper, tmp_path):

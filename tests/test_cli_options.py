@@ -77,8 +77,9 @@ def test_sweep_on_two_host_devices_equals_one(tmp_path):
         assert proc.returncode == 0, proc.stderr
         assert f"{k} device(s)" in proc.stderr
         runs[k] = np.load(out / "metrics.npz")
-    for name in ("rms_e_z_m", "max_e_att_rad", "switch_peak_e_z_m", "mass_2_kg"):
-        np.testing.assert_allclose(runs[2][name], runs[1][name], rtol=1e-6)
+    assert list(runs[2]) == list(runs[1])
+    for name in runs[1]:  # every variant through the same one-device block executable: bit-identical
+        np.testing.assert_array_equal(runs[2][name], runs[1][name], err_msg=name)
 
 
 def test_no_lateral_turns_off_a_scenario_files_outer_loop(tmp_path):

@@ -106,14 +106,15 @@ def test_identical_variants_reproduce_single_rollout():
 def test_chunked_equals_unchunked_and_same_seed_same_result():
     base, config = qs.paper_scenario(), _config(t_final=2.0)
     spec = sw.spec_from_dict(FULL_SPEC)
-    whole = sw.run_sweep(spec, 6, 7, config, base, chunk_size=6, progress=False)
-    chunked = sw.run_sweep(spec, 6, 7, config, base, chunk_size=4, progress=False)  # last chunk padded 2 -> 4
-    # different batch shapes may vectorise differently in XLA: float64 rounding only
-    tree_allclose(chunked.columns, whole.columns, rtol=1e-11, atol=1e-15)
-    tree_allclose(chunked.arrays, whole.arrays, rtol=1e-11, atol=1e-15)
-    again = sw.run_sweep(spec, 6, 7, config, base, chunk_size=6, progress=False)
+    whole = sw.run_sweep(spec, 6, 7, config, base, chunk_size=6, block_width=2, progress=False)
+    chunked = sw.run_sweep(spec, 6, 7, config, base, chunk_size=4, block_width=2, progress=False)  # 2 chunks, 3 blocks
+    assert (whole.summary["n_chunks"], chunked.summary["n_chunks"]) == (1, 2)
+    # every variant runs through the same block of 2: bit-identical (tests/test_outputs.py for more splits)
+    tree_allclose(chunked.columns, whole.columns)
+    tree_allclose(chunked.arrays, whole.arrays)
+    again = sw.run_sweep(spec, 6, 7, config, base, chunk_size=6, block_width=2, progress=False)
     tree_allclose(again.columns, whole.columns)  # exact
-    other = sw.run_sweep(spec, 6, 8, config, base, chunk_size=6, progress=False)
+    other = sw.run_sweep(spec, 6, 8, config, base, chunk_size=6, block_width=2, progress=False)
     assert not np.allclose(other.columns["mass_1_kg"], whole.columns["mass_1_kg"])
     # a variant depends on its index only: variants 2..5 of a sweep are the same draws
     sub = sw.sample_variants(sw.resolve_spec(spec, base), base, jax.random.key(7), np.arange(2, 6))
@@ -123,7 +124,7 @@ def test_chunked_equals_unchunked_and_same_seed_same_result():
 def test_resimulate_reproduces_the_sweeps_row_of_that_variant():
     base, config = qs.paper_scenario(), _config(t_final=2.0)
     spec = sw.spec_from_dict(FULL_SPEC)
-    res = sw.run_sweep(spec, 4, 11, config, base, chunk_size=4, progress=False)
+    res = sw.run_sweep(spec, 4, 11, config, base, block_width=2, progress=False)
     for i in (0, 3):
         scn, one = sw.resimulate(spec, 11, i, dataclasses.replace(config, save_every=1), base)
         # the same draw
@@ -243,7 +244,7 @@ def test_spec_json_round_trip(tmp_path):
 def test_resume_skips_finished_chunks_and_refuses_a_different_sweep(tmp_path):
     base, config = _switching_base(), _config()
     spec = sw.SweepSpec()
-    first = sw.run_sweep(spec, 6, 0, config, base, out=tmp_path, chunk_size=3, progress=False)
+    first = sw.run_sweep(spec, 6, 0, config, base, out=tmp_path, chunk_size=3, block_width=3, progress=False)
     assert sorted(p.name for p in (tmp_path / "chunks").iterdir()) == ["chunk_000000.npz", "chunk_000001.npz"]
     (tmp_path / "chunks" / "chunk_000001.npz").unlink()  # an interrupted sweep
     again = sw.run_sweep(spec, 6, 0, config, base, out=tmp_path, resume=True, progress=False)
@@ -251,6 +252,8 @@ def test_resume_skips_finished_chunks_and_refuses_a_different_sweep(tmp_path):
     tree_allclose(again.columns, first.columns)
     with pytest.raises(ValueError, match="pass resume=True"):
         sw.run_sweep(spec, 6, 0, config, base, out=tmp_path, progress=False)
+    with pytest.raises(ValueError, match="with block_width 4: it was recorded with 3"):
+        sw.run_sweep(spec, 6, 0, config, base, out=tmp_path, resume=True, block_width=4, progress=False)
     with pytest.raises(ValueError, match=r"cannot resume .* seed"):
         sw.run_sweep(spec, 6, 1, config, base, out=tmp_path, resume=True, progress=False)
     with pytest.raises(ValueError, match=r"cannot resume .* spec"):
@@ -273,10 +276,11 @@ def test_wilson_interval_and_chunk_sizing():
     np.testing.assert_allclose(sw.wilson_interval(k, n), roots, rtol=1e-12)
     base, spec = qs.paper_scenario(), sw.spec_from_dict(sw.DEFAULT_SPEC)
     per = sw.bytes_per_variant(base, spec)
-    small = sw.chunk_size_for_budget(base, spec, 4, 64 * per)
-    assert small == 64
-    big = sw.chunk_size_for_budget(base, spec, 4, 24 << 30)  # 24 GiB: capped so progress and resume stay fine
-    assert big % 4 == 0 and big == 4 * 16384 and big * per < 24 << 30
+    # the block width is the platform's, never the sweep's size; halved only when the budget cannot hold it
+    assert sw.block_width_for_budget(base, spec, 4, 24 << 30, "cpu") == sw.BLOCK_WIDTH["cpu"] == 256
+    assert sw.block_width_for_budget(base, spec, 4, 24 << 30, "gpu") == 8192
+    assert sw.block_width_for_budget(base, spec, 4, 64 * per, "cpu") == 16  # 256 -> 16: 4 x 16 x per fits
+    assert sw.chunk_size_for_budget(base, spec, 4, 64 * per, "cpu") == 64 and sw.chunk_size_for_budget(base, spec, 4, 1, "cpu") == 4
     # the estimate's hand-counted carry (state and sweep metrics) is at least the real one
     from quadswitch_jax.core.rollout import initial_state
     from quadswitch_jax.sweep.runner import _floats_in
@@ -300,13 +304,13 @@ SHARD_SCRIPT = textwrap.dedent("""
     from tests.test_sweep import FULL_SPEC
     assert len(jax.devices()) == 4, jax.devices()
     spec, cfg = sw.spec_from_dict(FULL_SPEC), qs.paper_config(t_final=1.0, metrics_start=0.5)
-    four = sw.run_sweep(spec, 6, 5, cfg, chunk_size=8, progress=False)              # 4 devices, padded 6 -> 8
-    one = sw.run_sweep(spec, 6, 5, cfg, chunk_size=8, progress=False, devices=jax.devices()[:1])
-    assert four.summary["devices"] != one.summary["devices"]
-    for k in one.columns:
-        np.testing.assert_allclose(four.columns[k], one.columns[k], rtol=1e-11, atol=1e-15, err_msg=k)
+    four = sw.run_sweep(spec, 6, 5, cfg, block_width=2, progress=False)  # blocks of 2 on devices 0, 1, 2
+    one = sw.run_sweep(spec, 6, 5, cfg, block_width=2, chunk_size=2, progress=False, devices=jax.devices()[:1])
+    assert four.summary["devices"] != one.summary["devices"] and four.summary["chunk_size"] == 8
+    for k in one.columns:  # the same one-device block executable on every device: bit-identical
+        np.testing.assert_array_equal(four.columns[k], one.columns[k], err_msg=k)
     for k in one.arrays:
-        np.testing.assert_allclose(four.arrays[k], one.arrays[k], rtol=1e-11, atol=1e-15, err_msg=k)
+        np.testing.assert_array_equal(four.arrays[k], one.arrays[k], err_msg=k)
     print("SHARDED_OK")
 """)
 
@@ -333,7 +337,10 @@ def test_cli_writes_metrics_summary_plots_and_refuses_bad_resume(tmp_path):
     for key in ("n_variants", "n_diverged", "failure_rate", "failure_rate_ci95", "metrics", "wall_time_s", "variants_per_s",
                 "provenance", "chunk_size"):
         assert key in s
-    assert s["n_variants"] == 4 and s["chunk_size"] == 2 and s["provenance"]["seed"] == 3
+    assert s["n_variants"] == 4 and s["provenance"]["seed"] == 3
+    devices = len(s["devices"])  # the CLI uses every usable core by default
+    assert (s["chunk_size_requested"], s["block_width"], s["chunk_size"]) == (2, 256, 256 * devices)  # one block per device
+    assert "--chunk-size 2 rounded up to a multiple of block width 256" in proc.stdout
     assert s["provenance"]["spec"]["schedule"]["dwell_time"] > 6.7597 and s["provenance"]["dtype"] == "float32"
     assert set(s["metrics"]["max_e_z_m"]) >= {"q05", "q50", "q95", "q99"}
     rows = (out / "metrics.csv").read_text().splitlines()

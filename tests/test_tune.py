@@ -251,12 +251,15 @@ def test_verdict_refuses_gains_worse_on_a_guarded_metric():
     assert "GUARD FAILED" in verdict.last_line() and "rms_e_psi_rad" in verdict.last_line()
     same = tune.verdict_from_summaries(a.summary, a.summary, seed=11)
     assert same.passed and same.headline["change"] == 0.0  # the base against itself passes
-    # the floors: a rise below 1e-3 deg on a tiny metric is not a regression, above it is
-    s = json.loads(json.dumps(a.summary))
-    s["metrics"]["rms_e_phi_rad"]["q50"] += 0.5 * tune.GUARD_FLOORS["rms_e_phi_rad"]
-    assert all(g["pass"] for g in tune.guard_check(a.summary, s) if g["metric"] == "rms_e_phi_rad")
-    s["metrics"]["rms_e_phi_rad"]["q50"] += tune.GUARD_FLOORS["rms_e_phi_rad"] + 0.05 * abs(s["metrics"]["rms_e_phi_rad"]["q50"])
-    assert not all(g["pass"] for g in tune.guard_check(a.summary, s) if g["metric"] == "rms_e_phi_rad")
+    # the floors, on a synthetic summary where the floor is what decides (5 % of 1e-7 rad is far below it):
+    # a rise below 1e-3 deg on a tiny metric is not a regression, above it is; a missing tuned value fails
+    floor = tune.GUARD_FLOORS["rms_e_phi_rad"]
+    summary = lambda v: {"metrics": {"rms_e_phi_rad": {"q50": v, "q99": v}}, "n_diverged": 0, "failure_rate": 0.0}  # noqa: E731
+    check = lambda t: [g["pass"] for g in tune.guard_check(summary(1e-7), t, guards=("rms_e_phi_rad",))]  # noqa: E731
+    assert 0.05 * 1e-7 < 0.5 * floor and check(summary(1e-7 + 0.5 * floor)) == [True, True, True]
+    assert check(summary(1e-7 + 1.5 * floor)) == [False, False, True]
+    missing = {"metrics": {"rms_e_phi_rad": {}}, "n_diverged": 8, "failure_rate": 1.0}
+    assert check(missing) == [False, False, False]  # every tuned variant diverged: no quantile, no pass
 
 
 def _mission_file(tmp_path):
@@ -294,8 +297,11 @@ def test_cli_tune_on_the_mission_writes_the_verdict(tmp_path, capsys):
     assert np.all(np.linalg.eigvalsh(np.asarray(qs.lyapunov_matrix(gains.k1, gains.k2, gains.q))) > 0)  # P > 0
     threshold = float(qs.adt_threshold(gains).threshold)
     assert summary["adt_satisfied"] and threshold == pytest.approx(summary["adt_threshold_after_s"], rel=1e-6)
-    assert summary["step_check"]["stable"]
-    # the chosen gains are the best passing validation evaluation (or the base gains, said so)
+    assert summary["step_check"]["stable"] and summary["step_check"]["accurate"]
+    # a real improvement, not the base gains handed back: on validation, and on the held-out sweep
+    assert summary["validation_loss_after"] < 0.95 * summary["validation_loss_before"] and summary["best_step"] > 0
+    assert ev["headline"]["change"] < 0 and not summary["chose_base_gains"]
+    # the chosen gains are the best passing validation evaluation
     passing = [r for r in hist if "validation_loss" in r and not r["guards_failed"]]
     assert summary["best_step"] == min(passing, key=lambda r: r["validation_loss"])["step"]
     assert summary["chose_base_gains"] == (summary["best_step"] == 0)
@@ -331,6 +337,20 @@ def test_resume_continues_exactly(tmp_path):
     with pytest.raises(ValueError, match="another tuning run"):
         tune.tune(base, MISSION_CONFIG, dataclasses.replace(settings, learning_rate=0.2), out_dir=tmp_path / "b",
                   resume=True, **kw)
+    other = dataclasses.replace(base, gains=dataclasses.replace(base.gains, k2=base.gains.k2 * 1.1))
+    with pytest.raises(ValueError, match="base_scenario"):  # other starting gains: the losses are relative to them
+        tune.tune(other, MISSION_CONFIG, settings, out_dir=tmp_path / "b", resume=True, **kw)
+    with pytest.raises(ValueError, match="no checkpoint"):
+        tune.tune(base, MISSION_CONFIG, settings, out_dir=tmp_path / "none", resume=True, **kw)
+    # a spec with tuple-valued fields (choice values, vector bounds) resumes: its identity reads back equal
+    spec = sw.spec_from_dict({"params": {"vehicle.mass": {"dist": "choice", "values": [1.4, 1.5]},
+                                         "vehicle.inertia": {"dist": "uniform", "low": [0.9, 0.9, 0.9], "high": 1.1,
+                                                             "relative": True}}})
+    tune.tune(base, MISSION_CONFIG, settings, spec=spec, out_dir=tmp_path / "c", stop_after=2, **kw)
+    assert tune.tune(base, MISSION_CONFIG, settings, spec=spec, out_dir=tmp_path / "c", resume=True, **kw).steps_done == 4
+    (tmp_path / "c" / "checkpoint.npz").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="cannot resume from"):
+        tune.tune(base, MISSION_CONFIG, settings, spec=spec, out_dir=tmp_path / "c", resume=True, **kw)
 
 
 @pytest.mark.parametrize("change, match", [
@@ -404,3 +424,24 @@ def test_pareto_front_points_are_loadable_and_non_dominated(tmp_path, capsys):
         assert json.loads((Path(r["gains_file"]).parent / "evaluation.json").read_text())["n_variants"] == 8
     assert cli_main(["tune", "--pareto", "1", "--out", str(tmp_path / "x")]) == 2
     assert "--pareto needs at least 2 points" in capsys.readouterr().err and not (tmp_path / "x").exists()
+
+
+def test_validation_guards_and_a_diverged_base_variant():
+    """The validation rule is the verdict's (tolerance + floor on q50/q99, no more divergences), and a
+    pool whose base gains diverge in a variant still gets a reference (the pool's median) and tunes."""
+    rng = np.random.default_rng(0)
+    ref = np.abs(rng.normal(1.0, 0.1, (16, len(tune.OBJECTIVE_METRICS))))
+    none = np.zeros(16, bool)
+    assert tune.validation_guards(ref, none, ref, none, tune.DEFAULT_GUARDS, 0.05) == []
+    i = tune.OBJECTIVE_METRICS.index("rms_e_psi_rad")
+    worse = ref.copy()
+    worse[:, i] *= 1.2
+    assert tune.validation_guards(worse, none, ref, none, tune.DEFAULT_GUARDS, 0.05) == ["rms_e_psi_rad"]
+    assert tune.validation_guards(ref, none | (np.arange(16) == 3), ref, none, (), 0.05) == ["failure_rate"]
+    # varpi = 0.01 at dt = 2 ms diverges in the first steps (see above): one such variant in the pool
+    base = short_mission()
+    spec = sw.spec_from_dict({"params": {"gains.boundary_layer": {"dist": "choice", "values": [0.1, 0.1, 0.1, 0.01]}}})
+    settings = tune.TuneSettings(leaves=("k1", "k2", "d"), n_train=8, n_val=4, n_test=0, batch_size=4, steps=2,
+                                 eval_every=2, learning_rate=0.05)
+    result = tune.tune(base, MISSION_CONFIG, settings, spec=spec, progress=False, step_check=False)
+    assert result.steps_done == 2 and np.isfinite(result.val_loss_after)

@@ -118,24 +118,11 @@ _jac_traced = jax.jit(jax.jacfwd(flat_step), static_argnames=("config",))
 _step_traced = jax.jit(flat_step, static_argnames=("config",))
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
-def _jac_static(v, scenario, state, config):
-    return jax.jacfwd(flat_step)(v, None, scenario, state, config)
-
-
-_TRACED_DT_OK = [True]  # falls back to one compile per dt if a future step needs a concrete dt
-
-
 def full_jacobian(trim: Trim, config: SimConfig, dt: float) -> np.ndarray:
-    """dF/dx on the full flat state at the trim, as a float64 NumPy array (jitted; dt traced, one compile)."""
+    """dF/dx on the full flat state at the trim, as a float64 NumPy array (jitted; dt traced: one compile
+    serves every dt)."""
     v = flat_state(trim.state)
-    if _TRACED_DT_OK[0]:
-        try:
-            return np.asarray(_jac_traced(v, jnp.asarray(dt, v.dtype), trim.scenario, trim.state,
-                                          config=_dt_free(config)), np.float64)
-        except (jax.errors.ConcretizationTypeError, jax.errors.TracerIntegerConversionError):
-            _TRACED_DT_OK[0] = False
-    return np.asarray(_jac_static(v, trim.scenario, trim.state, config=dataclasses.replace(config, dt=float(dt))),
+    return np.asarray(_jac_traced(v, jnp.asarray(dt, v.dtype), trim.scenario, trim.state, config=_dt_free(config)),
                       np.float64)
 
 

@@ -88,8 +88,11 @@ def apply_model_arguments(args, scenario, config, controller: str | None = None)
                           "group in --scenario, or use --sensors realistic", UserWarning, stacklevel=2)
     rate = getattr(args, "control_rate", None)
     if rate is not None:
-        if not rate > 0:
-            raise ValueError(f"--control-rate must be > 0 (Hz); got {rate}")
+        if not (rate > 0 and rate != float("inf")):
+            raise ValueError(f"--control-rate must be a finite number > 0 (Hz); got {rate}")
+        from quadswitch_jax.core.validation import validate_config
+
+        validate_config(config)  # dt and substeps are read below
         step = config.dt / config.substeps  # the integration step (already set from --dt)
         period = 1.0 / rate
         substeps = round(period / step)

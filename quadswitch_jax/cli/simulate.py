@@ -14,7 +14,11 @@ import time
 import warnings
 from pathlib import Path
 
-from quadswitch_jax.cli.common import PAPER_ADT_S, per_coordinate, warn_if_near_stability_edge
+from quadswitch_jax import outdir
+from quadswitch_jax.cli.common import PAPER_ADT_S, output_dir, per_coordinate, warn_if_near_stability_edge
+
+SIMULATE_OUTPUTS = ("summary.json", "trajectory.npz", "*.png", ".*.tmp*")
+"""What ``simulate`` writes into ``--out`` (what ``--overwrite`` removes first)."""
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -22,7 +26,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from quadswitch_jax.cli.options import add_model_arguments
 
     sim = subparsers.add_parser("simulate", help="run the paper scenario (or an overridden one); figures + summary.json")
-    sim.add_argument("--out", type=Path, default=None, help="output directory (default runs/<timestamp>/)")
+    sim.add_argument("--out", type=output_dir, default=None, help="output directory (default runs/<timestamp>/)")
     sim.add_argument("--t-final", type=float, default=None, help="horizon in s (default 60)")
     sim.add_argument("--dt", type=float, default=None, help="control/integration step in s (default 1e-3)")
     sim.add_argument("--save-every", type=int, default=None, help="record every this many steps (default 10)")
@@ -31,6 +35,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     sim.add_argument("--gains", type=Path, default=None, help="JSON of controller gains (the tuner's format)")
     sim.add_argument("--chatter-bound", type=float, default=None, help="N0 of Definition 1 (default 2)")
     sim.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    sim.add_argument("--overwrite", action="store_true",
+                     help="write into a non-empty --out, replacing a previous run's outputs there (default: refused)")
     return add_model_arguments(sim)
 
 
@@ -39,10 +45,8 @@ def simulate_main(args, argv) -> dict:
 
     if args.x64:
         jax.config.update("jax_enable_x64", True)
-    import numpy as np
-
     import quadswitch_jax as qs
-    from quadswitch_jax import io, plotting
+    from quadswitch_jax import io
     from quadswitch_jax.cli import options as cli_options
 
     scenario, config = io.load_scenario(args.scenario, args.gains, args.scenario_preset)
@@ -70,7 +74,17 @@ def simulate_main(args, argv) -> dict:
     sched_adt = qs.schedule_average_dwell_time(qs.finite_switch_times(scenario.plant_schedule, config.t_final), chatter)
 
     out = args.out or Path("runs") / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    out.mkdir(parents=True, exist_ok=True)
+    with outdir.claim(out, SIMULATE_OUTPUTS, overwrite=args.overwrite):  # after every check: refused inputs write nothing
+        return _simulate_into(out, args, argv, scenario, config, chatter, notes, sched_adt)
+
+
+def _simulate_into(out: Path, args, argv, scenario, config, chatter, notes, sched_adt) -> dict:
+    import jax
+    import numpy as np
+
+    import quadswitch_jax as qs
+    from quadswitch_jax import io, plotting
+
     print(f"quadswitch simulate: {config.controller} controller, {config.plant} plant, {config.actuation} actuation, "
           f"{config.sensors} sensors{', lateral loop' if config.lateral else ''}; "
           f"{config.n_steps} steps of {config.dt:g} s ({config.t_final:g} s), "
@@ -123,8 +137,9 @@ def simulate_main(args, argv) -> dict:
             "scenario": io.scenario_to_dict(scenario, config),
         },
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
-    io.save_trajectory(out / "trajectory.npz", result.trajectory)
+    outdir.write_text(out / "summary.json", json.dumps(summary, indent=1))
+    with outdir.atomic_path(out / "trajectory.npz") as tmp:
+        io.save_trajectory(tmp, result.trajectory)
     if not args.no_plots:
         plotting.save_paper_figures(result.trajectory, scenario.disturbance, out, config.metrics_start)
     r, mx = summary["rms_error"], summary["max_abs_error"]

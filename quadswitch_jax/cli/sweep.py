@@ -15,29 +15,42 @@ import sys
 import warnings
 from pathlib import Path
 
+from quadswitch_jax.cli.common import output_dir, positive_float, positive_int, seed_int
+
 
 def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    ap.add_argument("--n", type=int, required=True, help="number of variants")
-    ap.add_argument("--seed", type=int, default=0, help="PRNG seed (variant i uses fold_in(key(seed), i)); default 0")
+    ap.add_argument("--n", type=positive_int, required=True, help="number of variants")
+    ap.add_argument("--seed", type=seed_int, default=0,
+                    help="PRNG seed in [0, 2**32) (variant i uses fold_in(key(seed), i)); default 0")
     ap.add_argument("--spec", type=Path, default=None,
                     help="JSON sweep spec (params / payload / schedule / settle_band); default: masses and inertias +-20 %%")
-    ap.add_argument("--out", type=Path, default=None, help="output directory (default runs/sweep-<timestamp>/)")
+    ap.add_argument("--out", type=output_dir, default=None, help="output directory (default runs/sweep-<timestamp>/)")
     ap.add_argument("--t-final", type=float, default=None, help="horizon in s (default 60)")
     ap.add_argument("--dt", type=float, default=None, help="control/integration step in s (default 1e-3)")
     ap.add_argument("--transient", type=float, default=None, help="metrics ignore t < this (s; default 5)")
     ap.add_argument("--divergence-bound", type=float, default=None, help="||xi|| above this counts as diverged (default 1e3)")
-    ap.add_argument("--chunk-size", type=int, default=None, help="variants per chunk (default: from the memory budget)")
-    ap.add_argument("--memory-budget-gb", type=float, default=None,
+    ap.add_argument("--chunk-size", type=positive_int, default=None,
+                    help="variants per chunk file, rounded up to a multiple of block width x devices (default: one block per device)")
+    ap.add_argument("--memory-budget-gb", type=positive_float, default=None,
                     help="memory for the chunks in flight, GiB over all devices (default: half the free memory)")
     ap.add_argument("--resume", action="store_true", help="continue the sweep in --out (refused if spec/seed/version differ)")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="write into a non-empty --out, replacing a previous run's outputs there (default: refused)")
+    ap.add_argument("--block-width", type=positive_int, default=None,
+                    help="variants per device per compiled call (default 256 on CPU, 8192 on accelerators); rows are "
+                         "bit-identical for one block width whatever --chunk-size and the device count")
     ap.add_argument("--scenario", type=Path, default=None, help="JSON overriding the base scenario (as `simulate --scenario`)")
     ap.add_argument("--gains", type=Path, default=None, help="JSON of base controller gains (the tuner's format)")
     ap.add_argument("--x64", action="store_true", help="run in float64 (default float32)")
     ap.add_argument("--host-devices", type=int, default=None,
-                    help="split the CPU into this many JAX devices and shard the variants over them (e.g. the number "
-                         "of cores: XLA runs one small-batch loop per device; default: JAX's device count)")
+                    help="split the CPU into this many JAX devices and shard the variants over them (XLA runs one "
+                         "small-batch loop per device; default: the usable cores; the rows do not depend on it)")
     ap.add_argument("--worst", type=int, default=3, help="re-simulate and plot this many worst variants (default 3)")
     ap.add_argument("--worst-metric", default="max_e_z_m", help="column that ranks the worst variants (diverged first)")
+    ap.add_argument("--invalid", default="refuse", choices=("refuse", "drop"),
+                    help="sampled variants that break a rule (e.g. (9e), a roll beyond pi/2) are found before anything "
+                         "runs: refuse the sweep (default), or drop them: left out of every statistic, counted as "
+                         "n_invalid, flagged in the 'invalid' column"),
     ap.add_argument("--no-plots", action="store_true", help="skip the figures")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     from quadswitch_jax.cli.options import add_model_arguments
@@ -57,10 +70,9 @@ def sweep_main(args, argv) -> dict:
 
     if args.x64:
         jax.config.update("jax_enable_x64", True)
-    if args.host_devices is not None:
-        if not args.host_devices >= 1:
-            raise ValueError(f"--host-devices must be >= 1; got {args.host_devices}")
-        jax.config.update("jax_num_cpu_devices", args.host_devices)  # before any computation creates the backend
+    from quadswitch_jax.cli.common import configure_host_devices
+
+    configure_host_devices(args.host_devices)  # before any computation creates the backend
     from quadswitch_jax.cli.options import controller_names
 
     names = controller_names(args.controller)
@@ -70,14 +82,44 @@ def sweep_main(args, argv) -> dict:
     if len(names) == 1:
         return _one_sweep(args, argv, names[0], out)
     prepared = [_prepare(args, name) for name in names]  # every controller's options checked before any runs
+    with _claim(args, out, marker=None):  # each controller's directory is claimed by its own sweep
+        return _compare(args, argv, names, prepared, out)
+
+
+SWEEP_OUTPUTS = ("sweep_manifest.json", "chunks", "metrics.npz", "metrics.csv", "summary.json", "*.png",
+                 "comparison.json", "comparison.md", ".*.tmp*")
+"""What ``sweep`` writes into ``--out`` (what ``--overwrite`` removes first; with several controllers also
+their ``<name>/`` directories)."""
+
+
+def _claim(args, out, marker="sweep_manifest.json"):
+    """Hold ``out`` while this process writes it (process 0 only: the one writer of a multi-host sweep)."""
+    import contextlib
+
+    import jax
+
+    from quadswitch_jax import outdir
+    from quadswitch_jax.controllers import CONTROLLERS
+
+    if jax.process_index() != 0:
+        return contextlib.nullcontext()
+    return outdir.claim(out, SWEEP_OUTPUTS + tuple(CONTROLLERS), overwrite=args.overwrite, resume=args.resume,
+                        marker=marker)
+
+
+def _compare(args, argv, names, prepared, out) -> dict:
+    import jax
+
+    from quadswitch_jax import outdir
+
     summaries = {name: _one_sweep(args, argv, name, out / name, prepared=p) for name, p in zip(names, prepared)}
     from quadswitch_jax.sweep import compare
 
     rows = compare.comparison_rows(summaries)
     table = compare.markdown_table(rows)
     if jax.process_index() == 0:
-        (out / "comparison.json").write_text(json.dumps(rows, indent=1))
-        (out / "comparison.md").write_text(table)
+        outdir.write_text(out / "comparison.json", json.dumps(rows, indent=1))
+        outdir.write_text(out / "comparison.md", table)
         if not args.no_plots:
             import numpy as np
 
@@ -104,7 +146,11 @@ def _prepare(args, controller):
     spec = sweep.load_spec(args.spec) if args.spec is not None else sweep.spec_from_dict(sweep.DEFAULT_SPEC)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)  # warned once, and kept, by the sweep itself
-        spec = sweep.validate_spec(spec, base, config)
+        spec = sweep.validate_spec(spec, base, config, probe=0)  # the variants themselves: check_variants below
+    sweep.check_variants(spec, base, config, args.n, args.seed, invalid=args.invalid)  # every variant, before any work
+    columns = sweep.column_names(spec, base, config)
+    if args.worst_metric not in columns:
+        raise ValueError(f"--worst-metric {args.worst_metric!r} is not a column of this sweep; columns: {', '.join(columns)}")
     from quadswitch_jax.cli.common import warn_if_near_stability_edge
 
     warn_if_near_stability_edge(base, config)  # the base scenario's phases
@@ -112,11 +158,16 @@ def _prepare(args, controller):
 
 
 def _one_sweep(args, argv, controller, out, prepared=None) -> dict:
+    base, config, spec = prepared if prepared is not None else _prepare(args, controller)
+    with _claim(args, out):  # after every check: refused inputs write nothing
+        return _sweep_into(args, argv, out, base, config, spec)
+
+
+def _sweep_into(args, argv, out, base, config, spec) -> dict:
     import jax
 
-    from quadswitch_jax import sweep
+    from quadswitch_jax import outdir, sweep
 
-    base, config, spec = prepared if prepared is not None else _prepare(args, controller)
     budget = None if args.memory_budget_gb is None else int(args.memory_budget_gb * (1 << 30))
     print(f"quadswitch sweep: {args.n} variants, seed {args.seed}, {config.controller} controller, {config.plant} plant, "
           f"{config.actuation} actuation, {config.sensors} sensors{', lateral loop' if config.lateral else ''}; "
@@ -127,7 +178,8 @@ def _one_sweep(args, argv, controller, out, prepared=None) -> dict:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", qs.PhysicalPlausibilityWarning)  # e.g. the paper's base: kept in the summary
         result = sweep.run_sweep(spec, args.n, args.seed, config, base, out=out, chunk_size=args.chunk_size,
-                                 memory_budget=budget, resume=args.resume, progress=not args.no_progress)
+                                 memory_budget=budget, resume=args.resume, progress=not args.no_progress,
+                                 block_width=args.block_width, invalid=args.invalid)
     summary = result.summary
     summary["provenance"]["command"] = [Path(sys.argv[0]).name] + list(argv)
     summary["warnings"] = sorted({str(w.message) for w in caught if issubclass(w.category, qs.PhysicalPlausibilityWarning)})
@@ -144,10 +196,13 @@ def _one_sweep(args, argv, controller, out, prepared=None) -> dict:
                 cfg = dataclasses.replace(config, save_every=max(1, config.n_steps // 2000))
                 sweep_plots.save_worst_cases(spec, args.seed, worst, cfg, base, out, result.columns)
             summary["worst_variants"] = worst
-            (out / "summary.json").write_text(json.dumps(sweep._jsonable(summary), indent=1))
+            outdir.write_text(out / "summary.json", json.dumps(sweep._jsonable(summary), indent=1))
     lo, hi = summary["failure_rate_ci95"]
+    asked = summary["chunk_size_requested"]
+    rounded = (f" (--chunk-size {asked} rounded up to a multiple of block width {summary['block_width']} x "
+               f"{len(summary['devices'])} device(s))" if asked is not None and asked != summary["chunk_size"] else "")
     print(f"[{config.controller}] diverged {summary['n_diverged']}/{summary['n_variants']} = {summary['failure_rate']:.4f} "
-          f"(95 % CI {lo:.4f} - {hi:.4f}); chunk {summary['chunk_size']}, compile {summary['compile_time_s'] or 0:.1f} s, "
+          f"(95 % CI {lo:.4f} - {hi:.4f}); chunk {summary['chunk_size']}{rounded}, compile {summary['compile_time_s'] or 0:.1f} s, "
           f"wall {summary['wall_time_s']:.1f} s, {summary['variants_per_s'] or 0:.1f} variants/s")
     q = summary["metrics"].get("max_e_z_m", {})
     if "q50" in q:

@@ -20,6 +20,8 @@ import time
 import warnings
 from pathlib import Path
 
+from quadswitch_jax.cli.common import output_dir, seed_int
+
 # (TuneSettings field, option, type, help); the defaults are TuneSettings' own (one place)
 _SETTINGS = (
     ("n_train", "--n-train", int, "training pool of variants of the spec (seed --seed)"),
@@ -35,7 +37,7 @@ _SETTINGS = (
     ("cvar_fraction", "--cvar-fraction", float, "worst fraction averaged by --risk cvar"),
     ("guard_tolerance", "--guard-tolerance", float, "relative rise allowed of each guarded metric's q50 and q99"),
     ("adt_margin", "--adt-margin", float, "the ADT penalty acts once vartheta* > this x the schedule's ADT"),
-    ("seed", "--seed", int, "seed of the pools and mini-batches"),
+    ("seed", "--seed", seed_int, "seed of the pools and mini-batches, in [0, 2**32)"),
 )
 
 
@@ -74,9 +76,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     ap.add_argument("--t-final", type=float, default=None, help="mission horizon in s (default: the scenario's, 60)")
     ap.add_argument("--dt", type=float, default=None, help="control step in s (default: the scenario's, 1e-3)")
     ap.add_argument("--transient", type=float, default=None, help="metrics ignore t < this (s; default: the scenario's, 5)")
-    ap.add_argument("--out", type=Path, default=None, help="output directory (default runs/tune-<timestamp>/)")
+    ap.add_argument("--out", type=output_dir, default=None, help="output directory (default runs/tune-<timestamp>/)")
     ap.add_argument("--resume", action="store_true", help="continue from --out's checkpoint (same settings, spec, config)")
-    ap.add_argument("--host-devices", type=int, default=None, help="split the CPU into this many JAX devices (the verdict's sweeps)")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="write into a non-empty --out, replacing a previous run's outputs there (default: refused)")
+    ap.add_argument("--host-devices", type=int, default=None, help="split the CPU into this many JAX devices for the verdict's sweeps (default: the usable cores)")
     ap.add_argument("--x64", action="store_true", help="run in float64 (default float32)")
     ap.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     ap.add_argument("--no-step-check", action="store_true", help="skip the dt vs dt/2 re-check of the tuned gains")
@@ -103,16 +107,21 @@ def tune_main(args, argv) -> dict:
 
     if args.x64:
         jax.config.update("jax_enable_x64", True)
-    if args.host_devices is not None:
-        if not args.host_devices >= 1:
-            raise ValueError(f"--host-devices must be >= 1; got {args.host_devices}")
-        jax.config.update("jax_num_cpu_devices", args.host_devices)  # before any computation creates the backend
+    from quadswitch_jax.cli.common import configure_host_devices
+
+    configure_host_devices(args.host_devices)  # before any computation creates the backend
 
     import quadswitch_jax as qs
-    from quadswitch_jax import io, sweep, tune
+    from quadswitch_jax import io, sweep
     from quadswitch_jax.cli.options import apply_model_arguments
 
     settings = _settings(args)  # every input checked before any work
+    if args.pareto is not None:
+        from quadswitch_jax.tune.pareto import thrust_weights
+
+        thrust_weights(args.pareto)  # K >= 2
+        if settings.n_test < 1:
+            raise ValueError(f"--pareto needs a held-out verdict per point: --n-test must be >= 1; got {settings.n_test}")
     base, config = io.load_scenario(args.scenario, args.gains, args.scenario_preset)
     over = {k: v for k, v in (("t_final", args.t_final), ("dt", args.dt), ("metrics_start", args.transient)) if v is not None}
     config = dataclasses.replace(config, **over)
@@ -125,11 +134,68 @@ def tune_main(args, argv) -> dict:
         warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
         qs.validate_scenario(base)
         qs.validate_options(base, config)
+        from quadswitch_jax.controllers import CONTROLLERS
+        from quadswitch_jax.tune.loop import check_pools
+        from quadswitch_jax.tune.reparam import TUNABLE_BY_GROUP, _check_leaves
+
+        if settings.leaves is not None:  # a typo refused before the pools are drawn
+            _check_leaves(settings.leaves, TUNABLE_BY_GROUP[CONTROLLERS[config.controller].gains_group])
+        checked = sweep.validate_spec(sweep.spec_from_dict(sweep.DEFAULT_SPEC) if spec is None else spec, base, config, probe=0)
+        check_pools(checked, base, config, settings)  # every variant of the pools, before any compile
 
     from quadswitch_jax.cli.common import warn_if_near_stability_edge
 
     warn_if_near_stability_edge(base, config)  # the starting gains
     out = args.out or Path("runs") / _dt.datetime.now().strftime("tune-%Y%m%d-%H%M%S")
+    from quadswitch_jax import outdir
+
+    with outdir.claim(out, TUNE_OUTPUTS, overwrite=args.overwrite, resume=args.resume, marker="checkpoint.npz"):
+        if args.resume:
+            _check_checkpoint(out)
+        try:
+            return _tune_into(args, argv, base, config, settings, spec, out)
+        except KeyboardInterrupt:
+            raise outdir.Interrupted(_interrupted(args, out)) from None
+
+
+TUNE_OUTPUTS = ("tuned_gains.json", "history.json", "checkpoint.npz", "checkpoint.json", "checkpoint.tmp.npz",
+                "evaluation.json", "evaluation.md", "*.png", "pareto.json", "point_*", ".*.tmp*")
+"""What ``tune`` writes into ``--out`` (what ``--overwrite`` removes first)."""
+
+
+def _check_checkpoint(out: Path) -> None:
+    """A resume's checkpoint must be readable: refused with the file's name, not a traceback."""
+    from quadswitch_jax import outdir
+
+    ckpt = out / "checkpoint.npz"
+    if not ckpt.exists():
+        return
+    fix = f"; delete {ckpt} and {ckpt.with_suffix('.json')} to start afresh, or pass --overwrite instead of --resume"
+    try:
+        outdir.read_npz(ckpt, "tuning checkpoint")
+        meta = json.loads(ckpt.with_suffix(".json").read_text())
+    except (OSError, ValueError) as err:
+        raise ValueError(f"cannot resume {out}: {err}{fix}") from None
+    if not isinstance(meta, dict) or "step" not in meta:
+        raise ValueError(f"cannot resume {out}: {ckpt.with_suffix('.json')} is not a tuning checkpoint{fix}")
+
+
+def _interrupted(args, out: Path) -> str:
+    if args.pareto is not None:
+        return f"interrupted: the finished points in {out} are kept (a --pareto run starts afresh)"
+    try:
+        step = json.loads((out / "checkpoint.json").read_text())["step"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return f"interrupted before the first checkpoint: nothing to resume in {out}"
+    return f"interrupted: the checkpoint at step {step} is kept in {out}; rerun the same command with --resume to continue"
+
+
+def _tune_into(args, argv, base, config, settings, spec, out: Path) -> dict:
+    import jax
+
+    import quadswitch_jax as qs
+    from quadswitch_jax import io, outdir, tune
+
     if not args.quiet:
         print(f"quadswitch tune: {config.controller} controller on the mission ({config.t_final:g} s, dt {config.dt:g} s, "
               f"metrics after {config.metrics_start:g} s); {settings.steps} steps of batch {settings.batch_size} from "
@@ -149,9 +215,10 @@ def tune_main(args, argv) -> dict:
                   "jax_version": jax.__version__, "python": platform.python_version(), "devices": len(jax.devices()),
                   "dtype": "float64" if args.x64 else "float32", "config": dataclasses.asdict(config),
                   "settings": tune.settings_to_dict(settings)}
-    io.save_gains(out / "tuned_gains.json", result.gains, group=result.group, controller=result.controller,
-                  tune=summary, provenance=provenance)
-    (out / "history.json").write_text(json.dumps({"history": result.history, "summary": summary}, indent=1))
+    with outdir.atomic_path(out / "tuned_gains.json") as tmp:
+        io.save_gains(tmp, result.gains, group=result.group, controller=result.controller, tune=summary,
+                      provenance=provenance)
+    outdir.write_text(out / "history.json", json.dumps({"history": result.history, "summary": summary}, indent=1))
     if not args.no_plots:
         _plots(result, base, config, out)
     v = result.verdict

@@ -43,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from quadswitch_jax.core.checks import arr, check_shape
+from quadswitch_jax.core.checks import arr, check_shape, require
 from quadswitch_jax.core.switching import Schedule, make_schedule
 
 HOLD, LINEAR, QUINTIC = 0, 1, 2
@@ -205,8 +205,8 @@ def _harmonic_tables(group, p):
 
 
 def _strictly_increasing(name, a, why):
-    if a.shape[-1] > 1 and not np.all(np.diff(a, axis=-1) > 0):
-        raise ValueError(f"{name} must be strictly increasing ({why}); got {a}")
+    if a.shape[-1] > 1:
+        require(np.diff(a, axis=-1) > 0, lambda: f"{name} must be strictly increasing ({why}); got {a}")
 
 
 def validate_reference_profile(ref) -> None:
@@ -226,8 +226,7 @@ def validate_reference_profile(ref) -> None:
     if kinds.ndim < 1 or kinds.shape[-1] != max(k - 1, 0):
         raise ValueError(f"reference.segment_kind must have one entry per segment (K - 1 = {max(k - 1, 0)}); "
                          f"got shape {kinds.shape}")
-    if not np.all(np.isin(kinds, list(SEGMENT_KINDS.values()))):
-        raise ValueError(f"reference.segment_kind must be one of {SEGMENT_KINDS}; got {kinds}")
+    require(np.isin(kinds, list(SEGMENT_KINDS.values())), lambda: f"reference.segment_kind must be one of {SEGMENT_KINDS}; got {kinds}")
     _strictly_increasing("reference.knot_time (s)", times, "a zero-length segment would make q_d jump")
 
 
@@ -243,20 +242,16 @@ def validate_disturbance_profile(dist) -> None:
     width, p1 = _table("disturbance.window_width", dist.window_width, ())
     _, p2 = _table("disturbance.window_height", dist.window_height, (4,))
     _same_rows("disturbance", ["window_start", "window_width", "window_height"], (p0, p1, p2))
-    if not np.all(width >= 0):
-        raise ValueError(f"disturbance.window_width must be >= 0 (s); got {width}")
+    require(width >= 0, lambda: f"disturbance.window_width must be >= 0 (s); got {width}")
     std, m0 = _table("disturbance.gust_std", dist.gust_std, (4,))
     scale, m1 = _table("disturbance.gust_time_scale", dist.gust_time_scale, ())
     seed = _integers("disturbance.gust_seed", dist.gust_seed)
     _same_rows("disturbance", ["gust_std", "gust_time_scale", "gust_seed"], (m0, m1, seed.shape[-1] if seed.ndim else -1))
-    if not np.all(std >= 0):
-        raise ValueError(f"disturbance.gust_std must be >= 0 (channel units); got {std}")
-    if not np.all(scale >= 0):
-        raise ValueError(f"disturbance.gust_time_scale must be >= 0 (s, L / V of the Dryden spectrum); got {scale}")
+    require(std >= 0, lambda: f"disturbance.gust_std must be >= 0 (channel units); got {std}")
+    require(scale >= 0, lambda: f"disturbance.gust_time_scale must be >= 0 (s, L / V of the Dryden spectrum); got {scale}")
     freq, g = _table("disturbance.gust_frequency", dist.gust_frequency, ())
     if m0 and not g:
         raise ValueError("disturbance.gust_frequency is empty but gust_std gives gust sources: give the grid "
                          "(rad/s, e.g. quadswitch_jax.core.profiles.gust_grid())")
-    if not np.all(freq > 0):
-        raise ValueError(f"disturbance.gust_frequency must be > 0 (rad/s); got {freq}")
+    require(freq > 0, lambda: f"disturbance.gust_frequency must be > 0 (rad/s); got {freq}")
     _strictly_increasing("disturbance.gust_frequency (rad/s)", freq, "each grid cell needs a positive width")

@@ -48,9 +48,9 @@ from quadswitch_jax.core.params import Scenario, SimConfig
 from quadswitch_jax.core.state import ClosedLoopState, actuated, init_state
 from quadswitch_jax.core.switching import active_mode
 from quadswitch_jax.core.validation import (
-    validate_config,
-    validate_options,
-    validate_scenario,
+    check_structure,
+    is_concrete,
+    validate,
 )
 from quadswitch_jax.plants import PLANTS
 from quadswitch_jax.plants.paper import phase_body
@@ -251,12 +251,16 @@ def initial_state(scenario: Scenario, config: SimConfig) -> ClosedLoopState:
 
 
 def rollout(scenario: Scenario, config: SimConfig, observer: Observer = STANDARD) -> RolloutResult:
-    """Run one variant for ``config.n_steps`` steps. Pure and unvalidated: jit, vmap and grad it.
+    """Run one variant for ``config.n_steps`` steps. Pure: jit, vmap and grad it.
 
     The trajectory holds the state at t = 0 and after every ``save_every`` steps (plus the final
     state when ``n_steps`` is not a multiple of ``save_every``), so memory grows with the number of
-    saves, not of steps. Use :func:`simulate` for a validated, jitted call.
+    saves, not of steps. Use :func:`simulate` for a validated, jitted call. Called with concrete values
+    (outside a trace) it validates them first (:func:`~quadswitch_jax.core.validation.validate`,
+    ``ValueError``); inside ``jit``/``vmap``/``grad`` the values are tracers: call ``validate`` first.
     """
+    if is_concrete(scenario):
+        validate(scenario, config)
     derived = derive(scenario, config.dt)
     state0 = initial_state(scenario, config)
     carry = (state0, observer.init(scenario, config))
@@ -290,8 +294,38 @@ def batch_in_axes(batched, single):
     return jax.tree.map(lambda b, s: 0 if jnp.ndim(b) == jnp.ndim(s) + 1 else None, batched, single)
 
 
+def check_batch(scenarios: Scenario, single: Scenario) -> None:
+    """Refuse a batch that ``rollout_batch`` would mis-map: ``single`` must be one scenario, and each leaf of
+    ``scenarios`` has the dimensions of ``single``'s (shared) or one more (batched, all with the same length)."""
+    check_structure(single)
+    size, where = None, None
+    flat_b, _ = jax.tree_util.tree_flatten_with_path(scenarios)
+    flat_s = jax.tree.leaves(single)
+    if len(flat_b) != len(flat_s):
+        raise ValueError("rollout_batch: scenarios and single must have the same structure")
+    for (path, b), s in zip(flat_b, flat_s):
+        name = jax.tree_util.keystr(path).lstrip(".")
+        extra = jnp.ndim(b) - jnp.ndim(s)
+        if extra not in (0, 1):
+            raise ValueError(f"rollout_batch: {name} has shape {jnp.shape(b)} but single's has {jnp.shape(s)}: a leaf is "
+                             "shared (the same dimensions) or batched (one more, the variant axis first)")
+        if extra == 1:
+            if size is not None and jnp.shape(b)[0] != size:
+                raise ValueError(f"rollout_batch: batched leaves differ in length: {where} has {size} variants, "
+                                 f"{name} has {jnp.shape(b)[0]}")
+            size, where = jnp.shape(b)[0], name
+
+
 def rollout_batch(scenarios: Scenario, config: SimConfig, single: Scenario, observer: Observer = STANDARD) -> RolloutResult:
-    """``rollout`` vmapped over the leaves of ``scenarios`` that carry a batch axis (see ``batch_in_axes``)."""
+    """``rollout`` vmapped over the leaves of ``scenarios`` that carry a batch axis (see ``batch_in_axes``).
+
+    Called with concrete values (outside a trace) it validates every variant first (``ValueError`` naming
+    the parameter, the rule and the value); inside ``jit`` call ``validate(scenarios, config, batched=True)``
+    first, outside the trace.
+    """
+    if is_concrete(scenarios, single):
+        check_batch(scenarios, single)
+        validate(scenarios, config, batched=True)
     run = lambda s: rollout(s, config, observer)  # noqa: E731
     return jax.vmap(run, in_axes=(batch_in_axes(scenarios, single),))(scenarios)
 
@@ -302,7 +336,5 @@ rollout_jit = jax.jit(rollout, static_argnames=("config", "observer"))
 
 def simulate(scenario: Scenario, config: SimConfig, observer: Observer = STANDARD) -> RolloutResult:
     """Validate ``scenario`` and ``config`` (clear ``ValueError`` before tracing), then run ``rollout_jit``."""
-    validate_config(config)
-    validate_scenario(scenario)
-    validate_options(scenario, config)
+    validate(scenario, config)
     return rollout_jit(scenario, config, observer)

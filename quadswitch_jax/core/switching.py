@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from quadswitch_jax.core.checks import require
 from quadswitch_jax.core.linalg import lyapunov_bounds
 
 DEFAULT_CHATTER_BOUND = 2.0
@@ -77,17 +78,15 @@ def validate_schedule(schedule: Schedule, n_subsystems: int, name: str = "schedu
     if np.any(modes < 0) or np.any(modes >= n_subsystems):
         bad = sorted(set((modes[(modes < 0) | (modes >= n_subsystems)] + 1).tolist()))
         raise ValueError(f"{name} uses unknown subsystem id(s) {bad}; valid ids are 1..{n_subsystems}")
-    if np.any(np.isnan(times)) or np.any(times < 0) or np.any(np.isneginf(times)):
-        raise ValueError(f"{name}.switch_times must be >= 0 (or +inf padding); got {times}")
+    require(~np.isnan(times) & (times >= 0), lambda: f"{name}.switch_times must be >= 0 (or +inf padding); got {times}")
     finite = np.isfinite(times)
     with np.errstate(invalid="ignore"):  # inf - inf between padding slots
         steps = np.diff(times, axis=-1)
-    if np.any(finite[..., 1:] & (steps <= 0)):
-        raise ValueError(f"{name}.switch_times must be strictly increasing; got {times}")
-    if np.any(~finite[..., :-1] & finite[..., 1:]):
-        raise ValueError(f"{name}.switch_times: +inf padding must come after every finite switch time; got {times}")
-    if np.any(finite & (modes[..., 1:] == modes[..., :-1])):
-        raise ValueError(f"{name}: a switch must change the subsystem (consecutive equal ids); got ids {modes + 1}")
+    require(~(finite[..., 1:] & (steps <= 0)), lambda: f"{name}.switch_times must be strictly increasing; got {times}")
+    require(~(~finite[..., :-1] & finite[..., 1:]),
+            lambda: f"{name}.switch_times: +inf padding must come after every finite switch time; got {times}")
+    require(~(finite & (modes[..., 1:] == modes[..., :-1])),
+            lambda: f"{name}: a switch must change the subsystem (consecutive equal ids); got ids {modes + 1}")
 
 
 def active_mode(schedule: Schedule, t) -> jax.Array:

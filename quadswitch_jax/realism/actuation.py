@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from quadswitch_jax.core.checks import check_positive, check_shape, pytree_dataclass
+from quadswitch_jax.core.checks import check_positive, check_shape, pytree_dataclass, require
 from quadswitch_jax.core.fastmath import stack
 
 ACTUATIONS = ("ideal", "limits", "rotors")
@@ -69,31 +69,29 @@ class ActuatorParams:
 
 
 
-def validate_actuator(a: ActuatorParams, actuation: str, weight: float) -> None:
+def validate_actuator(a: ActuatorParams, actuation: str, weight) -> None:
     """Shapes and finiteness always; for the chosen ``actuation``, limits that can hold hover of the
-    heaviest phase (``weight`` = max m g in N) and positive torque limits / yaw coefficient."""
+    heaviest phase (``weight`` = max m g in N, a number or one per variant of a batch) and positive torque
+    limits / yaw coefficient."""
     t_min = check_shape("actuator.thrust_min", a.thrust_min, ())
     t_max = check_shape("actuator.thrust_max", a.thrust_max, ())
     torque = check_shape("actuator.torque_max", a.torque_max, (3,))
     rotor = check_shape("actuator.rotor_thrust_max", a.rotor_thrust_max, ())
     c = check_shape("actuator.yaw_coefficient", a.yaw_coefficient, ())
     lag = check_shape("actuator.motor_time_constant", a.motor_time_constant, ())
+    weight = np.asarray(weight, dtype=np.float64)
+    w = float(np.max(weight))
     if actuation == "limits":
-        if not np.all(t_min >= 0):
-            raise ValueError(f"actuator.thrust_min must be >= 0 (N); got {t_min}")
-        if not np.all(t_max > weight):
-            raise ValueError(f"actuator.thrust_max must exceed the hover thrust of the heaviest phase, "
-                             f"max(m g) = {weight:.4g} N; got {t_max}")
-        if not np.all(t_min < weight):
-            raise ValueError(f"actuator.thrust_min must be below the hover thrust max(m g) = {weight:.4g} N; got {t_min}")
+        require(t_min >= 0, lambda: f"actuator.thrust_min must be >= 0 (N); got {t_min}")
+        require(t_max > weight, lambda: f"actuator.thrust_max must exceed the hover thrust of the heaviest phase, "
+                                        f"max(m g) = {w:.4g} N; got {t_max}")
+        require(t_min < weight, lambda: f"actuator.thrust_min must be below the hover thrust max(m g) = {w:.4g} N; got {t_min}")
         check_positive("actuator.torque_max (|tau_phi|, |tau_theta| in N, |tau_psi| in N m)", torque)
     if actuation == "rotors":
-        if not np.all(4.0 * rotor > weight):
-            raise ValueError(f"actuator.rotor_thrust_max must let four rotors lift the heaviest phase: 4 x "
-                             f"rotor_thrust_max > max(m g) = {weight:.4g} N; got {rotor}")
+        require(4.0 * rotor > weight, lambda: f"actuator.rotor_thrust_max must let four rotors lift the heaviest phase: 4 x "
+                                              f"rotor_thrust_max > max(m g) = {w:.4g} N; got {rotor}")
         check_positive("actuator.yaw_coefficient (m)", c)
-        if not np.all(lag >= 0):
-            raise ValueError(f"actuator.motor_time_constant must be >= 0 (s); got {lag}")
+        require(lag >= 0, lambda: f"actuator.motor_time_constant must be >= 0 (s); got {lag}")
 
 
 

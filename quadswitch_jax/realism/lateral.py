@@ -24,6 +24,7 @@ from quadswitch_jax.core.checks import (
     check_positive,
     check_shape,
     pytree_dataclass,
+    require,
     zeros,
 )
 from quadswitch_jax.core.fastmath import sincos, stack
@@ -55,8 +56,7 @@ def validate_lateral(lat: LateralParams) -> None:
     check_positive("lateral.kp", check_shape("lateral.kp", lat.kp, (2,)))
     check_positive("lateral.kd", check_shape("lateral.kd", lat.kd, (2,)))
     tilt = check_shape("lateral.max_tilt", lat.max_tilt, ())
-    if not np.all((tilt > 0) & (tilt < np.pi / 2)):
-        raise ValueError(f"lateral.max_tilt must lie in (0, pi/2) rad; got {tilt}")
+    require((tilt > 0) & (tilt < np.pi / 2), lambda: f"lateral.max_tilt must lie in (0, pi/2) rad; got {tilt}")
 
 
 

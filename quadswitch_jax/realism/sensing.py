@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from quadswitch_jax.core.checks import check_shape, pytree_dataclass, zeros
+from quadswitch_jax.core.checks import check_shape, pytree_dataclass, require, zeros
 from quadswitch_jax.core.state import PlantState
 
 SENSORS = ("ideal", "noisy")
@@ -55,8 +55,7 @@ def validate_sensor(sensor: SensorParams) -> tuple[np.ndarray, np.ndarray]:
     bias = check_shape("sensor.accel_bias", sensor.accel_bias, (4,))
     state_std = check_shape("sensor.state_noise_std", sensor.state_noise_std, (12,))
     for name, a in (("sensor.accel_noise_std", accel_std), ("sensor.state_noise_std", state_std)):
-        if not np.all(a >= 0):
-            raise ValueError(f"{name} (a noise standard deviation) must be >= 0; got min {a.min():.6g}")
+        require(a >= 0, lambda name=name, a=a: f"{name} (a noise standard deviation) must be >= 0; got min {a.min():.6g}")
     return accel_std, bias
 
 

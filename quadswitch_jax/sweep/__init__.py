@@ -30,7 +30,7 @@ Where things are (every name below is also importable from this package):
 
 - :mod:`~quadswitch_jax.sweep.spec`: :class:`SweepSpec`, :class:`Dist`, :class:`PayloadModel`,
   :class:`Payload`, :class:`ScheduleSpec`, :data:`DEFAULT_SPEC`, the JSON form, :func:`resolve_spec`,
-  :func:`validate_spec`.
+  :func:`validate_spec`, :func:`check_variants` (every sampled variant checked before a sweep runs).
 - :mod:`~quadswitch_jax.sweep.distributions`: the distributions (:data:`KINDS`), their checks and draws.
 - :mod:`~quadswitch_jax.sweep.paths`: parameter paths ``"group.field[i, j]"``.
 - :mod:`~quadswitch_jax.sweep.sampling`: the payload model's bodies, random schedules
@@ -68,14 +68,17 @@ from quadswitch_jax.sweep.observer import (
     UNITS,
     SweepMetrics,
     finalize,
+    column_names,
     make_observer,
     settle_reference,
 )
 from quadswitch_jax.sweep.runner import (
+    BLOCK_WIDTH,
     FORMAT_VERSION,
     MANIFEST,
     SweepResult,
     available_memory_bytes,
+    block_width_for_budget,
     bytes_per_variant,
     chunk_size_for_budget,
     run_sweep,
@@ -85,11 +88,13 @@ from quadswitch_jax.sweep.sampling import payload_bodies, sample_schedule, sampl
 from quadswitch_jax.sweep.spec import (
     DEFAULT_SPEC,
     GROUPS,
+    INVALID_MODES,
     Dist,
     Payload,
     PayloadModel,
     ScheduleSpec,
     SweepSpec,
+    check_variants,
     load_spec,
     resolve_spec,
     spec_from_dict,
@@ -99,9 +104,11 @@ from quadswitch_jax.sweep.spec import (
 from quadswitch_jax.sweep.stats import QUANTILES, summarize, wilson_interval
 
 __all__ = [
-    "COORDS", "DEFAULT_SETTLE_BAND", "DEFAULT_SPEC", "FLAG_COLUMNS", "FORMAT_VERSION", "GROUPS", "KINDS", "MANIFEST",
+    "COORDS", "DEFAULT_SETTLE_BAND", "DEFAULT_SPEC", "FLAG_COLUMNS", "FORMAT_VERSION", "GROUPS", "INVALID_MODES", "KINDS",
+    "MANIFEST",
     "METRIC_COLUMNS", "QUANTILES", "SWEEP", "UNITS", "Dist", "Payload", "PayloadModel", "ScheduleSpec", "SweepMetrics",
-    "SweepResult", "SweepSpec", "available_memory_bytes", "bytes_per_variant", "chunk_size_for_budget", "compare",
+    "BLOCK_WIDTH", "SweepResult", "SweepSpec", "available_memory_bytes", "block_width_for_budget", "bytes_per_variant", "check_variants", "chunk_size_for_budget",
+    "column_names", "compare",
     "finalize", "load_metrics", "load_spec", "make_observer", "payload_bodies", "resimulate", "resolve_spec",
     "run_sweep", "sample_schedule", "sample_variant", "sample_variants", "settle_reference", "spec_from_dict",
     "spec_to_dict", "summarize", "sweep_config", "validate_spec", "wilson_interval", "worst_variants", "write_outputs",

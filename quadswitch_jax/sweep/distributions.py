@@ -46,6 +46,21 @@ def _support(d: Dist) -> tuple[np.ndarray, np.ndarray]:
 
 def _check_dist(d: Dist, where: str, shape, positive=False, nonnegative=False, nominal=None):
     k = d.kind
+    if k not in KINDS:
+        raise ValueError(f"{where}: dist must be one of {sorted(KINDS)}; got {k!r}")
+    for flag in ("relative", "shared"):
+        if not isinstance(getattr(d, flag), (bool, np.bool_)):
+            raise ValueError(f"{where}: {flag} must be True or False; got {getattr(d, flag)!r}")
+    for name in KINDS[k]:
+        try:
+            a = np.asarray(getattr(d, name))
+            if a.dtype == bool or a.dtype == object or a.size == 0 and k != "choice":
+                raise TypeError
+            np.asarray(a, float)
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: {name} of dist {k!r} must be a number or a list of numbers; got {getattr(d, name)!r}") from None
+    if k == "choice" and (np.ndim(d.values) == 0 or np.shape(d.values)[0] < 1):
+        raise ValueError(f"{where}: choice needs a list of at least one value; got {d.values!r}")
     try:
         lo, hi = d.support()
         if k == "choice":
@@ -65,8 +80,6 @@ def _check_dist(d: Dist, where: str, shape, positive=False, nonnegative=False, n
     if k == "lognormal":
         if np.any(np.asarray(d.median, float) <= 0) or np.any(np.asarray(d.sigma, float) < 0):
             raise ValueError(f"{where}: lognormal needs median > 0 and sigma >= 0; got median={d.median}, sigma={d.sigma}")
-    if k == "choice" and np.asarray(d.values, float).shape[0] < 1:
-        raise ValueError(f"{where}: choice needs at least one value")
     if positive or nonnegative:
         lo_val = lo * (np.min(np.asarray(nominal, float)) if (d.relative and nominal is not None) else 1.0)
         if d.relative and nominal is not None and np.any(np.asarray(nominal, float) <= 0):

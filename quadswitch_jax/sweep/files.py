@@ -25,18 +25,21 @@ if TYPE_CHECKING:
 
 def write_outputs(result: SweepResult, out) -> list[Path]:
     """Write ``metrics.npz`` (columns and per-switch arrays), ``metrics.csv`` and ``summary.json``."""
+    from quadswitch_jax import outdir
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cols = result.columns
-    np.savez_compressed(out / "metrics.npz", variant=np.arange(len(cols["diverged"])), **cols, **result.arrays)
+    with outdir.atomic_path(out / "metrics.npz") as tmp:  # each file whole or not at all (a killed run)
+        np.savez_compressed(tmp, variant=np.arange(len(cols["diverged"])), **cols, **result.arrays)
     names = list(cols)
     n = len(cols["diverged"])
-    with open(out / "metrics.csv", "w") as f:
+    with outdir.atomic_path(out / "metrics.csv") as tmp, open(tmp, "w") as f:
         f.write(",".join(["variant"] + names) + "\n")
         mats = [np.asarray(cols[k]) for k in names]
         for i in range(n):
             f.write(",".join([str(i)] + [_fmt(m[i]) for m in mats]) + "\n")
-    (out / "summary.json").write_text(json.dumps(_jsonable(result.summary), indent=1))
+    outdir.write_text(out / "summary.json", json.dumps(_jsonable(result.summary), indent=1))
     return [out / "metrics.npz", out / "metrics.csv", out / "summary.json"]
 
 
@@ -81,12 +84,15 @@ def resimulate(spec: SweepSpec, seed: int, index: int, config: SimConfig, base: 
 
 def worst_variants(columns: dict, metric: str = "max_e_z_m", k: int = 3, include_diverged: bool = True) -> list[int]:
     """Indices of the ``k`` worst variants: diverged ones first (earliest divergence first), then
-    by ``metric`` descending."""
-    div = np.asarray(columns["diverged"], bool)
+    by ``metric`` descending; variants flagged ``invalid`` (dropped) are never chosen."""
+    if metric not in columns:
+        raise ValueError(f"worst metric {metric!r} is not a sweep column; columns: {sorted(columns)}")
+    dropped = np.asarray(columns.get("invalid", np.zeros(len(columns["diverged"]), bool)), bool)
+    div = np.asarray(columns["diverged"], bool) & ~dropped
     order = []
     if include_diverged:
         t = np.asarray(columns["diverged_time_s"], float)
         order += [int(i) for i in np.argsort(np.where(div, t, np.inf))[: int(div.sum())]]
     v = np.where(div, -np.inf, np.nan_to_num(np.asarray(columns[metric], float), nan=-np.inf))
-    order += [int(i) for i in np.argsort(-v, kind="stable") if not div[i]]
+    order += [int(i) for i in np.argsort(-v, kind="stable") if not div[i] and not dropped[i]]
     return order[:k]

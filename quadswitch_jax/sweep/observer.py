@@ -248,3 +248,11 @@ def finalize(m: SweepMetrics, scenario: Scenario, config: SimConfig, spec: Sweep
     arrays = collections.OrderedDict({"switch_times_s": times_used, "switch_peak_abs_e": sw_peak, "switch_settle_time_s": sw_settle,
               "switch_subsystem": scenario.plant_schedule.modes + 1})
     return {"columns": cols, "arrays": arrays}
+
+
+def column_names(spec: SweepSpec, base: Scenario, config: SimConfig) -> tuple[str, ...]:
+    """The scalar columns a sweep of ``spec`` over ``base`` writes, in order (:func:`finalize` traced
+    abstractly: nothing is compiled or run), e.g. to check a ``--worst-metric`` before the sweep."""
+    observer = make_observer(spec.settle_band)
+    out = jax.eval_shape(lambda s: finalize(observer.init(s, config), s, config, spec), base)
+    return tuple(out["columns"])

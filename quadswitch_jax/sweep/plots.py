@@ -78,8 +78,11 @@ def fig_error_vs_mass(columns, metric: str = "max_e_z_m", scale: float = 100.0, 
 
 
 def save_sweep_figures(columns, out_dir) -> list[Path]:
-    """Write ``hist_metrics.png`` and ``error_vs_mass.png``."""
+    """Write ``hist_metrics.png`` and ``error_vs_mass.png`` (variants flagged ``invalid``, dropped, left out)."""
     out = Path(out_dir)
+    if "invalid" in columns:
+        keep = ~np.asarray(columns["invalid"], bool)
+        columns = {k: np.asarray(v)[keep] for k, v in columns.items() if k != "invalid"}
     paths = []
     for name, fig in (("hist_metrics.png", fig_histograms(columns)), ("error_vs_mass.png", fig_error_vs_mass(columns))):
         fig.savefig(out / name, dpi=100)

@@ -1,25 +1,33 @@
-"""Running a sweep: chunking, sharding, resume, gathering across hosts.
+"""Running a sweep: blocks, chunks, devices, resume, gathering across hosts.
 
-Scale: :func:`run_sweep` runs the variants in chunks whose size comes from a memory budget
-(:func:`chunk_size_for_budget`), each chunk sharded over a 1-D mesh of all JAX devices on the
-variant axis. Finished chunks are written to ``out/chunks/`` and a later ``resume=True`` run skips
-them; the manifest records spec, seed, n, config, base scenario, dtype and versions, and a resume
-that asks for anything else is refused.
+Determinism: every variant runs through one compiled executable of :data:`BLOCK_WIDTH` variants on
+one device (:func:`block_width_for_budget`; the last block of a sweep padded with copies of its last
+variant), so a variant's row is bit-identical whatever the sweep's size, chunk size or device count
+(docs/sweeps.md#determinism). A chunk (``chunk_size``, a multiple of block width x devices) is the unit
+written to ``out/chunks/``: its blocks are dispatched to the devices round robin and run at once.
 
-Multi-host: start every process with ``jax.distributed.initialize()`` (coordinator address, number
-of processes and process id from the launcher or arguments), then call :func:`run_sweep` with the
-same arguments on every process: the mesh spans ``jax.devices()`` of all hosts, each host feeds its
-addressable shards, results are gathered with ``multihost_utils.process_allgather`` and only
-process 0 writes files. The output directory must be on a shared file system for resume.
+Resume: the manifest (spec, seed, n, config, base scenario, dtype, versions, block width, chunk size)
+is written once the inputs are validated and the executables compiled; each chunk file carries a
+header with the sweep's identity, its variant range and a CRC-32 per column, and a ``resume=True`` run
+checks every finished chunk before any work, refusing one that is not this sweep's, is truncated or
+fails its checksum. The output directory is locked while a run writes it (:mod:`quadswitch_jax.outdir`).
+
+Multi-host (not tested here): start every process with ``jax.distributed.initialize()``, then call
+:func:`run_sweep` with the same arguments on every process: the blocks go round robin over
+``jax.devices()`` of all hosts, each process runs those of its own devices, the rows are gathered with
+``multihost_utils.process_allgather`` (every process must have as many devices) and only process 0
+writes files. The output directory must be on a shared file system for resume.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import platform
 import time
+import zlib
 from pathlib import Path
 from typing import NamedTuple
 
@@ -27,17 +35,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from quadswitch_jax import outdir
+from quadswitch_jax.core.checks import SEED_LIMIT
 from quadswitch_jax.core.params import Scenario, SimConfig
 from quadswitch_jax.core.rollout import rollout
 from quadswitch_jax.core.switching import adt_threshold
 from quadswitch_jax.progress import Progress
 from quadswitch_jax.sweep.observer import finalize, make_observer
 from quadswitch_jax.sweep.sampling import sample_variant
-from quadswitch_jax.sweep.spec import SweepSpec, spec_to_dict, validate_spec
+from quadswitch_jax.sweep.spec import SweepSpec, check_variants, spec_to_dict, validate_spec
 from quadswitch_jax.sweep.stats import summarize
 
 MANIFEST = "sweep_manifest.json"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: block width, chunk identity headers and checksums
 
 
 def sweep_config(config: SimConfig) -> SimConfig:
@@ -51,24 +61,40 @@ def _variant_outputs(spec, config, base, key, index):
     return finalize(res.metrics, scn, config, spec)
 
 
-_COMPILED: dict = {}
-_EXECUTABLES: dict = {}  # compiled chunk executables, by spec, config, devices, batch and base signature
+_JITTED: dict = {}  # the jitted block function, by (spec, config)
+_EXECUTABLES: dict = {}  # compiled block executables, by spec, config, block width, base signature and device
+
+BLOCK_WIDTH = {"cpu": 256}
+"""Variants per device per compiled call, by platform (others: :data:`ACCELERATOR_BLOCK_WIDTH`). Every
+variant runs through an executable of this width whatever the sweep's size, chunk size or device count,
+so its row is bit-identical across those (a vmapped row's last bits depend on the batch width: XLA CPU
+vectorises and threads a width-640 kernel differently from a width-64 one, and an SPMD-partitioned program
+differently from a one-device one). 256 runs as fast per variant as any width below XLA's two-thread
+split on the 2-core CPU (docs/benchmarks.md)."""
+ACCELERATOR_BLOCK_WIDTH = 8192
 
 
-def _chunk_fn(spec: SweepSpec, config: SimConfig, devices: tuple):
-    """The jitted chunk function for (spec, config, devices), sharded on the variant axis."""
-    key = (spec, config, devices)
-    if key not in _COMPILED:
-        from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-        mesh = Mesh(np.asarray(devices), ("variants",))
-        rep, shard = NamedSharding(mesh, PartitionSpec()), NamedSharding(mesh, PartitionSpec("variants"))
-
+def _block_fn(spec: SweepSpec, config: SimConfig):
+    """The jitted block function for (spec, config): ``(base, key, indices) -> rows``, one device."""
+    key = (spec, config)
+    if key not in _JITTED:
         def run(base, key_, indices):
             return jax.vmap(lambda i: _variant_outputs(spec, config, base, key_, i))(indices)
 
-        _COMPILED[key] = (jax.jit(run, in_shardings=(rep, rep, shard), out_shardings=shard), mesh, rep, shard)
-    return _COMPILED[key]
+        _JITTED[key] = jax.jit(run)
+    return _JITTED[key]
+
+
+def _executable(spec, config, base, width: int, device):
+    """The block executable of ``width`` variants compiled for ``device`` (one per device: the same
+    one-device program everywhere, never an SPMD-partitioned one)."""
+    sig = (spec, config, width, jax.tree.structure(base),
+           tuple((np.shape(x), str(jnp.asarray(x).dtype)) for x in jax.tree.leaves(base)), device)
+    if sig not in _EXECUTABLES:
+        args = (jax.device_put(base, device), jax.device_put(jax.random.key(0), device),
+                jax.device_put(np.zeros(width, np.int32), device))
+        _EXECUTABLES[sig] = _block_fn(spec, config).lower(*args).compile()
+    return _EXECUTABLES[sig]
 
 
 def _floats_in(tree) -> int:
@@ -106,14 +132,23 @@ def available_memory_bytes(device=None) -> int:
     return 4 << 30
 
 
-def chunk_size_for_budget(base: Scenario, spec: SweepSpec, n_devices: int, memory_budget: int | None = None, *,
-                          max_per_device: int = 16384) -> int:
-    """Variants per chunk: the memory budget (bytes, over all devices; default half of the free
-    memory) divided by :func:`bytes_per_variant`, capped at ``max_per_device`` per device (so progress
-    and resume stay fine-grained) and rounded down to a multiple of ``n_devices``."""
+def block_width_for_budget(base: Scenario, spec: SweepSpec, n_devices: int, memory_budget: int | None = None,
+                           platform: str | None = None) -> int:
+    """Variants per device per compiled call: the platform's :data:`BLOCK_WIDTH` (never a function of
+    the sweep's size), halved while ``n_devices`` blocks in flight exceed the memory budget (bytes over
+    all devices; default half of the free memory) by :func:`bytes_per_variant`."""
+    platform = platform or jax.devices()[0].platform
     budget = memory_budget if memory_budget is not None else available_memory_bytes() // 2
-    per_device = max(1, min(max_per_device, int(budget // n_devices // bytes_per_variant(base, spec))))
-    return per_device * n_devices
+    width, per = BLOCK_WIDTH.get(platform, ACCELERATOR_BLOCK_WIDTH), bytes_per_variant(base, spec)
+    while width > 1 and width * n_devices * per > budget:
+        width //= 2
+    return width
+
+
+def chunk_size_for_budget(base: Scenario, spec: SweepSpec, n_devices: int, memory_budget: int | None = None,
+                          platform: str | None = None) -> int:
+    """The automatic chunk: one block per device (:func:`block_width_for_budget` x ``n_devices``)."""
+    return block_width_for_budget(base, spec, n_devices, memory_budget, platform) * n_devices
 
 
 def _versions() -> dict:
@@ -123,26 +158,90 @@ def _versions() -> dict:
             "numpy": np.__version__, "format": FORMAT_VERSION}
 
 
-def _manifest(spec, seed, n, config, base, chunk_size) -> dict:
+def _manifest(spec, seed, n, config, base, chunk_size, block_width) -> dict:
     from quadswitch_jax import io
 
     return {"spec": spec_to_dict(spec), "seed": int(seed), "n_variants": int(n), "config": dataclasses.asdict(config),
             "base_scenario": io.scenario_to_dict(base), "dtype": str(jnp.asarray(base.vehicle.mass).dtype),
-            "versions": _versions(), "chunk_size": int(chunk_size)}
+            "versions": _versions(), "chunk_size": int(chunk_size), "block_width": int(block_width)}
 
 
 def _json_roundtrip(x):
     return json.loads(json.dumps(x))
 
 
+_IDENTITY_KEYS = ("spec", "seed", "n_variants", "config", "base_scenario", "dtype", "versions")
+
+
 def _check_resume(recorded: dict, asked: dict, out: Path) -> None:
-    diffs = [k for k in ("spec", "seed", "n_variants", "config", "base_scenario", "dtype", "versions")
-             if _json_roundtrip(recorded.get(k)) != _json_roundtrip(asked[k])]
+    diffs = [k for k in _IDENTITY_KEYS if _json_roundtrip(recorded.get(k)) != _json_roundtrip(asked[k])]
     if diffs:
         detail = "; ".join(f"{k}: recorded {json.dumps(recorded.get(k))[:200]} vs asked {json.dumps(asked[k])[:200]}"
                            for k in diffs)
         raise ValueError(f"cannot resume {out}: its recorded {', '.join(diffs)} differ(s) from this sweep ({detail}). "
                          "Use a new --out directory, or ask for the recorded sweep.")
+
+
+def _digest(x) -> str:
+    return hashlib.sha256(json.dumps(_json_roundtrip(x), sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _chunk_identity(manifest: dict) -> dict:
+    """What every chunk file of a sweep carries in its header, and a resume checks: the seed, size, block
+    width, chunk size, dtype and versions as they are, the spec, config and base scenario by digest."""
+    ident = {k: _json_roundtrip(manifest[k]) for k in ("seed", "n_variants", "block_width", "chunk_size", "dtype", "versions")}
+    ident.update({f"{k}_sha256": _digest(manifest[k]) for k in ("spec", "config", "base_scenario")})
+    return ident
+
+
+def _column_crcs(flat: dict) -> dict:
+    return {k: [zlib.crc32(np.ascontiguousarray(v).tobytes()), list(np.shape(v)), str(np.asarray(v).dtype)]
+            for k, v in flat.items()}
+
+
+def _write_chunk(path: Path, res: dict, identity: dict, c: int, start: int, stop: int) -> None:
+    flat = {f"c/{k}": v for k, v in res["columns"].items()} | {f"a/{k}": v for k, v in res["arrays"].items()}
+    header = {"format": FORMAT_VERSION, "identity": identity, "chunk": c, "start": start, "stop": stop,
+              "columns": _column_crcs(flat)}
+    with outdir.atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez(f, __header__=np.frombuffer(json.dumps(header).encode(), np.uint8), **flat)
+
+
+def _read_chunk(path: Path, identity: dict, c: int, start: int, stop: int, out: Path) -> dict:
+    """A finished chunk, checked: readable, this sweep's (identity), the expected variants, every column
+    its recorded checksum and length; otherwise a ``ValueError`` that names the file."""
+    where = f"cannot resume {out}: chunk file {path}"
+    fix = f"delete it to recompute variants {start}-{stop - 1}, or use a new --out"
+    try:
+        data = outdir.read_npz(path, "chunk file")
+    except ValueError as err:
+        raise ValueError(f"cannot resume {out}: {err}; {fix}") from None
+    try:
+        header = json.loads(data.pop("__header__").tobytes().decode())
+    except (KeyError, ValueError, AttributeError):
+        raise ValueError(f"{where} has no readable identity header (not written by this version?); {fix}") from None
+    if header.get("format") != FORMAT_VERSION:
+        raise ValueError(f"{where} has format {header.get('format')!r}, this version writes {FORMAT_VERSION}; {fix}")
+    theirs = header.get("identity") or {}
+    differ = [k for k in identity if theirs.get(k) != identity[k]]
+    if differ:
+        detail = "; ".join(f"{k} {json.dumps(theirs.get(k))[:80]} vs {json.dumps(identity[k])[:80]}" for k in differ)
+        raise ValueError(f"{where} belongs to another sweep ({detail}); {fix}")
+    if (header.get("chunk"), header.get("start"), header.get("stop")) != (c, start, stop):
+        raise ValueError(f"{where} holds chunk {header.get('chunk')} (variants {header.get('start')}-{header.get('stop')}), "
+                         f"expected chunk {c} (variants {start}-{stop}); {fix}")
+    crcs = header.get("columns") or {}
+    if sorted(crcs) != sorted(data):
+        raise ValueError(f"{where} does not hold the columns its header lists (missing "
+                         f"{sorted(set(crcs) - set(data))[:5]}, extra {sorted(set(data) - set(crcs))[:5]}); {fix}")
+    got = _column_crcs(data)
+    for k, v in data.items():
+        if np.ndim(v) < 1 or np.shape(v)[0] != stop - start:
+            raise ValueError(f"{where}: column {k[2:]} has {np.shape(v)[:1]} rows, expected {stop - start} (truncated); {fix}")
+        if got[k] != crcs[k]:
+            raise ValueError(f"{where}: column {k[2:]} fails its checksum (corrupted); {fix}")
+    return {"columns": {k[2:]: v for k, v in data.items() if k.startswith("c/")},
+            "arrays": {k[2:]: v for k, v in data.items() if k.startswith("a/")}}
 
 
 class SweepResult(NamedTuple):
@@ -160,18 +259,45 @@ class SweepResult(NamedTuple):
     summary: dict
 
 
-def _gather(tree):
+def _run_chunk(on, devices: tuple, start: int, stop: int, width: int) -> dict:
+    """Rows ``start .. stop-1``: blocks of ``width`` variants, block j on ``devices[j % n]`` (dispatched
+    together, so the devices run at once; ``on(device)`` gives its executable and inputs), the last block
+    padded with copies of variant ``stop - 1``."""
+    nd, me = len(devices), jax.process_index()
+    n_blocks = -(-(stop - start) // width)
     if jax.process_count() > 1:
+        n_blocks = -(-n_blocks // nd) * nd  # every process the same number of blocks, for the gather
+    pending = []
+    for j in range(n_blocks):
+        d = devices[j % nd]
+        if d.process_index != me:
+            continue
+        idx = np.minimum(np.arange(start + j * width, start + (j + 1) * width, dtype=np.int32), stop - 1)
+        exe, base_d, key_d = on(d)
+        pending.append((j, exe(base_d, key_d, jax.device_put(idx, d))))
+    blocks = {j: jax.tree.map(np.asarray, r) for j, r in pending}
+    if jax.process_count() > 1:  # multi-host: every process gets every block
         from jax.experimental import multihost_utils
 
-        return jax.tree.map(np.asarray, multihost_utils.process_allgather(tree, tiled=True))
-    return jax.tree.map(np.asarray, jax.device_get(tree))
+        mine = sorted(blocks)
+        every = multihost_utils.process_allgather(jax.tree.map(lambda *x: np.stack(x), *[blocks[j] for j in mine]),
+                                                  tiled=False)
+        for p in range(jax.process_count()):
+            owned = [j for j in range(n_blocks) if devices[j % nd].process_index == p]
+            for i, j in enumerate(owned):
+                blocks[j] = jax.tree.map(lambda x, p=p, i=i: np.asarray(x)[p, i], every)
+    return jax.tree.map(lambda *x: np.concatenate(x)[: stop - start], *[blocks[j] for j in range(n_blocks)])
 
 
 def run_sweep(spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scenario | None = None, *,
               out: str | os.PathLike | None = None, chunk_size: int | None = None, memory_budget: int | None = None,
-              resume: bool = False, progress: bool = True, devices=None) -> SweepResult:
-    """Run ``n`` variants of ``base`` drawn from ``spec`` with ``seed``, chunked and sharded.
+              resume: bool = False, progress: bool = True, devices=None, block_width: int | None = None,
+              invalid: str = "refuse") -> SweepResult:
+    """Run ``n`` variants of ``base`` drawn from ``spec`` with ``seed``, chunked and spread over devices.
+
+    Every variant runs through the same compiled block of ``block_width`` variants on one device, so a
+    variant's row is bit-identical whatever ``n``, ``chunk_size`` or the number of devices (for one
+    block width, backend and XLA version; docs/sweeps.md#determinism).
 
     Args:
         spec: what varies (validated here, before anything runs).
@@ -179,13 +305,19 @@ def run_sweep(spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scena
         seed: PRNG seed; variant i uses ``fold_in(key(seed), i)``.
         config: the simulation config (its ``save_every`` is ignored: no trajectories are kept).
         base: the base scenario (default :func:`quadswitch_jax.paper_scenario`).
-        out: directory for the manifest and finished chunks (enables resume); None keeps all in memory.
-        chunk_size: variants per chunk (rounded up to a multiple of the device count); default from
-            ``memory_budget`` (:func:`chunk_size_for_budget`).
-        memory_budget: bytes for the chunks in flight, over all devices.
-        resume: continue the sweep recorded in ``out``; refused if anything recorded differs.
+        out: directory for the manifest and finished chunks (enables resume; locked while this runs);
+            None keeps all in memory.
+        chunk_size: variants per chunk file, rounded up to a multiple of ``block_width`` x devices;
+            default one block per device.
+        memory_budget: bytes for the blocks in flight, over all devices: may lower the default block width.
+        resume: continue the sweep recorded in ``out``; refused if anything recorded differs, or if a chunk
+            file is not this sweep's, is truncated or fails its checksum.
         progress: progress bar on stderr.
-        devices: the devices to shard over (default all of ``jax.devices()``).
+        devices: the devices to spread the blocks over (default all of ``jax.devices()``).
+        block_width: variants per device per compiled call (default :func:`block_width_for_budget`).
+        invalid: every sampled variant is validated before anything runs (:func:`~quadswitch_jax.sweep.spec.check_variants`);
+            ``"refuse"`` (default): any invalid one refuses the sweep; ``"drop"``: they are left out of every
+            statistic, counted as ``n_invalid`` and flagged in an ``invalid`` column.
 
     Returns:
         :class:`SweepResult`; diverged variants are flagged in ``columns["diverged"]`` (their other
@@ -193,94 +325,133 @@ def run_sweep(spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scena
     """
     from quadswitch_jax.scenarios import paper_scenario
 
-    if not (isinstance(n, (int, np.integer)) and n >= 1):
+    if isinstance(n, bool) or not (isinstance(n, (int, np.integer)) and n >= 1):
         raise ValueError(f"n (number of variants) must be an integer >= 1; got {n!r}")
-    if not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be an integer >= 0; got {seed!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < SEED_LIMIT:
+        raise ValueError(f"seed must be an integer in [0, 2**32); got {seed!r}")
+    for name, v in (("chunk_size", chunk_size), ("block_width", block_width)):
+        if v is not None and not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 1):
+            raise ValueError(f"{name} must be an integer >= 1; got {v!r}")
     base = paper_scenario() if base is None else base
     config = sweep_config(config)
-    spec = validate_spec(spec, base, config)
+    spec = validate_spec(spec, base, config, probe=0)  # the variants themselves: check_variants, every one
+    bad, broken = check_variants(spec, base, config, n, seed, invalid=invalid)
     devices = tuple(jax.devices() if devices is None else devices)
-    nd = len(devices)
-    if chunk_size is not None and not (isinstance(chunk_size, (int, np.integer)) and chunk_size >= 1):
-        raise ValueError(f"chunk_size must be an integer >= 1; got {chunk_size!r}")
-    auto = chunk_size is None
-    cs = chunk_size_for_budget(base, spec, nd, memory_budget) if auto else int(chunk_size)
-    cs = min(cs, -(-n // nd) * nd)  # never compile a batch larger than the (device-rounded) sweep
     out_dir = Path(out) if out is not None else None
-    writer = jax.process_index() == 0
-    done_chunks: dict[int, Path] = {}
-    if out_dir is not None:
-        mpath = out_dir / MANIFEST
-        if mpath.exists():
-            if not resume:
-                raise ValueError(f"{out_dir} already holds a sweep ({MANIFEST}); pass resume=True (--resume) to continue it "
-                                 "or choose another output directory")
-            recorded = json.loads(mpath.read_text())
-            _check_resume(recorded, _manifest(spec, seed, n, config, base, cs), out_dir)
-            if not auto and cs != recorded["chunk_size"]:
-                raise ValueError(f"cannot resume {out_dir} with chunk_size {chunk_size}: it was recorded with "
-                                 f"{recorded['chunk_size']} (leave --chunk-size out to reuse it)")
-            cs = int(recorded["chunk_size"])
-            for p in sorted((out_dir / "chunks").glob("chunk_*.npz")):
-                done_chunks[int(p.stem.split("_")[1])] = p
-        elif writer:
-            (out_dir / "chunks").mkdir(parents=True, exist_ok=True)
-            mpath.write_text(json.dumps(_manifest(spec, seed, n, config, base, cs), indent=1))
-    padded = -(-cs // nd) * nd  # the compiled batch: a multiple of the device count
-    n_chunks = -(-n // cs)
-    fn, mesh, rep, shard = _chunk_fn(spec, config, devices)
-    key = jax.random.key(seed)
-    base_rep = jax.device_put(base, rep)
-    key_rep = jax.device_put(key, rep)
+    if out_dir is not None and jax.process_index() == 0:
+        with outdir.locked(out_dir):  # one writer per directory
+            return _dropped(_run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume, progress,
+                                 devices, block_width), invalid, bad, broken)
+    return _dropped(_run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume, progress, devices,
+                         block_width), invalid, bad, broken)
 
-    bar = Progress(n, "variants", done=sum(min(cs, n - c * cs) for c in done_chunks if c < n_chunks), enabled=progress)
-    results: list = [None] * n_chunks
-    t0 = time.perf_counter()
-    compile_s = None
-    ran = 0
-    for c in range(n_chunks):
-        start, stop = c * cs, min((c + 1) * cs, n)
-        if c in done_chunks:
-            continue
-        idx = np.arange(start, start + padded, dtype=np.int32)
-        idx = np.minimum(idx, stop - 1)  # pad the last chunk with copies of its last variant
-        idx_arr = jax.make_array_from_callback(idx.shape, shard, lambda s, idx=idx: idx[s])
-        if compile_s is None:
+
+def _dropped(result: SweepResult, invalid: str, bad: np.ndarray, broken: list) -> SweepResult:
+    """With ``invalid="drop"``: the ``invalid`` column, the statistics without those rows, and what was dropped."""
+    if invalid != "drop":
+        return result
+    result.columns["invalid"] = bad
+    result.summary.update(summarize(result.columns))
+    result.summary["invalid_variants"] = {
+        "mode": "drop", "n_invalid": int(bad.sum()), "examples": [int(i) for i in np.nonzero(bad)[0][:10]],
+        "rules": [{k: r[k] for k in ("rule", "count", "example", "message")} for r in broken]}
+    return result
+
+
+def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume, progress, devices, block_width):
+    nd = len(devices)
+    width = block_width or block_width_for_budget(base, spec, nd, memory_budget, devices[0].platform)
+    width_source = "explicit" if block_width else ("platform default" if width == BLOCK_WIDTH.get(
+        devices[0].platform, ACCELERATOR_BLOCK_WIDTH) else "memory budget")
+    unit = width * nd
+    cs = unit if chunk_size is None else -(-int(chunk_size) // unit) * unit
+    writer = jax.process_index() == 0
+    manifest = _manifest(spec, seed, n, config, base, cs, width)
+    mpath = out_dir / MANIFEST if out_dir is not None else None
+    fresh = mpath is None or not mpath.exists()
+    done: dict[int, dict] = {}
+    if not fresh:
+        if not resume:
+            raise ValueError(f"{out_dir} already holds a sweep ({MANIFEST}); pass resume=True (--resume) to continue it "
+                             "or choose another output directory")
+        try:
+            recorded = json.loads(mpath.read_text())
+        except (OSError, ValueError) as err:
+            raise ValueError(f"cannot resume {out_dir}: {mpath} is unreadable ({err})") from None
+        _check_resume(recorded, manifest, out_dir)
+        for name, asked, have, rounded in (("block_width", block_width, recorded.get("block_width"), block_width),
+                                           ("chunk_size", chunk_size, recorded.get("chunk_size"), cs)):
+            if asked is not None and rounded != have:
+                raise ValueError(f"cannot resume {out_dir} with {name} {asked}: it was recorded with {have} "
+                                 f"(leave --{name.replace('_', '-')} out to reuse it)")
+        width, cs = int(recorded["block_width"]), int(recorded["chunk_size"])
+        manifest = _manifest(spec, seed, n, config, base, cs, width)
+    n_chunks = -(-n // cs)
+    identity = _chunk_identity(manifest)
+    if not fresh:  # every finished chunk checked before any work
+        for p in sorted((out_dir / "chunks").glob("chunk_*.npz")):
+            c = int(p.stem[6:]) if p.stem[6:].isdigit() else -1
+            if not 0 <= c < n_chunks:
+                raise ValueError(f"cannot resume {out_dir}: {p} is not a chunk of this sweep ({n_chunks} chunks of {cs}); "
+                                 "remove it or use a new --out")
+            done[c] = _read_chunk(p, identity, c, c * cs, min((c + 1) * cs, n), out_dir)
+
+    prepared: dict = {}
+    compile_s = 0.0
+
+    def on(d):
+        """The block executable for device ``d`` and the inputs placed there (compiled when first used)."""
+        nonlocal compile_s
+        if d not in prepared:
             tc = time.perf_counter()
-            sig = (spec, config, devices, padded, jax.tree.structure(base),
-                   tuple((np.shape(x), str(jnp.asarray(x).dtype)) for x in jax.tree.leaves(base)))
-            if sig not in _EXECUTABLES:
-                _EXECUTABLES[sig] = fn.lower(base_rep, key_rep, idx_arr).compile()
-            compiled = _EXECUTABLES[sig]
-            compile_s = time.perf_counter() - tc
-            bar.t0 = time.perf_counter()  # the rate and ETA count running, not compiling
-        res = _gather(compiled(base_rep, key_rep, idx_arr))
-        res = jax.tree.map(lambda x: x[: stop - start], res)
-        results[c] = res
-        ran += stop - start
-        if out_dir is not None and writer:
-            flat = {f"c/{k}": v for k, v in res["columns"].items()} | {f"a/{k}": v for k, v in res["arrays"].items()}
-            tmp = out_dir / "chunks" / f".tmp_{c:06d}.npz"
-            with open(tmp, "wb") as f:
-                np.savez(f, **flat)
-            os.replace(tmp, out_dir / "chunks" / f"chunk_{c:06d}.npz")
-        bar.update(sum(min(cs, n - i * cs) for i in range(n_chunks) if results[i] is not None or i in done_chunks), force=True)
+            prepared[d] = (_executable(spec, config, base, width, d), jax.device_put(base, d),
+                           jax.device_put(jax.random.key(seed), d))
+            compile_s += time.perf_counter() - tc
+        return prepared[d]
+
+    t0 = time.perf_counter()
+    if len(done) < n_chunks:  # compiled before the manifest is written: a failure here leaves none
+        on(next(d for d in devices if d.process_index == jax.process_index()))
+    if fresh and out_dir is not None and writer:  # the inputs are good: now the sweep is recorded
+        (out_dir / "chunks").mkdir(parents=True, exist_ok=True)
+        outdir.write_text(mpath, json.dumps(manifest, indent=1))
+
+    def rows(c):
+        return min(cs, n - c * cs)
+
+    bar = Progress(n, "variants", done=sum(rows(c) for c in done), enabled=progress)
+    results: list = [done.get(c) for c in range(n_chunks)]
+    ran = 0
+    try:
+        for c in range(n_chunks):
+            if results[c] is not None:
+                continue
+            start, stop = c * cs, min((c + 1) * cs, n)
+            res = _run_chunk(on, devices, start, stop, width)
+            if out_dir is not None and writer:
+                _write_chunk(out_dir / "chunks" / f"chunk_{c:06d}.npz", res, identity, c, start, stop)
+            results[c] = res
+            ran += stop - start
+            bar.update(sum(rows(i) for i in range(n_chunks) if results[i] is not None), force=True)
+    except KeyboardInterrupt:
+        bar.close()
+        if out_dir is None:
+            raise
+        kept = sum(r is not None for r in results)
+        raise outdir.Interrupted(f"interrupted: {kept} of {n_chunks} chunks kept in {out_dir}; "
+                                 "rerun the same command with --resume to continue") from None
     bar.close()
     wall = time.perf_counter() - t0
-    for c, p in done_chunks.items():
-        if c < n_chunks:
-            with np.load(p) as z:
-                results[c] = {"columns": {k[2:]: z[k] for k in z.files if k.startswith("c/")},
-                              "arrays": {k[2:]: z[k] for k in z.files if k.startswith("a/")}}
+    run_s = wall - compile_s
     columns = {k: np.concatenate([r["columns"][k] for r in results]) for k in results[0]["columns"]}
     arrays = {k: np.concatenate([r["arrays"][k] for r in results]) for k in results[0]["arrays"]}
     summary = summarize(columns)
-    run_s = wall - (compile_s or 0.0)
     summary.update({
         "wall_time_s": wall, "compile_time_s": compile_s, "variants_run": ran, "variants_resumed": n - ran,
         "variants_per_s": ran / run_s if ran and run_s > 0 else None,
-        "chunk_size": cs, "chunk_size_source": "memory_budget" if auto else "explicit",
+        "chunk_size": cs, "chunk_size_requested": None if chunk_size is None else int(chunk_size),
+        "chunk_size_source": "explicit, rounded up to a multiple of block_width x devices" if chunk_size is not None
+        else "one block per device", "block_width": width, "block_width_source": width_source,
         "bytes_per_variant_estimate": bytes_per_variant(base, spec), "n_chunks": n_chunks,
         "devices": [str(d) for d in devices], "process_count": jax.process_count(),
         "t_final_s": config.t_final, "dt_s": config.dt, "steps": config.n_steps,
@@ -288,7 +459,7 @@ def run_sweep(spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scena
         "settle_band": {"z_m": spec.settle_band[0], "phi_rad": spec.settle_band[1], "theta_rad": spec.settle_band[2],
                         "psi_rad": spec.settle_band[3], "reference": "e* = (e_z*, 0, 0, 0), e_z* the controller's static height error (sweep.settle_reference)"},
         "adt_threshold_base_s": float(adt_threshold(base.gains).threshold),
-        "provenance": {**_manifest(spec, seed, n, config, base, cs), "python": platform.python_version(),
+        "provenance": {**manifest, "python": platform.python_version(),
                        "platform": platform.platform(), "backend": jax.default_backend()},
     })
     return SweepResult(columns, arrays, summary)

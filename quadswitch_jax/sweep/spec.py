@@ -7,24 +7,26 @@ before anything is traced.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-from pathlib import Path
+import re
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from quadswitch_jax.core.checks import InvalidValues
 from quadswitch_jax.core.params import PARAMETER_GROUPS, Scenario, SimConfig
 from quadswitch_jax.core.switching import DEFAULT_CHATTER_BOUND, adt_threshold
 from quadswitch_jax.core.validation import (
     NONNEGATIVE_LEAVES,
     POSITIVE_LEAVES,
+    invalid_variants,
     validate_config,
     validate_options,
     validate_scenario,
 )
+from quadswitch_jax.io import describe, json_array, json_bool, json_int, json_number, load_json
 from quadswitch_jax.sweep.distributions import KINDS, _check_dist, _support
 from quadswitch_jax.sweep.observer import DEFAULT_SETTLE_BAND
 from quadswitch_jax.sweep.paths import _leaf, _parse_path
@@ -150,13 +152,10 @@ class SweepSpec:
 
 def _dist_from(value, where: str) -> Dist:
     if not isinstance(value, dict):
-        try:
-            return Dist("fixed", value=_tup(value))
-        except (TypeError, ValueError):
-            raise ValueError(f"{where} must be a number, a list, or a distribution object; got {value!r}") from None
+        return Dist("fixed", value=_tup(json_array(value, f"{where} (a fixed value, or a distribution object)")))
     kind = value.get("dist", "fixed" if "value" in value else None)
-    if kind not in KINDS:
-        raise ValueError(f"{where}.dist must be one of {sorted(KINDS)}; got {kind!r}")
+    if not isinstance(kind, str) or kind not in KINDS:
+        raise ValueError(f"{where}.dist must be one of {sorted(KINDS)}; got {describe(kind)}")
     allowed = set(KINDS[kind]) | {"dist", "relative", "shared"}
     unknown = set(value) - allowed
     if unknown:
@@ -164,11 +163,15 @@ def _dist_from(value, where: str) -> Dist:
     missing = [k for k in KINDS[kind] if k not in value]
     if missing:
         raise ValueError(f"{where}: dist {kind!r} needs {missing}")
-    try:
-        fields = {k: _tup(value[k]) for k in KINDS[kind]}
-    except (TypeError, ValueError):
-        raise ValueError(f"{where}: parameters of dist {kind!r} must be numbers or lists; got {value!r}") from None
-    return Dist(kind, relative=bool(value.get("relative", False)), shared=bool(value.get("shared", False)), **fields)
+    fields = {k: _tup(json_array(value[k], f"{where}.{k}")) for k in KINDS[kind]}
+    flags = {k: json_bool(value[k], f"{where}.{k}") for k in ("relative", "shared") if k in value}
+    return Dist(kind, **flags, **fields)
+
+
+def _object(value, where: str, what: str) -> dict:
+    if not isinstance(value, dict):
+        raise ValueError(f"{where} must be a JSON object ({what}); got {describe(value)}")
+    return value
 
 
 def _dist_to(d: Dist) -> dict:
@@ -181,41 +184,47 @@ def _dist_to(d: Dist) -> dict:
 
 
 def spec_from_dict(data: dict) -> SweepSpec:
-    """The :class:`SweepSpec` of a JSON-style dict (module docstring); unknown keys raise ``ValueError``."""
+    """The :class:`SweepSpec` of a JSON-style dict (module docstring); unknown keys and values of the wrong
+    type (a string for a number, ``"false"`` for a boolean, 2.7 for an integer) raise ``ValueError``."""
     if not isinstance(data, dict):
-        raise ValueError(f"a sweep spec must be a JSON object; got {type(data).__name__}")
+        raise ValueError(f"a sweep spec must be a JSON object; got {describe(data)}")
     unknown = set(data) - {"params", "payload", "schedule", "settle_band"}
     if unknown:
         raise ValueError(f"unknown sweep spec section(s) {sorted(unknown)}; known: params, payload, schedule, settle_band")
-    params = data.get("params", {}) or {}
-    if not isinstance(params, dict):
-        raise ValueError("sweep spec 'params' must map parameter paths to distributions")
+    params = _object(data.get("params", {}) or {}, "sweep spec 'params'", "parameter paths mapped to distributions")
     entries = tuple(sorted((str(k), _dist_from(v, f"params[{k!r}]")) for k, v in params.items()))
     payload = None
     if data.get("payload") is not None:
-        p = data["payload"]
+        p = _object(data["payload"], "payload", "airframe_mass, airframe_inertia, payloads")
         bad = set(p) - {"airframe_mass", "airframe_inertia", "payloads"}
         if bad:
             raise ValueError(f"unknown payload key(s) {sorted(bad)}; known: airframe_mass, airframe_inertia, payloads")
         for key in ("airframe_mass", "airframe_inertia"):
             if key not in p:
                 raise ValueError(f"payload needs {key!r}")
+        items = p.get("payloads", [])
+        if not isinstance(items, list):
+            raise ValueError(f"payload.payloads must be a list of payload objects; got {describe(items)}")
         loads = []
-        for i, item in enumerate(p.get("payloads", [])):
+        for i, item in enumerate(items):
+            item = _object(item, f"payload.payloads[{i}]", "mass, phases, optional offset and size")
             bad = set(item) - {"mass", "offset", "size", "phases"}
             if bad or "mass" not in item or "phases" not in item:
                 raise ValueError(f"payload.payloads[{i}] needs 'mass' and 'phases' (optional 'offset', 'size'); got keys {sorted(item)}")
+            phases = json_array(item["phases"], f"payload.payloads[{i}].phases", integer=True)
+            if phases.ndim != 1:
+                raise ValueError(f"payload.payloads[{i}].phases must be a list of 1-based ids; got {describe(item['phases'])}")
             loads.append(Payload(
                 mass=_dist_from(item["mass"], f"payload.payloads[{i}].mass"),
                 offset=_dist_from(item.get("offset", [0.0, 0.0, 0.0]), f"payload.payloads[{i}].offset"),
                 size=_dist_from(item.get("size", [0.0, 0.0, 0.0]), f"payload.payloads[{i}].size"),
-                phases=tuple(int(x) for x in item["phases"]),
+                phases=tuple(int(x) for x in phases),
             ))
         payload = PayloadModel(_dist_from(p["airframe_mass"], "payload.airframe_mass"),
                                _dist_from(p["airframe_inertia"], "payload.airframe_inertia"), tuple(loads))
     schedule = None
     if data.get("schedule") is not None:
-        s = dict(data["schedule"])
+        s = dict(_object(data["schedule"], "schedule", "dwell_time or dwell_factor, chatter_bound, max_switches, ..."))
         names = {f.name for f in dataclasses.fields(ScheduleSpec)}
         bad = set(s) - names
         if bad:
@@ -224,13 +233,18 @@ def spec_from_dict(data: dict) -> SweepSpec:
             s["controller_delay"] = _dist_from(s["controller_delay"], "schedule.controller_delay")
         for k in ("dwell_time", "dwell_factor", "chatter_bound", "mean_extra_gap"):
             if s.get(k) is not None:
-                s[k] = float(s[k])
+                s[k] = json_number(s[k], f"schedule.{k}")
         for k in ("max_switches", "first_mode"):
             if k in s:
-                s[k] = int(s[k])
+                s[k] = json_int(s[k], f"schedule.{k}")
+        if "require_adt" in s:
+            s["require_adt"] = json_bool(s["require_adt"], "schedule.require_adt")
         schedule = ScheduleSpec(**s)
-    band = _tup(data.get("settle_band", DEFAULT_SETTLE_BAND))
-    band = tuple(np.broadcast_to(np.asarray(band, float), (4,)).tolist())
+    band = json_array(data.get("settle_band", list(DEFAULT_SETTLE_BAND)), "settle_band")
+    try:
+        band = tuple(np.broadcast_to(band, (4,)).tolist())
+    except ValueError:
+        raise ValueError(f"settle_band must be 4 numbers > 0 (m, rad, rad, rad) or one for all; got shape {band.shape}") from None
     return SweepSpec(entries, payload, schedule, band)
 
 
@@ -250,12 +264,8 @@ def spec_to_dict(spec: SweepSpec) -> dict:
 
 
 def load_spec(path) -> SweepSpec:
-    """Read a JSON sweep spec."""
-    try:
-        data = json.loads(Path(path).read_text())
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{path} is not valid JSON: {err}") from None
-    return spec_from_dict(data)
+    """Read a JSON sweep spec (``ValueError`` for a missing, unreadable or malformed file, naming it)."""
+    return spec_from_dict(load_json(path, "spec file"))
 
 
 
@@ -269,8 +279,13 @@ def resolve_spec(spec: SweepSpec, base: Scenario) -> SweepSpec:
 
 
 
-def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: int = 8) -> SweepSpec:
+def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: int = 8,
+                  invalid: str = "refuse") -> SweepSpec:
     """Check a spec against the base scenario before anything runs; return it resolved.
+
+    ``probe`` variants (of seed 0) are drawn and checked as a smoke test; the sweep itself checks every
+    one of its variants with :func:`check_variants`. With ``invalid="drop"`` the probe reports only errors
+    that hold for the whole spec (a per-variant rule is left to :func:`check_variants`).
 
     Raises:
         ValueError: unknown parameter path or index, a distribution that can leave a parameter's
@@ -278,6 +293,8 @@ def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: 
             vartheta* of (10) when ``require_adt`` is set; then, on ``probe`` sampled variants, any
             error of :func:`quadswitch_jax.validate_scenario` (e.g. (9e), (9f)).
     """
+    if invalid not in INVALID_MODES:
+        raise ValueError(f"invalid must be one of {INVALID_MODES} (--invalid); got {invalid!r}")
     validate_config(config)
     if config.metrics_start >= config.t_final:
         raise ValueError(
@@ -333,6 +350,19 @@ def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: 
     spec = resolve_spec(spec, base)
     s = spec.schedule
     if s is not None:
+        if not isinstance(s, ScheduleSpec):
+            raise ValueError(f"spec.schedule must be a ScheduleSpec; got {type(s).__name__}")
+        for name in ("dwell_time", "dwell_factor", "chatter_bound", "mean_extra_gap"):
+            value = getattr(s, name)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating))):
+                raise ValueError(f"schedule.{name} must be a number; got {value!r}")
+        for name in ("max_switches", "first_mode"):
+            value = getattr(s, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise ValueError(f"schedule.{name} must be an integer; got {value!r}")
+        if not isinstance(s.require_adt, bool):
+            raise ValueError(f"schedule.require_adt must be True or False; got {s.require_adt!r}")
+    if s is not None:
         if s.dwell_time is None:
             raise ValueError("schedule needs 'dwell_time' (s) or 'dwell_factor' (multiple of vartheta* of (10))")
         if not (math.isfinite(s.dwell_time) and s.dwell_time > 0):
@@ -368,8 +398,67 @@ def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: 
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", PhysicalPlausibilityWarning)
-                validate_scenario(batch)
+                validate_scenario(batch, batched=True)
                 validate_options(batch, config)
+        except InvalidValues as err:
+            if invalid == "refuse":
+                raise ValueError(f"sampled variants are invalid: {err}") from None
         except ValueError as err:
             raise ValueError(f"sampled variants are invalid: {err}") from None
     return spec
+
+
+INVALID_MODES = ("refuse", "drop")
+"""What a sweep does with sampled variants that break a rule: refuse the sweep (the default) or drop them
+(left out of every statistic, counted as ``n_invalid``, their rows flagged in the ``invalid`` column)."""
+VARIANT_BLOCK = 1024
+"""Variants sampled and checked at once by :func:`check_variants`: one compiled shape for every n (the last
+block is padded with copies of the last variant), and bounded memory."""
+
+
+def check_variants(spec: SweepSpec, base: Scenario, config: SimConfig, n: int, seed: int, *, invalid: str = "refuse",
+                   what: str = "sampled variants") -> tuple[np.ndarray, list[dict]]:
+    """Check every variant 0..n-1 that ``seed`` draws from ``spec`` (vectorised, :data:`VARIANT_BLOCK` at a
+    time) against every rule of :func:`quadswitch_jax.validate`, before anything runs.
+
+    Args:
+        invalid: ``"refuse"``: raise ``ValueError`` when any variant is invalid, naming how many, an example
+            index and the rule; ``"drop"``: return them (the sweep leaves them out of its statistics).
+        what: how the message names the variants (e.g. the tuner's pools).
+
+    Returns:
+        ``(bad, rules)``: the ``(n,)`` mask of invalid variants and the rules they break (``rule``, the
+        ``message`` of its first offending variant, ``count``, ``example`` index; a variant counts once,
+        under the first rule found broken).
+    """
+    if invalid not in INVALID_MODES:
+        raise ValueError(f"invalid must be one of {INVALID_MODES} (--invalid); got {invalid!r}")
+    spec = resolve_spec(spec, base)
+    bad, rules = np.zeros(n, bool), []
+    key = jax.random.key(seed)
+    for start in range(0, n, VARIANT_BLOCK):
+        stop = min(start + VARIANT_BLOCK, n)
+        idx = np.minimum(np.arange(start, start + VARIANT_BLOCK), n - 1).astype(np.int32)  # one compiled shape
+        try:
+            mask, found = invalid_variants(sample_variants(spec, base, key, jnp.asarray(idx)), config, rows=stop - start)
+        except ValueError as err:  # a rule that holds for every variant (e.g. an option that ignores a sampled group)
+            raise ValueError(f"{what} (seed {seed}) are invalid: {err}") from None
+        bad[start:stop] = mask[: stop - start]
+        for r in found:  # one entry per rule over all blocks: the message up to its values is the rule
+            rule = re.split(r": |; got ", r["message"])[0]
+            same = next((x for x in rules if x["rule"] == rule), None)
+            if same is None:
+                rules.append({**r, "example": r["example"] + start, "rule": rule})
+            else:
+                same["count"] += r["count"]
+    if bad.any() and invalid == "refuse":
+        first = int(np.argmax(bad))
+        lead = next(r for r in rules if r["example"] == first)
+        others = [r for r in rules if r is not lead]
+        more = ("; also " + "; ".join(f"{r['count']} (e.g. variant {r['example']}): {r['message']}" for r in others[:2])
+                if others else "")
+        raise ValueError(
+            f"{int(bad.sum())} of {n} {what} (seed {seed}) are invalid, e.g. variant {first}: {lead['message']}{more}. "
+            "Keep the spec's distributions inside the valid region, or drop them (quadswitch sweep --invalid drop, "
+            "run_sweep(..., invalid='drop')): they are then left out of every statistic and counted")
+    return bad, rules

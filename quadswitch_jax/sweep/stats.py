@@ -27,7 +27,13 @@ QUANTILES = (0.05, 0.5, 0.95, 0.99)
 def summarize(columns: dict) -> dict:
     """n, divergences with a Wilson 95 % interval, and quantiles 5/50/95/99 of every numeric column
     over the non-diverged variants (non-finite values, e.g. an unsettled switch's +inf, are counted
-    apart and left out of the quantiles)."""
+    apart and left out of the quantiles). Rows flagged in an ``invalid`` column (variants dropped by
+    ``run_sweep(..., invalid="drop")``) are left out of everything and counted as ``n_invalid``."""
+    invalid = columns.get("invalid")
+    if invalid is not None:
+        keep = ~np.asarray(invalid, bool)
+        return {**summarize({k: np.asarray(v)[keep] for k, v in columns.items() if k != "invalid"}),
+                "n_invalid": int((~keep).sum())}
     div = np.asarray(columns["diverged"], bool)
     n, k = int(div.size), int(div.sum())
     lo, hi = wilson_interval(k, n)

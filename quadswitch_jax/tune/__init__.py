@@ -26,7 +26,8 @@ default; a baseline's Kp, Kd, Ki) by ``jax.grad`` through the whole closed-loop 
 * **Divergence**: the tuner's config uses a low bound (:data:`TUNE_DIVERGENCE_BOUND`) so that a frozen
   diverging variant stays finite and its zero cotangent stays zero (a NaN in the unselected branch of
   the core's ``where`` would otherwise poison the gradient).
-* Checkpoint and resume (``.npz`` + JSON, no pickle), refused when settings, spec, controller or config differ.
+* Checkpoint and resume (one atomic ``.npz`` with its JSON metadata, no pickle), refused when settings, spec,
+  controller, config, base scenario or dtype differ.
 
 :mod:`.cost` keeps the earlier short-horizon tracking cost (:func:`batch_loss`: time-averaged e^T W e
 plus effort and a growth hinge) as a library function, used by the gradient benchmark and the gradient
@@ -80,7 +81,6 @@ from quadswitch_jax.tune.mission import (
     mission_observer,
     mission_value_and_grad_jit,
     variant_metrics,
-    with_tuned,
 )
 from quadswitch_jax.tune.pareto import non_dominated, pareto_front, thrust_weights
 from quadswitch_jax.tune.reparam import (
@@ -91,5 +91,6 @@ from quadswitch_jax.tune.reparam import (
     default_leaves,
     to_gains,
     to_unconstrained,
+    with_tuned,
 )
 from quadswitch_jax.tune.verdict import DEFAULT_GUARDS, GUARD_FLOORS, Verdict, guard_check, verdict_from_summaries, write_verdict

@@ -22,9 +22,7 @@ from quadswitch_jax.core.rollout import batch_in_axes, rollout
 from quadswitch_jax.core.switching import (
     adt_threshold,
 )
-from quadswitch_jax.tune.reparam import (
-    to_gains,
-)
+from quadswitch_jax.tune.reparam import with_tuned
 
 TUNE_DIVERGENCE_BOUND = 100.0
 """||xi|| bound of the tuner's configs: well above a healthy transient (||xi|| <~ 3 for the paper
@@ -168,9 +166,7 @@ def batch_loss(params: dict, variants: Scenario, base: Scenario, config: SimConf
     ``variants`` is a scenario whose leaves may carry a leading batch axis (found against ``base``,
     see ``batch_in_axes``); the tuned gain leaves replace its gains. Pure: jit and grad it.
     """
-    gains = to_gains(params, base.gains)
-    names = set(params) | ({"alpha"} if {"k1", "k2", "q"} & set(params) else set())
-    scn = dataclasses.replace(variants, gains=dataclasses.replace(variants.gains, **{n: getattr(gains, n) for n in names}))
+    scn, gains = with_tuned(params, variants, base, "gains")
     observer = tracking_observer(spec.weights)
     axes = batch_in_axes(scn, base)
     out = jax.vmap(lambda s: rollout(s, config, observer), in_axes=(axes,))(scn)
@@ -187,12 +183,17 @@ value_and_grad_jit = jax.jit(jax.value_and_grad(batch_loss, has_aux=True), stati
 """``(loss, aux), grad`` of :func:`batch_loss` with respect to the free parameters."""
 
 
+def sqrt_chunk(n: int) -> int:
+    """The divisor of n nearest sqrt(n): the steps of one rematerialised chunk (O(sqrt(n)) memory in
+    reverse mode, no remainder scan; 240 for 60,000 steps, i.e. 250 saved carries)."""
+    return min((d for d in range(1, n + 1) if n % d == 0), key=lambda d: abs(d - math.sqrt(n)))
+
+
 def tune_config(t_final: float = 2.0, dt: float = 1e-3, save_every: int | None = None, **overrides) -> SimConfig:
     """A ``SimConfig`` for tuning: checkpointed chunks (memory ~ number of chunks) and the low
     divergence bound :data:`TUNE_DIVERGENCE_BOUND`. ``save_every`` defaults to ~sqrt(n_steps)."""
-    n = int(round(t_final / dt))
-    if save_every is None:  # the divisor of n nearest sqrt(n): O(sqrt(n)) memory, no remainder scan
-        save_every = min((d for d in range(1, n + 1) if n % d == 0), key=lambda d: abs(d - math.sqrt(n)))
+    if save_every is None:
+        save_every = sqrt_chunk(int(round(t_final / dt)))
     kw = dict(dt=dt, t_final=t_final, save_every=save_every, checkpoint=True, divergence_bound=TUNE_DIVERGENCE_BOUND,
               metrics_start=0.0)
     kw.update(overrides)

@@ -16,25 +16,27 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from quadswitch_jax import io
 from quadswitch_jax.controllers import CONTROLLERS
+from quadswitch_jax.core.checks import SEED_LIMIT
 from quadswitch_jax.core.metrics import STANDARD
 from quadswitch_jax.core.params import PhysicalPlausibilityWarning, Scenario, SimConfig
 from quadswitch_jax.core.rollout import batch_in_axes, rollout
 from quadswitch_jax.core.switching import DEFAULT_CHATTER_BOUND, schedule_average_dwell_time
 from quadswitch_jax.core.validation import validate_config, validate_options, validate_scenario
 from quadswitch_jax.progress import Progress
-from quadswitch_jax.tune.cost import TUNE_DIVERGENCE_BOUND
+from quadswitch_jax.tune.cost import TUNE_DIVERGENCE_BOUND, sqrt_chunk
 from quadswitch_jax.tune.mission import (
     OBJECTIVE_METRICS,
     MissionLoss,
     MissionWeights,
     mission_loss_jit,
     mission_value_and_grad_jit,
+    guard_bound,
     variant_metrics,
-    with_tuned,
 )
-from quadswitch_jax.tune.reparam import TUNABLE_BY_GROUP, _check_leaves, default_leaves, to_gains, to_unconstrained
-from quadswitch_jax.tune.verdict import DEFAULT_GUARDS, GUARD_FLOORS, Verdict, verdict_from_summaries, write_verdict
+from quadswitch_jax.tune.reparam import TUNABLE_BY_GROUP, _check_leaves, default_leaves, to_gains, to_unconstrained, with_tuned
+from quadswitch_jax.tune.verdict import DEFAULT_GUARDS, Verdict, verdict_from_summaries, write_verdict
 
 SEED_OFFSETS = {"train": 0, "validation": 1, "test": 2}
 """The pools' seeds are ``seed + offset``: training, validation (selection) and the held-out verdict never share a variant."""
@@ -99,6 +101,9 @@ class TuneSettings:
         for name, low in (("n_train", 1), ("n_val", 1), ("n_test", 0), ("batch_size", 1), ("steps", 0),
                           ("warmup_steps", 0), ("eval_every", 1), ("patience", 0), ("seed", 0)):
             integer(name, low)
+        if self.seed + max(SEED_OFFSETS.values()) >= SEED_LIMIT:
+            raise ValueError(f"TuneSettings.seed must be below 2**32 - {max(SEED_OFFSETS.values())} (the pools use seed + "
+                             f"{tuple(SEED_OFFSETS.values())}, seeds are 32-bit); got {self.seed}")
         if self.batch_size > self.n_train:
             raise ValueError(f"TuneSettings.batch_size must lie in [1, n_train={self.n_train}]; got {self.batch_size}")
         for name, ok, rule in (("learning_rate", self.learning_rate > 0, "> 0"), ("clip_norm", self.clip_norm > 0, "> 0"),
@@ -112,9 +117,20 @@ class TuneSettings:
                 raise ValueError(f"TuneSettings.{name} must be a finite number {rule}; got {value!r}")
         if self.risk not in ("mean", "cvar"):
             raise ValueError(f"TuneSettings.risk must be 'mean' or 'cvar'; got {self.risk!r}")
-        unknown = [g for g in self.guards if g not in GUARD_FLOORS and g not in OBJECTIVE_METRICS]
-        if unknown:
-            raise ValueError(f"TuneSettings.guards names unknown metrics {unknown}; known: {sorted(set(GUARD_FLOORS) | set(OBJECTIVE_METRICS))}")
+        unknown = [g for g in self.guards if g not in OBJECTIVE_METRICS]
+        if unknown:  # guards are enforced on validation too, from the objective's metrics
+            raise ValueError(f"TuneSettings.guards names metrics the tuner does not measure {unknown}; known: {list(OBJECTIVE_METRICS)}")
+
+
+def check_pools(spec, base: Scenario, config: SimConfig, settings: TuneSettings) -> None:
+    """Refuse (``ValueError``: how many, an example index, the rule) pools with a variant that breaks a rule of
+    :func:`quadswitch_jax.validate`: the training, validation and held-out pools of ``settings`` drawn from the
+    validated ``spec``, every variant checked at once (:func:`quadswitch_jax.sweep.check_variants`)."""
+    from quadswitch_jax.sweep import check_variants
+
+    for pool, n in (("train", settings.n_train), ("validation", settings.n_val), ("test", settings.n_test)):
+        if n:
+            check_variants(spec, base, config, n, settings.seed + SEED_OFFSETS[pool], what=f"variants of the tuner's {pool} pool")
 
 
 def make_optimizer(settings: TuneSettings) -> optax.GradientTransformation:
@@ -132,9 +148,7 @@ def mission_config(config: SimConfig) -> SimConfig:
     with every saved chunk of ~sqrt(n) steps rematerialised in reverse mode (memory ~ sqrt(n)) and the
     low divergence bound :data:`~quadswitch_jax.tune.cost.TUNE_DIVERGENCE_BOUND` (a frozen diverging
     variant stays finite, so its zero cotangent stays zero)."""
-    n = config.n_steps
-    save_every = min((d for d in range(1, n + 1) if n % d == 0), key=lambda d: abs(d - math.sqrt(n)))
-    return dataclasses.replace(config, save_every=save_every, checkpoint=True,
+    return dataclasses.replace(config, save_every=sqrt_chunk(config.n_steps), checkpoint=True,
                                divergence_bound=min(config.divergence_bound, TUNE_DIVERGENCE_BOUND))
 
 
@@ -157,39 +171,55 @@ def _quantiles(x: np.ndarray) -> tuple[float, float]:
 
 def validation_guards(metrics: np.ndarray, diverged: np.ndarray, ref: np.ndarray, ref_diverged: np.ndarray,
                       guards, tolerance: float) -> list[str]:
-    """Names of the guards the validation pool breaks (q50/q99 of the live variants against the base
-    gains' on the same pool, with the verdict's tolerance and floors; more divergences than the base)."""
+    """Names of the guards the validation pool breaks: the verdict's rule (:func:`~quadswitch_jax.tune.mission.guard_bound`
+    on q50 and q99 of the live variants against the base gains' on the same pool; more divergences than the base)."""
     failed = [] if int(diverged.sum()) <= int(ref_diverged.sum()) else ["failure_rate"]
     for g in guards:
-        if g not in OBJECTIVE_METRICS:
-            continue
         i = OBJECTIVE_METRICS.index(g)
         for t, b in zip(_quantiles(metrics[~diverged, i]), _quantiles(ref[~ref_diverged, i])):
-            if not t <= b + max(tolerance * abs(b), GUARD_FLOORS.get(g, 0.0)):
+            if math.isfinite(b) and not t <= guard_bound(b, tolerance, g):
                 failed.append(g)
                 break
     return failed
 
 
 def _save_tree(path: Path, trees: dict, meta: dict) -> None:
-    arrays = {}
+    """One atomic checkpoint file: the trees' leaves and the metadata (JSON) together in one ``.npz``,
+    written to a temporary file and renamed (a kill leaves the old or the new checkpoint, never a mix);
+    the ``.json`` beside it is a readable copy of the metadata."""
+    arrays = {"meta": np.asarray(json.dumps(meta))}
     for name, tree in trees.items():
         for i, leaf in enumerate(jax.tree.leaves(tree)):
             arrays[f"{name}/{i}"] = np.asarray(jax.device_get(leaf))
     tmp = path.with_suffix(".tmp.npz")
     np.savez(tmp, **arrays)
     tmp.replace(path)
-    path.with_suffix(".json").write_text(json.dumps(meta, indent=1))
+    tmp_json = path.with_suffix(".tmp.json")
+    tmp_json.write_text(json.dumps(meta, indent=1))
+    tmp_json.replace(path.with_suffix(".json"))
 
 
 def _load_tree(path: Path, templates: dict) -> tuple[dict, dict]:
-    with np.load(path) as data:
-        out = {}
-        for name, template in templates.items():
-            leaves, treedef = jax.tree.flatten(template)
-            new = [jnp.asarray(data[f"{name}/{i}"], dtype=jnp.asarray(t).dtype) for i, t in enumerate(leaves)]
-            out[name] = jax.tree.unflatten(treedef, new)
-    return out, json.loads(path.with_suffix(".json").read_text())
+    """The trees and metadata of a checkpoint; ``ValueError`` naming the file when it is unreadable or
+    does not fit the templates (another run's, truncated, corrupted)."""
+    try:
+        with np.load(path) as data:
+            meta = json.loads(str(data["meta"]))
+            out = {}
+            for name, template in templates.items():
+                leaves, treedef = jax.tree.flatten(template)
+                new = []
+                for i, t in enumerate(leaves):
+                    value = data[f"{name}/{i}"]
+                    if value.shape != np.shape(t):
+                        raise ValueError(f"{name}/{i} has shape {value.shape}, expected {np.shape(t)}")
+                    new.append(jnp.asarray(value, dtype=jnp.asarray(t).dtype))
+                out[name] = jax.tree.unflatten(treedef, new)
+    except (OSError, KeyError, ValueError, EOFError) as err:
+        raise ValueError(f"cannot resume from {path}: not a checkpoint of this tuning run ({err})") from None
+    except Exception as err:  # zipfile.BadZipFile and other corruptions
+        raise ValueError(f"cannot resume from {path}: the file is corrupted ({type(err).__name__}: {err})") from None
+    return out, meta
 
 
 CHECKPOINT_NAME = "checkpoint.npz"
@@ -313,13 +343,16 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
         warnings.simplefilter("ignore", PhysicalPlausibilityWarning)  # e.g. the paper's phases 2 and 3
         validate_scenario(base)
         validate_options(base, config)
-        spec = validate_spec(spec_from_dict(DEFAULT_SPEC) if spec is None else spec, base, config)
+        spec = validate_spec(spec_from_dict(DEFAULT_SPEC) if spec is None else spec, base, config, probe=0)  # check_pools
     controller = CONTROLLERS[config.controller]
     group = controller.gains_group
     leaves = _check_leaves(default_leaves(controller.name) if s.leaves is None else s.leaves, TUNABLE_BY_GROUP[group])
-    sampled = sorted(path for path, _ in spec.params if path.split("[")[0] in {f"{group}.{leaf}" for leaf in leaves})
+    moved = set(leaves) | ({"alpha"} if group == "gains" and {"k1", "k2", "q"} & set(leaves) else set())  # alpha follows varrho
+    sampled = sorted(path for path, _ in spec.params if path.split("[")[0] in {f"{group}.{leaf}" for leaf in moved})
     if sampled:
-        raise ValueError(f"the spec samples {sampled}, which the tuner tunes; leave them out of the spec or of the tuned leaves")
+        raise ValueError(f"the spec samples {sampled}, which the tuner sets (tuned, or alpha following varrho/2 when "
+                         "K1, K2 or Q are tuned); leave them out of the spec or of the tuned leaves")
+    check_pools(spec, base, config, s)  # every variant of every pool, before any work
     train_cfg = mission_config(config)
     schedule_adt = _schedule_adt(base, spec, config, s.chatter_bound)
     switched = controller.switched and group == "gains"
@@ -350,16 +383,20 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     best = {"params": params, "val": val_before, "step": 0}
     history: list = [{"step": 0, "validation_loss": val_before, "adt_threshold_s": adt_before, "guards_failed": []}]
     start, bad_evals, stopped = 0, 0, False
-    identity = {"settings": settings_to_dict(s), "spec": spec_to_dict(spec), "controller": controller.name,
-                "leaves": list(leaves), "config": json.loads(json.dumps(dataclasses.asdict(config)))}
+    identity = json.loads(json.dumps({  # JSON-canonical: what a checkpoint records reads back equal
+        "settings": settings_to_dict(s), "spec": spec_to_dict(spec), "controller": controller.name, "leaves": list(leaves),
+        "config": dataclasses.asdict(config), "base_scenario": io.scenario_to_dict(base),
+        "dtype": str(jnp.asarray(base.vehicle.mass).dtype)}))
 
     ckpt = None if out_dir is None else Path(out_dir) / CHECKPOINT_NAME
-    if resume and ckpt is not None and ckpt.exists():
+    if resume and (ckpt is None or not ckpt.exists()):
+        raise ValueError(f"resume: no checkpoint {CHECKPOINT_NAME} in {out_dir} to continue (leave --resume out to start)")
+    if resume:
         trees, meta = _load_tree(ckpt, {"params": params, "opt_state": opt_state, "best": params})
         if meta.get("identity") != identity:
             differs = sorted(k for k in identity if meta.get("identity", {}).get(k) != identity[k])
             raise ValueError(f"{ckpt} was written by another tuning run ({', '.join(differs)} differ); "
-                             "resume needs the same settings, spec, controller and config")
+                             "resume needs the same settings, spec, controller, config, base scenario and dtype")
         params, opt_state = trees["params"], trees["opt_state"]
         best = {"params": trees["best"], "val": meta["best_val"], "step": meta["best_step"]}
         history, start, bad_evals, stopped = meta["history"], meta["step"], meta["bad_evals"], meta["stopped"]

@@ -37,14 +37,29 @@ from quadswitch_jax.core.metrics import Metrics, Observer, Sample, init_metrics,
 from quadswitch_jax.core.rollout import batch_in_axes, rollout
 from quadswitch_jax.core.switching import adt_threshold
 from quadswitch_jax.tune.cost import adt_penalty, aggregate
-from quadswitch_jax.tune.reparam import to_gains
+from quadswitch_jax.tune.reparam import with_tuned
 
 OBJECTIVE_METRICS = ("rms_e_z_m", "rms_e_phi_rad", "rms_e_theta_rad", "rms_e_psi_rad", "max_e_z_m", "max_e_att_rad",
                      "max_thrust_N", "effort_T_N2s")
 """The sweep columns the objective is built from, in the order of :func:`mission_metrics`."""
 
-DEFAULT_GUARDED = ("rms_e_phi_rad", "rms_e_theta_rad", "rms_e_psi_rad", "max_e_att_rad")
-"""Metrics that must not get worse than the base gains' (the failure rate is guarded too, separately)."""
+DEFAULT_GUARDED = ("max_e_att_rad", "rms_e_phi_rad", "rms_e_theta_rad", "rms_e_psi_rad")
+"""Metrics that must not get worse than the base gains', in the objective's hinge, on validation and in
+the verdict (the failure rate is guarded too, separately)."""
+
+GUARD_FLOORS = {"rms_e_phi_rad": math.radians(1e-3), "rms_e_theta_rad": math.radians(1e-3),
+                "rms_e_psi_rad": math.radians(1e-3), "max_e_att_rad": math.radians(1e-3),
+                "rms_e_z_m": 1e-5, "max_e_z_m": 1e-5}
+"""Absolute floor of each metric (1e-3 deg on the angles, 10 um on z): a guard allows a rise below it,
+and the objective's ratios divide by at least it (a metric the base gains leave at float noise would
+otherwise turn noise into huge ratios)."""
+
+METRIC_FLOORS = tuple(GUARD_FLOORS.get(name, 1e-12) for name in OBJECTIVE_METRICS)
+
+
+def guard_bound(base: float, tolerance: float, name: str) -> float:
+    """The largest value a guarded metric may take: base + max(tolerance |base|, its floor)."""
+    return base + max(tolerance * abs(base), GUARD_FLOORS.get(name, 0.0))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,6 +87,8 @@ class MissionWeights:
     divergence_cost: float = 100.0
 
     def __post_init__(self):
+        object.__setattr__(self, "metrics", tuple(float(w) for w in self.metrics))  # hashable: a jit static argument
+        object.__setattr__(self, "guarded", tuple(self.guarded))
         if len(self.metrics) != len(OBJECTIVE_METRICS):
             raise ValueError(f"MissionWeights.metrics needs {len(OBJECTIVE_METRICS)} weights ({', '.join(OBJECTIVE_METRICS)}); "
                              f"got {len(self.metrics)}")
@@ -142,7 +159,7 @@ def mission_cost(carry: MissionCarry, reference, config, weights: MissionWeights
     """(cost per variant ``(B,)``, ratios ``(B, M)``) of a batch: ``reference`` ``(B, M)`` holds each
     variant's metrics under the base gains."""
     metrics = mission_metrics(carry.standard, config)
-    ratios = metrics / jnp.maximum(reference, jnp.finfo(metrics.dtype).tiny)
+    ratios = metrics / jnp.maximum(reference, jnp.asarray(METRIC_FLOORS, metrics.dtype))
     w = jnp.asarray(weights.metrics, metrics.dtype)
     cost = jnp.sum(w * ratios, axis=-1) + weights.growth_weight * carry.growth / config.t_final
     cost = cost + weights.divergence_cost * carry.standard.diverged.astype(cost.dtype)
@@ -189,15 +206,6 @@ class MissionAux(NamedTuple):
     adt_threshold: jax.Array  # () s (inf for the baselines)
 
 
-def with_tuned(params: dict, variants, base, group: str):
-    """``variants`` with the tuned leaves (free parameters ``params``) of ``group`` replaced, and those gains."""
-    current = getattr(base, group)
-    tuned = to_gains(params, current)
-    names = set(params) | ({"alpha"} if group == "gains" and {"k1", "k2", "q"} & set(params) else set())
-    new_group = dataclasses.replace(getattr(variants, group), **{n: getattr(tuned, n) for n in names})
-    return dataclasses.replace(variants, **{group: new_group}), tuned
-
-
 def mission_loss(params: dict, variants, reference, base, config, spec: MissionLoss = MissionLoss()):
     """Loss of the free parameters on a batch of variants (leading axis; ``reference`` ``(B, M)`` their
     metrics under the base gains) and :class:`MissionAux`. Pure: jit and grad it."""
@@ -226,7 +234,7 @@ mission_value_and_grad_jit = jax.jit(jax.value_and_grad(mission_loss, has_aux=Tr
 def variant_metrics(variants, base, config, growth_threshold: float = 5.0):
     """``(B, M)`` metrics and ``(B,)`` diverged of a batch under its own gains (NumPy; jitted inside)."""
     out = _forward(variants, base, config, growth_threshold)
-    return np.asarray(out[0]), np.asarray(out[1])
+    return np.array(out[0]), np.array(out[1])  # writable copies
 
 
 @functools.partial(jax.jit, static_argnames=("config", "growth_threshold"))

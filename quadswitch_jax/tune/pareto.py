@@ -47,8 +47,12 @@ def pareto_front(base, config, settings, *, spec=None, out_dir, points: int = 5,
     from quadswitch_jax.tune.loop import tune
 
     out_dir = Path(out_dir)
+    weights = thrust_weights(points)  # refuses K < 2 before any work
+    if settings.n_test < 1:
+        raise ValueError(f"--pareto needs a held-out verdict per point: --n-test (TuneSettings.n_test) must be >= 1; "
+                         f"got {settings.n_test}")
     rows = []
-    for k, w in enumerate(thrust_weights(points)):
+    for k, w in enumerate(weights):
         metrics = list(settings.weights.metrics)
         metrics[THRUST] = w
         s = dataclasses.replace(settings, weights=dataclasses.replace(settings.weights, metrics=tuple(metrics)))

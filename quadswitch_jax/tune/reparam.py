@@ -96,3 +96,11 @@ def to_gains(params: dict, base):
     return dataclasses.replace(new, alpha=alpha)
 
 
+def with_tuned(params: dict, variants, base, group: str):
+    """``variants`` with the tuned leaves (free parameters ``params``) of ``group`` replaced, and the tuned
+    gains; alpha is replaced too when K1, K2 or Q move (it follows varrho/2, see :func:`to_gains`)."""
+    current = getattr(base, group)
+    tuned = to_gains(params, current)
+    names = set(params) | ({"alpha"} if group == "gains" and {"k1", "k2", "q"} & set(params) else set())
+    new_group = dataclasses.replace(getattr(variants, group), **{n: getattr(tuned, n) for n in names})
+    return dataclasses.replace(variants, **{group: new_group}), tuned

@@ -18,14 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-GUARD_FLOORS = {"rms_e_phi_rad": math.radians(1e-3), "rms_e_theta_rad": math.radians(1e-3),
-                "rms_e_psi_rad": math.radians(1e-3), "max_e_att_rad": math.radians(1e-3),
-                "max_e_phi_rad": math.radians(1e-3), "max_e_theta_rad": math.radians(1e-3),
-                "max_e_psi_rad": math.radians(1e-3), "rms_e_z_m": 1e-5, "max_e_z_m": 1e-5}
-"""Absolute floor of each guard (1e-3 deg on the angles, 10 um on z): a rise below it passes."""
+from quadswitch_jax.tune import mission
 
-DEFAULT_GUARDS = ("max_e_att_rad", "rms_e_phi_rad", "rms_e_theta_rad", "rms_e_psi_rad")
-"""Guarded metrics of the verdict (with the failure rate, always guarded)."""
+GUARD_FLOORS = mission.GUARD_FLOORS
+DEFAULT_GUARDS = mission.DEFAULT_GUARDED
+"""Guarded metrics of the verdict (with the failure rate, always guarded): the objective's own."""
 
 REPORTED = ("rms_e_z_m", "max_e_z_m", "rms_e_phi_rad", "rms_e_theta_rad", "rms_e_psi_rad", "max_e_att_rad",
             "max_thrust_N", "effort_T_N2s", "effort_tau_psi_N2m2s")
@@ -39,24 +36,30 @@ def _unit(name: str) -> tuple[float, str]:
     return _SCALE.get(unit, (1.0, unit))
 
 
-def guard_check(base_summary: dict, tuned_summary: dict, guards=DEFAULT_GUARDS, tolerance: float = 0.05,
-                floors: dict | None = None) -> list[dict]:
+def _quantile(summary: dict, name: str, q: str):
+    """A metric's quantile from a sweep summary, or None (no finite live value: the summary omits it)."""
+    value = summary["metrics"].get(name, {}).get(q)
+    return None if value is None or not math.isfinite(value) else float(value)
+
+
+def guard_check(base_summary: dict, tuned_summary: dict, guards=DEFAULT_GUARDS, tolerance: float = 0.05) -> list[dict]:
     """One row per guard and quantile (and one for the failure rate): values, allowed bound, pass/fail.
+
+    A guard fails when the tuned quantile exceeds :func:`~quadswitch_jax.tune.mission.guard_bound` of the
+    base one, or is missing (every tuned variant diverged); with the base quantile missing there is
+    nothing to compare against and the failure-rate guard decides.
 
     Args:
         base_summary, tuned_summary: ``summary.json`` contents of the two sweeps (same variants).
         guards: metric names (sweep columns).
-        tolerance: allowed relative rise of q50 and q99.
-        floors: absolute floors by name (default :data:`GUARD_FLOORS`, 0 for others).
+        tolerance: allowed relative rise of q50 and q99 (besides the absolute floors of ``GUARD_FLOORS``).
     """
-    floors = GUARD_FLOORS if floors is None else floors
     rows = []
     for name in guards:
         for q in ("q50", "q99"):
-            b = base_summary["metrics"][name][q]
-            t = tuned_summary["metrics"][name][q]
-            bound = b + max(tolerance * abs(b), floors.get(name, 0.0))
-            ok = t is not None and b is not None and math.isfinite(t) and t <= bound
+            b, t = _quantile(base_summary, name, q), _quantile(tuned_summary, name, q)
+            bound = None if b is None else mission.guard_bound(b, tolerance, name)
+            ok = b is None or (t is not None and t <= bound)
             rows.append({"metric": name, "quantile": q, "base": b, "tuned": t, "allowed": bound, "pass": bool(ok)})
     nb, nt = base_summary["n_diverged"], tuned_summary["n_diverged"]
     rows.append({"metric": "failure_rate", "quantile": "rate", "base": base_summary["failure_rate"],
@@ -69,15 +72,15 @@ def relative_change(base: float, tuned: float) -> float | None:
 
 
 def comparison_rows(base_summary: dict, tuned_summary: dict, metrics=REPORTED) -> list[dict]:
-    """q50 / q99 of each metric with both gains and the relative change."""
+    """q50 / q99 of each metric with both gains and the relative change (None where a value is missing)."""
     rows = []
     for name in metrics:
-        b, t = base_summary["metrics"].get(name), tuned_summary["metrics"].get(name)
-        if b is None or t is None:
+        if name not in base_summary["metrics"] and name not in tuned_summary["metrics"]:
             continue
-        rows.append({"metric": name, **{f"base_{q}": b[q] for q in ("q50", "q99")},
-                     **{f"tuned_{q}": t[q] for q in ("q50", "q99")},
-                     **{f"change_{q}": relative_change(b[q], t[q]) for q in ("q50", "q99")}})
+        vals = {f"{who}_{q}": _quantile(summ, name, q) for who, summ in (("base", base_summary), ("tuned", tuned_summary))
+                for q in ("q50", "q99")}
+        rows.append({"metric": name, **vals, **{f"change_{q}": relative_change(vals[f"base_{q}"], vals[f"tuned_{q}"])
+                                                for q in ("q50", "q99")}})
     return rows
 
 
@@ -106,7 +109,8 @@ class Verdict:
         h = self.headline
         text = (f"held-out sweep ({self.n_variants} variants, seed {self.seed}): median {h['metric']} "
                 f"{h['base']:.4g} -> {h['tuned']:.4g} ({100 * h['change']:+.1f} %)" if h["change"] is not None
-                else f"held-out sweep ({self.n_variants} variants): {h['metric']} not available")
+                else f"held-out sweep ({self.n_variants} variants, seed {self.seed}): median {h['metric']} not available "
+                     "(no finite value: every variant of one of the sweeps diverged)")
         if self.passed:
             return text + "; every guard holds"
         failed = sorted({g["metric"] for g in self.guards if not g["pass"]})
@@ -125,8 +129,9 @@ class Verdict:
         lines += ["", f"Guards (q50 and q99 may rise by at most {100 * self.tolerance:g} % or their absolute floor; "
                   "no more diverged variants than the base gains):", "",
                   "| guard | quantile | base | tuned | allowed | pass |", "|---|---|---|---|---|---|"]
+        num = lambda x: "-" if x is None else f"{x:.4g}"  # noqa: E731
         for g in self.guards:
-            lines.append(f"| {g['metric']} | {g['quantile']} | {g['base']:.4g} | {g['tuned']:.4g} | {g['allowed']:.4g} "
+            lines.append(f"| {g['metric']} | {g['quantile']} | {num(g['base'])} | {num(g['tuned'])} | {num(g['allowed'])} "
                          f"| {'yes' if g['pass'] else 'NO'} |")
         a = self.adt
         if a:
@@ -137,8 +142,7 @@ class Verdict:
 
 def verdict_from_summaries(base_summary: dict, tuned_summary: dict, *, seed: int, guards=DEFAULT_GUARDS,
                            tolerance: float = 0.05, adt: dict | None = None, headline_metric: str = "rms_e_z_m") -> Verdict:
-    b = base_summary["metrics"][headline_metric]["q50"]
-    t = tuned_summary["metrics"][headline_metric]["q50"]
+    b, t = _quantile(base_summary, headline_metric, "q50"), _quantile(tuned_summary, headline_metric, "q50")
     headline = {"metric": headline_metric, "quantile": "q50", "base": b, "tuned": t, "change": relative_change(b, t)}
     return Verdict(int(base_summary["n_variants"]), seed, comparison_rows(base_summary, tuned_summary),
                    guard_check(base_summary, tuned_summary, guards, tolerance), headline, tolerance, adt or {})

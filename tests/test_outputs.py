@@ -1,0 +1,239 @@
+"""Output integrity and determinism: rows bit-identical across chunk sizes and device counts, resume
+refusing foreign, truncated or corrupted chunks, one writer per directory, non-empty --out refused
+unless --overwrite, no manifest from a failed start, Ctrl-C and kill -9 followed by --resume."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import quadswitch_jax as qs
+from quadswitch_jax import outdir
+from quadswitch_jax import sweep as sw
+from quadswitch_jax.sweep import runner
+from tests.test_cli_io import cli_in_process
+
+N, SEED, WIDTH = 70, 4, 16
+CONFIG = qs.paper_config(t_final=1.0, metrics_start=0.5)  # what `sweep --t-final 1 --transient 0.5` runs
+SPEC = sw.spec_from_dict(sw.DEFAULT_SPEC)
+SWEEP_ARGS = ["sweep", "--n", str(N), "--seed", str(SEED), "--t-final", "1", "--transient", "0.5", "--block-width",
+              str(WIDTH), "--no-plots", "--no-progress"]
+
+
+def _equal_rows(a, b):
+    for part in ("columns", "arrays"):
+        x, y = getattr(a, part), getattr(b, part)
+        assert list(x) == list(y)
+        for k in x:
+            assert np.array_equal(x[k], y[k], equal_nan=True), k
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return sw.run_sweep(SPEC, N, SEED, CONFIG, chunk_size=WIDTH, block_width=WIDTH, progress=False)
+
+
+@pytest.mark.parametrize("width", [WIDTH, None])
+def test_rows_are_bit_identical_for_every_chunk_size(width, reference):
+    ref = reference if width == WIDTH else None
+    for chunk, expect in ((1, 16), (37, 48), (64, 64), (640, 640), (None, 16)):
+        res = sw.run_sweep(SPEC, N, SEED, CONFIG, chunk_size=chunk, block_width=width, progress=False)
+        w = res.summary["block_width"]
+        assert w == (width or sw.BLOCK_WIDTH["cpu"]) and res.summary["chunk_size_requested"] == chunk
+        assert res.summary["chunk_size"] == (expect if width else -(-(chunk or 1) // w) * w)  # a multiple of the width
+        ref = res if ref is None else ref
+        _equal_rows(res, ref)
+
+
+def test_resume_refuses_foreign_truncated_and_corrupted_chunks(tmp_path, reference):
+    a, b = tmp_path / "a", tmp_path / "b"
+    first = sw.run_sweep(SPEC, N, SEED, CONFIG, out=a, block_width=WIDTH, progress=False)
+    _equal_rows(first, reference)
+    sw.run_sweep(SPEC, N, SEED + 1, CONFIG, out=b, block_width=WIDTH, progress=False)
+    name = "chunk_000002.npz"
+    good = (a / "chunks" / name).read_bytes()
+
+    def refused(match):
+        with pytest.raises(ValueError, match=match):
+            sw.run_sweep(SPEC, N, SEED, CONFIG, out=a, resume=True, progress=False)
+        code, err = cli_in_process(*SWEEP_ARGS, "--out", str(a), "--resume")  # the CLI: exit 2, one line
+        assert code == 2 and name in err and "Traceback" not in err, err
+
+    (a / "chunks" / name).write_bytes((b / "chunks" / name).read_bytes())  # another seed's chunk
+    refused(rf"{name} belongs to another sweep \(seed {SEED + 1} vs {SEED}")
+    (a / "chunks" / name).write_bytes(good[: len(good) // 2])  # truncated
+    refused(rf"{name} is unreadable .*delete it to recompute variants 32-47")
+    flipped = bytearray(good)
+    flipped[len(good) // 2] ^= 0xFF  # one byte of a column: the zip's CRC
+    (a / "chunks" / name).write_bytes(bytes(flipped))
+    refused(rf"{name} is unreadable \(BadZipFile")
+    with np.load(a / "chunks" / "chunk_000001.npz") as z:
+        data = {k: z[k] for k in z.files}
+    header = json.loads(data["__header__"].tobytes().decode())
+    data["c/max_e_z_m"] = data["c/max_e_z_m"] * 1.5  # a valid file with other numbers: our CRC
+    np.savez(a / "chunks" / name, **{**data, "__header__": np.frombuffer(json.dumps({**header, "chunk": 2, "start": 32,
+                                                                                       "stop": 48}).encode(), np.uint8)})
+    refused(rf"{name}: column max_e_z_m fails its checksum")
+    short = {"columns": {k[2:]: v[:5] for k, v in data.items() if k.startswith("c/")},
+             "arrays": {k[2:]: v[:5] for k, v in data.items() if k.startswith("a/")}}
+    runner._write_chunk(a / "chunks" / name, short, header["identity"], 2, 32, 48)  # consistent header, 5 rows
+    refused(rf"{name}: column \w+ has \(5,\) rows, expected 16 \(truncated\)")
+    (a / "chunks" / name).write_bytes(good)
+    (a / "chunks" / "chunk_000004.npz").unlink()
+    again = sw.run_sweep(SPEC, N, SEED, CONFIG, out=a, resume=True, progress=False)
+    assert again.summary["variants_resumed"] == 64 and again.summary["variants_run"] == 6
+    _equal_rows(again, reference)
+
+
+def test_a_second_writer_is_refused_and_a_dead_ones_lock_taken_over(tmp_path):
+    d = tmp_path / "held"
+    d.mkdir()
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        time.sleep(0.2)
+        lock = {"pid": other.pid, "host": socket.gethostname(), "start": outdir._proc_start(other.pid),
+                "since": "now", "command": "quadswitch sweep"}
+        (d / outdir.LOCK_NAME).write_text(json.dumps(lock))
+        with pytest.raises(ValueError, match=rf"is being written by pid {other.pid}"):
+            sw.run_sweep(SPEC, N, SEED, CONFIG, out=d, block_width=WIDTH, progress=False)
+        assert not (d / sw.MANIFEST).exists()
+        code, err = cli_in_process("simulate", "--t-final", "0.2", "--no-plots", "--out", str(d))
+        assert code == 2 and f"pid {other.pid}" in err
+    finally:
+        other.kill()
+        other.wait()
+    res = sw.run_sweep(SPEC, N, SEED, CONFIG, out=d, block_width=WIDTH, progress=False)  # stale: taken over
+    assert res.summary["variants_run"] == N and not (d / outdir.LOCK_NAME).exists()
+    with outdir.locked(d):  # re-entrant in one process: the CLI holds --out, run_sweep holds it again
+        outdir.acquire(d)
+        outdir.release(d)
+        assert (d / outdir.LOCK_NAME).exists()
+    assert not (d / outdir.LOCK_NAME).exists()
+
+
+def test_non_empty_out_is_refused_without_overwrite(tmp_path, monkeypatch):
+    d = tmp_path / "someone"
+    d.mkdir()
+    (d / "metrics.csv").write_text("someone's table\n")
+    (d / "notes.txt").write_text("keep me\n")
+    commands = {"simulate": ["simulate", "--t-final", "0.2", "--no-plots"],
+                "sweep": SWEEP_ARGS,
+                "tune": ["tune", "--steps", "1", "--n-train", "4", "--n-val", "2", "--n-test", "0", "--batch-size", "2", "--quiet",
+                         "--no-plots"]}
+    for name, args in commands.items():
+        code, err = cli_in_process(*args, "--out", str(d))
+        assert code == 2 and "is not empty" in err and "--overwrite" in err, (name, err)
+        assert sorted(p.name for p in d.iterdir()) == ["metrics.csv", "notes.txt"], name  # nothing written
+    code, err = cli_in_process(*SWEEP_ARGS, "--out", str(d), "--overwrite", "--resume")
+    assert code == 2 and "exclude each other" in err
+    # --overwrite: this command's previous outputs go, the rest stays
+    code, err = cli_in_process(*SWEEP_ARGS, "--out", str(d), "--overwrite")
+    assert code == 0, err
+    assert (d / "notes.txt").read_text() == "keep me\n" and (d / "chunks").is_dir()
+    assert len((d / "metrics.csv").read_text().splitlines()) == N + 1
+    code, err = cli_in_process(*SWEEP_ARGS, "--out", str(d))
+    assert code == 2 and "is not empty" in err
+    code, err = cli_in_process("simulate", "--t-final", "0.2", "--no-plots", "--out", str(d), "--overwrite")
+    assert code == 0, err
+    assert (d / "metrics.csv").exists() and (d / "notes.txt").exists()  # not simulate's outputs: left
+    from quadswitch_jax.cli import tune as cli_tune
+
+    (d / "history.json").write_text("{}")
+    (d / "point_1").mkdir()
+    monkeypatch.setattr(cli_tune, "_tune_into", lambda *a: {})  # the policy, not a tuning run
+    code, err = cli_in_process(*commands["tune"], "--out", str(d), "--overwrite")
+    assert code == 0, err
+    assert not (d / "history.json").exists() and not (d / "point_1").exists() and (d / "summary.json").exists()
+    code, err = cli_in_process(*commands["tune"], "--out", str(d), "--resume")  # no checkpoint to continue
+    assert code == 2 and "holds no checkpoint.npz" in err
+    (d / "checkpoint.npz").write_bytes(b"PK\x03\x04 not a zip")
+    code, err = cli_in_process(*commands["tune"], "--out", str(d), "--resume")
+    assert code == 2 and "checkpoint.npz is unreadable" in err and "Traceback" not in err
+
+
+def test_a_failed_start_leaves_no_manifest(tmp_path, monkeypatch, reference):
+    d = tmp_path / "start"
+
+    def fail(*a, **k):
+        raise ValueError("the executable did not compile")
+
+    monkeypatch.setattr(runner, "_executable", fail)
+    with pytest.raises(ValueError, match="did not compile"):
+        sw.run_sweep(SPEC, N, SEED, CONFIG, out=d, block_width=WIDTH, progress=False)
+    assert not d.exists()
+    d.mkdir()
+    with pytest.raises(ValueError, match="did not compile"):
+        sw.run_sweep(SPEC, N, SEED, CONFIG, out=d, block_width=WIDTH, progress=False)
+    assert list(d.iterdir()) == []  # no manifest, no chunks, no lock
+    monkeypatch.undo()
+    _equal_rows(sw.run_sweep(SPEC, N, SEED, CONFIG, out=d, block_width=WIDTH, progress=False), reference)
+
+
+def test_ctrl_c_keeps_finished_chunks_and_resumes(tmp_path, monkeypatch, reference):
+    d = tmp_path / "interrupted"
+    calls = []
+    real = runner._run_chunk
+
+    def interrupted(*a, **k):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(runner, "_run_chunk", interrupted)
+    code, err = cli_in_process(*SWEEP_ARGS, "--out", str(d))
+    assert code == 130 and "Traceback" not in err
+    assert err.strip().splitlines()[-1] == (f"quadswitch sweep: interrupted: 2 of 5 chunks kept in {d}; "
+                                            "rerun the same command with --resume to continue")
+    assert sorted(p.name for p in (d / "chunks").iterdir()) == ["chunk_000000.npz", "chunk_000001.npz"]
+    assert not (d / outdir.LOCK_NAME).exists()
+    monkeypatch.undo()
+    code, err = cli_in_process(*SWEEP_ARGS, "--out", str(d), "--resume")
+    assert code == 0, err
+    got = sw.load_metrics(d)
+    for k, v in reference.columns.items():
+        assert np.array_equal(got[k], v, equal_nan=True), k
+
+
+def _cli(*args):
+    env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
+    return subprocess.Popen([sys.executable, "-m", "quadswitch_jax", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+
+
+def test_cli_one_writer_and_kill_9_then_resume_on_two_host_devices(tmp_path):
+    """float32 CLI: two sweeps started into one --out (one refused); a sweep (chunks of 32: two blocks)
+    killed with SIGKILL after its first chunk, resumed with --host-devices 2: the same rows as the
+    uninterrupted one-device sweep with chunks of 37 (rounded to 48), metrics.csv byte for byte."""
+    args = [*SWEEP_ARGS[:5], "--t-final", "10", "--block-width", str(WIDTH), "--no-plots", "--no-progress"]
+    one, killed = tmp_path / "one", tmp_path / "killed"
+    pair = [_cli(*args, "--chunk-size", "37", "--out", str(one)) for _ in range(2)]
+    outs = [p.communicate(timeout=300) for p in pair]
+    assert sorted(p.returncode for p in pair) == [0, 2], outs
+    loser = outs[[p.returncode for p in pair].index(2)][1]
+    assert "is being written by pid" in loser or "is not empty" in loser, loser
+    assert json.loads((one / "summary.json").read_text())["chunk_size"] == 48
+    proc = _cli(*args, "--chunk-size", "32", "--out", str(killed))
+    while proc.poll() is None and not (killed / "chunks" / "chunk_000000.npz").exists():
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=60)
+    kept = sorted(p.name for p in (killed / "chunks").glob("chunk_*.npz"))
+    assert proc.returncode == -signal.SIGKILL and 1 <= len(kept) < 3, kept  # killed mid-sweep
+    assert (killed / outdir.LOCK_NAME).exists()  # left behind by the killed writer
+    proc = _cli(*args, "--chunk-size", "32", "--out", str(killed), "--resume", "--host-devices", "2")
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0 and "took over the stale lock" in err and "2 device(s)" in err, err
+    s = json.loads((killed / "summary.json").read_text())
+    assert s["variants_resumed"] == 32 * len(kept) and s["chunk_size"] == 32 and len(s["devices"]) == 2
+    assert (killed / "metrics.csv").read_bytes() == (one / "metrics.csv").read_bytes()
+    a, b = sw.load_metrics(one), sw.load_metrics(killed)
+    assert list(a) == list(b)
+    for k in a:
+        assert np.array_equal(a[k], b[k], equal_nan=True), k
