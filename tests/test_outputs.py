@@ -211,7 +211,8 @@ def test_cli_one_writer_and_kill_9_then_resume_on_two_host_devices(tmp_path):
     """float32 CLI: two sweeps started into one --out (one refused); a sweep (chunks of 32: two blocks)
     killed with SIGKILL after its first chunk, resumed with --host-devices 2: the same rows as the
     uninterrupted one-device sweep with chunks of 37 (rounded to 48), metrics.csv byte for byte."""
-    args = [*SWEEP_ARGS[:5], "--t-final", "10", "--block-width", str(WIDTH), "--no-plots", "--no-progress"]
+    args = [*SWEEP_ARGS[:5], "--t-final", "10", "--block-width", str(WIDTH), "--no-plots", "--no-progress",
+            "--host-devices", "1"]  # one device (the default is every core); the resume below asks for two
     one, killed = tmp_path / "one", tmp_path / "killed"
     pair = [_cli(*args, "--chunk-size", "37", "--out", str(one)) for _ in range(2)]
     outs = [p.communicate(timeout=300) for p in pair]
