@@ -17,21 +17,16 @@ assumptions: docs/analysis.md; equations: docs/model.md.
 * :mod:`~quadswitch_jax.analysis.command` -- ``quadswitch analyze`` (``add_arguments``, ``analyze_main``).
 """
 
-from quadswitch_jax.analysis.jacobian import (
+from quadswitch_jax.analysis.jacobian import Linearization, Mode, StateLayout, linearize, modes, state_layout
+from quadswitch_jax.analysis.stability import (
     DEFAULT_DT_BOUNDS,
-    Linearization,
-    Mode,
     SimulatedEdge,
     StabilityEdge,
-    StateLayout,
-    linearize,
-    modes,
     power_radius,
     search_edge,
     simulated_edge,
     spectral_radius,
     stability_edge,
-    state_layout,
 )
 from quadswitch_jax.analysis.report import (
     DesignReport,

@@ -12,19 +12,14 @@ from pathlib import Path
 
 import numpy as np
 
-from quadswitch_jax.analysis.jacobian import (
+from quadswitch_jax.analysis.jacobian import Mode, checked_layout, linearize, modes, radius_function, slowest_fastest
+from quadswitch_jax.analysis.stability import (
     DEFAULT_DT_BOUNDS,
-    Mode,
     SimulatedEdge,
     StabilityEdge,
     check_bounds,
-    checked_layout,
-    linearize,
-    modes,
-    radius_function,
     search_edge,
     simulated_edge,
-    slowest_fastest,
     with_crossing,
 )
 from quadswitch_jax.analysis.trim import (
