@@ -18,7 +18,7 @@ from quadswitch_jax.core.params import (
     Scenario,
     SimConfig,
 )
-from quadswitch_jax.core.rollout import batch_in_axes, rollout
+from quadswitch_jax.core.rollout import rollout_batch
 from quadswitch_jax.core.switching import (
     adt_threshold,
 )
@@ -168,8 +168,7 @@ def batch_loss(params: dict, variants: Scenario, base: Scenario, config: SimConf
     """
     scn, gains = with_tuned(params, variants, base, "gains")
     observer = tracking_observer(spec.weights)
-    axes = batch_in_axes(scn, base)
-    out = jax.vmap(lambda s: rollout(s, config, observer), in_axes=(axes,))(scn)
+    out = rollout_batch(scn, config, base, observer)
     costs = variant_cost(out.metrics, config, spec.weights)
     loss = aggregate(costs, spec.risk, spec.cvar_fraction) + adt_penalty(gains, spec.adt_limit, spec.adt_weight)
     aux = LossAux(costs, jnp.sum(out.metrics.diverged.astype(jnp.int32)), adt_threshold(gains).threshold, out.metrics.max_xi)

@@ -19,24 +19,42 @@ import optax
 from quadswitch_jax import io
 from quadswitch_jax.controllers import CONTROLLERS
 from quadswitch_jax.core.checks import SEED_LIMIT
-from quadswitch_jax.core.metrics import STANDARD
 from quadswitch_jax.core.params import PhysicalPlausibilityWarning, Scenario, SimConfig
-from quadswitch_jax.core.rollout import batch_in_axes, rollout
-from quadswitch_jax.core.switching import DEFAULT_CHATTER_BOUND, schedule_average_dwell_time
-from quadswitch_jax.core.validation import validate_config, validate_options, validate_scenario
+from quadswitch_jax.core.rollout import rollout_batch
+from quadswitch_jax.core.switching import (
+    DEFAULT_CHATTER_BOUND,
+    schedule_average_dwell_time,
+)
+from quadswitch_jax.core.validation import (
+    validate_config,
+    validate_options,
+    validate_scenario,
+)
 from quadswitch_jax.progress import Progress
 from quadswitch_jax.tune.cost import TUNE_DIVERGENCE_BOUND, sqrt_chunk
 from quadswitch_jax.tune.mission import (
     OBJECTIVE_METRICS,
     MissionLoss,
     MissionWeights,
+    guard_bound,
     mission_loss_jit,
     mission_value_and_grad_jit,
-    guard_bound,
     variant_metrics,
 )
-from quadswitch_jax.tune.reparam import TUNABLE_BY_GROUP, _check_leaves, default_leaves, to_gains, to_unconstrained, with_tuned
-from quadswitch_jax.tune.verdict import DEFAULT_GUARDS, Verdict, verdict_from_summaries, write_verdict
+from quadswitch_jax.tune.reparam import (
+    TUNABLE_BY_GROUP,
+    _check_leaves,
+    default_leaves,
+    to_gains,
+    to_unconstrained,
+    with_tuned,
+)
+from quadswitch_jax.tune.verdict import (
+    DEFAULT_GUARDS,
+    Verdict,
+    verdict_from_summaries,
+    write_verdict,
+)
 
 SEED_OFFSETS = {"train": 0, "validation": 1, "test": 2}
 """The pools' seeds are ``seed + offset``: training, validation (selection) and the held-out verdict never share a variant."""
@@ -239,13 +257,10 @@ class StepCheck(NamedTuple):
 def step_size_check(variants: Scenario, base: Scenario, config: SimConfig,
                     rtol: float = 1e-2, atol: float = 1e-4) -> StepCheck:
     """Run ``variants`` (with the gains to check) at ``config.dt`` and at dt/2 (same save instants) and compare."""
-    scn = variants
     runs = []
     for k in (1, 2):
         cfg = dataclasses.replace(config, dt=config.dt / k, save_every=config.save_every * k, checkpoint=False)
-        axes = batch_in_axes(scn, base)
-        fn = jax.jit(jax.vmap(lambda s, c=cfg: rollout(s, c, STANDARD), in_axes=(axes,)))
-        runs.append(fn(scn))
+        runs.append(jax.jit(lambda s, c=cfg: rollout_batch(s, c, base))(variants))
     e1, e2 = (np.asarray(r.trajectory.error) for r in runs)
     d1, d2 = (int(np.sum(np.asarray(r.metrics.diverged))) for r in runs)
     n = min(e1.shape[1], e2.shape[1])
@@ -334,7 +349,13 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
         plots: the verdict's figure.
         devices: devices of the held-out sweeps (default all).
     """
-    from quadswitch_jax.sweep import DEFAULT_SPEC, run_sweep, spec_from_dict, spec_to_dict, validate_spec
+    from quadswitch_jax.sweep import (
+        DEFAULT_SPEC,
+        run_sweep,
+        spec_from_dict,
+        spec_to_dict,
+        validate_spec,
+    )
 
     s = settings
     s.validate()

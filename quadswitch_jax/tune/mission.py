@@ -33,8 +33,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from quadswitch_jax.core.linalg import safe_norm
-from quadswitch_jax.core.metrics import Metrics, Observer, Sample, init_metrics, update_metrics
-from quadswitch_jax.core.rollout import batch_in_axes, rollout
+from quadswitch_jax.core.metrics import (
+    Metrics,
+    Observer,
+    Sample,
+    init_metrics,
+    update_metrics,
+)
+from quadswitch_jax.core.rollout import rollout_batch
 from quadswitch_jax.core.switching import adt_threshold
 from quadswitch_jax.tune.cost import adt_penalty, aggregate
 from quadswitch_jax.tune.reparam import with_tuned
@@ -211,7 +217,7 @@ def mission_loss(params: dict, variants, reference, base, config, spec: MissionL
     metrics under the base gains) and :class:`MissionAux`. Pure: jit and grad it."""
     scn, tuned = with_tuned(params, variants, base, spec.group)
     observer = cached_observer(spec.weights.growth_threshold)
-    out = jax.vmap(lambda s: rollout(s, config, observer), in_axes=(batch_in_axes(scn, base),))(scn)
+    out = rollout_batch(scn, config, base, observer)
     costs, ratios = mission_cost(out.metrics, reference, config, spec.weights)
     live = ~out.metrics.standard.diverged
     loss = aggregate(costs, spec.risk, spec.cvar_fraction) + guard_penalty(ratios, live, spec.weights)
@@ -240,5 +246,5 @@ def variant_metrics(variants, base, config, growth_threshold: float = 5.0):
 @functools.partial(jax.jit, static_argnames=("config", "growth_threshold"))
 def _forward(variants, base, config, growth_threshold):
     observer = cached_observer(growth_threshold)
-    out = jax.vmap(lambda s: rollout(s, config, observer), in_axes=(batch_in_axes(variants, base),))(variants)
+    out = rollout_batch(variants, config, base, observer)
     return mission_metrics(out.metrics.standard, config), out.metrics.standard.diverged
