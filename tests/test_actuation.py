@@ -138,6 +138,26 @@ def test_rotor_saturation_changes_the_wrench_direction(actuator):
     np.testing.assert_array_equal(np.asarray(act.clip_wrench(tau, actuator)), np.asarray(tau))
 
 
+def test_saturated_flags_exactly_the_commands_the_clipping_changes(actuator):
+    rng = np.random.default_rng(7)
+    tau = jnp.asarray(_absurd_commands(rng, 5000))
+    for actuation, clip in (("rotors", lambda u: act.rotor_command(u, actuator) != act.unmix(u, actuator)),
+                            ("limits", lambda u: act.clip_wrench(u, actuator) != u)):
+        flag = np.asarray(jax.vmap(lambda u: act.saturated(u, actuator, actuation))(tau))
+        changed = np.asarray(jax.vmap(lambda u: jnp.any(clip(u)))(tau))
+        np.testing.assert_array_equal(flag, changed)
+        assert 0 < flag.sum() < len(flag)  # both kinds of command among the samples
+    assert not np.any(np.asarray(jax.vmap(lambda u: act.saturated(u, actuator, "ideal"))(tau)))
+    # by hand: hover of the heaviest phase is inside both; 4 rotors at 10 N give at most T = 40 N, so
+    # T = 41 N saturates the rotors; the roll case above (rotor 2 asked for 11.5 N) saturates the rotors
+    # but not the box of "limits"
+    hover = jnp.asarray([MASSES[-1] * GRAVITY, 0.0, 0.0, 0.0])
+    assert not act.saturated(hover, actuator, "rotors") and not act.saturated(hover, actuator, "limits")
+    assert act.saturated(jnp.asarray([41.0, 0.0, 0.0, 0.0]), actuator, "rotors")
+    roll = jnp.asarray([38.0, 4.0, 0.0, 0.0])
+    assert act.saturated(roll, actuator, "rotors") and not act.saturated(roll, actuator, "limits")
+
+
 # 4. wrench limits
 
 

@@ -9,6 +9,7 @@ import textwrap
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import matplotlib.image
 import numpy as np
 import pytest
@@ -50,6 +51,24 @@ def _switching_base():
     """The paper scenario with switches at 1 and 2 s, so a 3 s run crosses two."""
     sched = qs.make_schedule([1.0, 2.0], [1, 2, 3])
     return dataclasses.replace(qs.paper_scenario(), plant_schedule=sched, controller_schedule=sched)
+
+
+def test_saturation_fraction_counts_the_clipped_rotor_commands():
+    # rotors without lag apply the clipped command at once, so the saved rotor thrusts show every
+    # saturated step as a rotor exactly at 0 or at rotor_thrust_max (the paper's 2 m start asks for far
+    # more than 4 x 10 N at first); independent of the observer and of realism.actuation.saturated
+    base = _switching_base()
+    base = dataclasses.replace(base, actuator=dataclasses.replace(base.actuator, motor_time_constant=jnp.asarray(0.0)))
+    config = _config(actuation="rotors")
+    res = sw.run_sweep(sw.SweepSpec(), 2, 0, config, base, chunk_size=2, progress=False)
+    traj = qs.rollout_jit(base, dataclasses.replace(config, save_every=1)).trajectory
+    f = np.asarray(traj.state.rotor_thrust)[1:]  # after step k: the thrusts applied over it
+    at_limit = np.any((f == 0.0) | (f == float(base.actuator.rotor_thrust_max)), axis=1)
+    expected = at_limit.mean()
+    assert 0.0 < expected < 1.0
+    np.testing.assert_allclose(res.columns["saturation_fraction"], expected, rtol=1e-12)
+    ideal = sw.run_sweep(sw.SweepSpec(), 2, 0, _config(), _switching_base(), chunk_size=2, progress=False)
+    np.testing.assert_array_equal(ideal.columns["saturation_fraction"], 0.0)
 
 
 def test_identical_variants_reproduce_single_rollout():

@@ -33,6 +33,7 @@ class Sample(NamedTuple):
         r_norm: ||r_sigma||.
         plant_mode: 0-based payload phase.
         controller_mode: 0-based controller subsystem.
+        saturated: bool, the actuator cannot apply the command tau_k as asked (``realism.actuation.saturated``).
         live: False once the variant has diverged (this step included): observers should ignore it.
         diverged_now: the step that flags divergence.
     """
@@ -48,6 +49,7 @@ class Sample(NamedTuple):
     r_norm: jax.Array
     plant_mode: jax.Array
     controller_mode: jax.Array
+    saturated: jax.Array
     live: jax.Array
     diverged_now: jax.Array
 

@@ -59,6 +59,7 @@ from quadswitch_jax.realism.actuation import (
     mix,
     motor_response,
     rotor_command,
+    saturated,
 )
 from quadswitch_jax.realism.lateral import tilt_reference, with_tilt
 from quadswitch_jax.realism.sensing import delayed, measure, push
@@ -217,7 +218,8 @@ def step(carry, scenario: Scenario, derived: Derived, config: SimConfig, observe
     diverged_now = ~state.diverged & (~finite | (xi > config.divergence_bound))
     diverged = state.diverged | diverged_now
     sample = Sample(state.step, t, e, e_dot, state.plant.position, state.plant.velocity, tau_start, out.rho,
-                    out.r_norm, sigma_p, sigma_c, ~diverged, diverged_now)
+                    out.r_norm, sigma_p, sigma_c, saturated(out.tau, scenario.actuator, config.actuation), ~diverged,
+                    diverged_now)
     metrics = observer.update(metrics, sample, scenario, config)
     # A diverged variant keeps its last good state; the step counter still advances (time stays k dt).
     keep = lambda old, nw: jnp.where(diverged, old, nw)  # noqa: E731

@@ -145,6 +145,22 @@ def rotor_command(tau, actuator) -> jax.Array:
     return jnp.clip(unmix(tau, actuator), 0.0, actuator.rotor_thrust_max)
 
 
+def saturated(tau, actuator, actuation: str) -> jax.Array:
+    """``()`` bool: the actuation cannot apply the commanded wrench tau as asked.
+
+    ``"limits"``: some component of tau lies outside its box (:func:`clip_wrench` changes it);
+    ``"rotors"``: some rotor of :func:`unmix` (tau) lies outside [0, rotor_thrust_max] (:func:`rotor_command`
+    clips it); ``"ideal"``: never. The motor lag is not saturation (it delays, it does not clip).
+    """
+    if actuation == "limits":
+        thrust_out = (tau[0] < actuator.thrust_min) | (tau[0] > actuator.thrust_max)
+        return thrust_out | jnp.any(jnp.abs(tau[1:]) > actuator.torque_max)
+    if actuation == "rotors":
+        f = unmix(tau, actuator)
+        return jnp.any((f < 0.0) | (f > actuator.rotor_thrust_max))
+    return jnp.zeros((), bool)
+
+
 def motor_response(f_now, f_command, actuator, s) -> jax.Array:
     """Rotor thrusts at time s into an interval with the command held, from f' = (f_command - f) / tm.
 

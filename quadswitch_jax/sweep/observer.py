@@ -5,7 +5,8 @@ Per variant, no trajectory stored: RMS and max |e| after the transient (``SimCon
 default 5 s), the largest |e| between each plant switch and the next, the time to re-settle after
 each switch (switches inside the transient window are not scored: their peak and settle time are
 NaN), control effort, peak thrust, largest lateral distance, divergence
-(``SimConfig.divergence_bound`` on ||xi||; the core freezes a diverged variant). *Settled* means
+(``SimConfig.divergence_bound`` on ||xi||; the core freezes a diverged variant), and the fraction of
+the run's control steps whose command the actuator saturates (0 with ideal actuation). *Settled* means
 |e_i - e_i*| <= ``settle_band_i`` for every i, with e* = (-m g / (D_z K1_z), 0, 0, 0) the static
 error of the law (5a) once rho ~ 0 (the PD gravity offset of docs/model.md) for the active plant
 mass and controller gains; default bands 5 mm on z and 0.5 deg on the attitudes.
@@ -54,6 +55,7 @@ METRIC_COLUMNS = (
     *((f"effort_{name}", unit, f"control effort of {name.rsplit('_', 1)[0]}") for name, unit in _EFFORTS),
     ("max_thrust_N", "N", "peak thrust"),
     ("max_lateral_m", "m", "max lateral"),
+    ("saturation_fraction", "fraction", "fraction of control steps whose command the actuator saturates (whole run)"),
     ("diverged", "flag", "diverged"),
     ("diverged_time_s", "s", "divergence time"),
     ("n_switches", "count", "plant switches before t_final"),
@@ -86,6 +88,7 @@ class SweepMetrics(NamedTuple):
         segment_last_out: ``(K+1,)`` s, last sample time in the segment outside the settle band (-1: none).
         segment_out_now: ``(K+1,)`` bool, the segment's latest sample was outside the band.
         max_lateral: ``()`` m, max horizontal distance from ``lateral.position_ref`` ((0, 0) by default).
+        saturated_steps: ``()`` int32, live steps whose command the actuator saturates (``Sample.saturated``).
     """
 
     standard: Metrics
@@ -93,6 +96,7 @@ class SweepMetrics(NamedTuple):
     segment_last_out: jax.Array
     segment_out_now: jax.Array
     max_lateral: jax.Array
+    saturated_steps: jax.Array
 
     @property
     def sum_sq_error(self):
@@ -132,6 +136,7 @@ def _init(scenario, config) -> SweepMetrics:
         segment_last_out=jnp.full((k + 1,), -1.0, dtype),
         segment_out_now=jnp.zeros((k + 1,), bool),
         max_lateral=jnp.zeros((), dtype),
+        saturated_steps=jnp.zeros((), jnp.int32),
     )
 
 
@@ -168,6 +173,7 @@ def make_observer(settle_band: tuple = DEFAULT_SETTLE_BAND) -> Observer:
             segment_last_out=jnp.where(here & out, s.t, c.segment_last_out),
             segment_out_now=jnp.where(here, out, c.segment_out_now),
             max_lateral=jnp.where(live, jnp.maximum(c.max_lateral, lateral), c.max_lateral),
+            saturated_steps=c.saturated_steps + (live & s.saturated).astype(jnp.int32),
         )
 
     return Observer(_init, update)
@@ -217,6 +223,8 @@ def finalize(m: SweepMetrics, scenario: Scenario, config: SimConfig, spec: Sweep
         fixed[f"effort_{name}"] = effort[i]
     fixed["max_thrust_N"] = m.max_thrust
     fixed["max_lateral_m"] = m.max_lateral
+    live_steps = jnp.where(m.diverged, m.diverged_step, config.n_steps)  # the flagged step is not live
+    fixed["saturation_fraction"] = m.saturated_steps.astype(dtype) / jnp.maximum(live_steps, 1).astype(dtype)
     fixed["diverged"] = m.diverged
     fixed["diverged_time_s"] = jnp.where(m.diverged, m.diverged_step.astype(dtype) * dt, jnp.nan)
     fixed["n_switches"] = jnp.sum(occurred).astype(jnp.int32)

@@ -93,4 +93,12 @@ from quadswitch_jax.tune.reparam import (
     to_unconstrained,
     with_tuned,
 )
-from quadswitch_jax.tune.verdict import DEFAULT_GUARDS, GUARD_FLOORS, Verdict, guard_check, verdict_from_summaries, write_verdict
+from quadswitch_jax.tune.verdict import (
+    DEFAULT_GUARDS,
+    GUARD_FLOORS,
+    Verdict,
+    guard_check,
+    reported_metrics,
+    verdict_from_summaries,
+    write_verdict,
+)

@@ -52,6 +52,7 @@ from quadswitch_jax.tune.reparam import (
 from quadswitch_jax.tune.verdict import (
     DEFAULT_GUARDS,
     Verdict,
+    reported_metrics,
     verdict_from_summaries,
     write_verdict,
 )
@@ -484,7 +485,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
         runs = [run_sweep(spec, s.n_test, seed, config, scn, progress=progress, devices=devices) for scn in (base, tuned_base)]
         adt = {"base_s": adt_before, "tuned_s": adt_after, "schedule_s": schedule_adt, "respected": adt_ok} if switched else {}
         verdict = verdict_from_summaries(runs[0].summary, runs[1].summary, seed=seed, guards=s.guards,
-                                         tolerance=s.guard_tolerance, adt=adt)
+                                         tolerance=s.guard_tolerance, adt=adt, metrics=reported_metrics(config.actuation))
         columns = (runs[0].columns, runs[1].columns)
         if out_dir is not None:
             write_verdict(verdict, *columns, Path(out_dir), plots=plots)

@@ -28,7 +28,12 @@ REPORTED = ("rms_e_z_m", "max_e_z_m", "rms_e_phi_rad", "rms_e_theta_rad", "rms_e
             "max_thrust_N", "effort_T_N2s", "effort_tau_psi_N2m2s")
 """Metrics in the verdict's table (the guarded ones, height tracking, peak thrust and effort)."""
 
-_SCALE = {"m": (100.0, "cm"), "rad": (math.degrees(1.0), "deg")}
+
+def reported_metrics(actuation: str) -> tuple[str, ...]:
+    """:data:`REPORTED`, and the saturation fraction where the actuation can saturate (not ``"ideal"``)."""
+    return REPORTED if actuation == "ideal" else (*REPORTED, "saturation_fraction")
+
+_SCALE = {"m": (100.0, "cm"), "rad": (math.degrees(1.0), "deg"), "fraction": (100.0, "%")}
 
 
 def _unit(name: str) -> tuple[float, str]:
@@ -141,10 +146,11 @@ class Verdict:
 
 
 def verdict_from_summaries(base_summary: dict, tuned_summary: dict, *, seed: int, guards=DEFAULT_GUARDS,
-                           tolerance: float = 0.05, adt: dict | None = None, headline_metric: str = "rms_e_z_m") -> Verdict:
+                           tolerance: float = 0.05, adt: dict | None = None, headline_metric: str = "rms_e_z_m",
+                           metrics=REPORTED) -> Verdict:
     b, t = _quantile(base_summary, headline_metric, "q50"), _quantile(tuned_summary, headline_metric, "q50")
     headline = {"metric": headline_metric, "quantile": "q50", "base": b, "tuned": t, "change": relative_change(b, t)}
-    return Verdict(int(base_summary["n_variants"]), seed, comparison_rows(base_summary, tuned_summary),
+    return Verdict(int(base_summary["n_variants"]), seed, comparison_rows(base_summary, tuned_summary, metrics),
                    guard_check(base_summary, tuned_summary, guards, tolerance), headline, tolerance, adt or {})
 
 
