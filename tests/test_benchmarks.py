@@ -39,6 +39,7 @@ for name, options, observer in ablation.ROWS:
     cfg = dataclasses.replace(qs.paper_config(t_final=0.005, save_every=5), **options)
     qs.validate_config(cfg)
     out["ablation"].append(ablation.measure(base, cfg, observer, 4, 1))
+out["outputs"] = load("outputs").measure(100, 1)
 print(json.dumps(out, default=float))
 """
 
@@ -61,6 +62,29 @@ def test_benchmark_measuring_functions_run_in_float32():
     _sane(p["variants_per_s"])
     for key in ("gradient_no_remat", "gradient_remat"):
         assert out["gradient"][key]["ratio_to_forward"] > 0 and out["gradient"][key]["peak_gib"] > 0
+    w = out["outputs"]
+    assert w["rows"] == 100 and w["write_s_median"] > 0 and w["bytes"]["metrics.csv"] > 100 * w["columns"]
     assert len(out["ablation"]) == 9
     for r in out["ablation"]:
         _sane(r["variant_steps_per_s"])
+
+
+def test_device_check_runs_in_smoke_mode_on_cpu(tmp_path):
+    import os
+
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    env.pop("JAX_ENABLE_X64", None)
+    out = tmp_path / "device.json"
+    proc = subprocess.run(["bash", str(BENCH / "device_check.sh"), "--smoke", "--json", str(out)], capture_output=True,
+                          text=True, env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(out.read_text())
+    assert result == json.loads(proc.stdout)
+    assert result["smoke"] and result["machine"]["backend"] == "cpu"
+    assert [r["batch"] for r in result["closed_loop"]] == [4, 8]
+    assert all(r["variant_steps_per_s"] > 0 for r in result["closed_loop"])
+    assert result["paper_sweep"]["variants_per_s"] > 0 and result["paper_sweep"]["estimate_million_60s_s"] > 0
+    assert result["gradient"]["gradient_remat"]["ratio_to_forward"] > 0
+    # no 10^6 point in smoke mode: the throughput target is not met (not measured), and says so
+    assert result["targets"]["closed_loop_1e9_at_1e6"] == {"target": 1e9, "measured": None, "met": False}
+    assert "| paper sweep" in proc.stderr

@@ -17,7 +17,9 @@ evaluation), as accurate as they are, instead of the derivative of the polynomia
 the float64 derivative).
 
 Float64 arrays (``jax_enable_x64``, the reference and gradient checks) take ``jnp.sin``/``jnp.cos``:
-the polynomials are accurate to float32 only.
+the polynomials are accurate to float32 only. So do other backends (``jax.default_backend()`` at trace
+time is not ``"cpu"``): the polynomial's gain was measured on XLA CPU's loop emitter only, and GPUs have
+fast sin/cos of their own (not measured here: no GPU was available; ``benchmarks/device_check.sh``).
 """
 
 from __future__ import annotations
@@ -32,9 +34,9 @@ _COS = (4.166664568298827e-2, -1.388731625493765e-3, 2.443315711809948e-5)  # 1 
 
 
 def sincos(x):
-    """(sin x, cos x), elementwise; polynomial in float32 (see the module docstring), exact in float64."""
+    """(sin x, cos x), elementwise; polynomial in float32 on CPU (see the module docstring), else jnp's."""
     x = jnp.asarray(x)
-    if x.dtype == jnp.float64:
+    if x.dtype == jnp.float64 or jax.default_backend() != "cpu":
         return jnp.sin(x), jnp.cos(x)
     return _sincos_polynomial(x)
 
