@@ -366,6 +366,9 @@ def test_cli_writes_metrics_summary_plots_and_refuses_bad_resume(tmp_path):
     assert len(rows) == 5 and rows[0].startswith("variant,rms_e_z_m")
     z = np.load(out / "metrics.npz")
     assert z["max_e_z_m"].shape == (4,) and z["switch_peak_abs_e"].shape == (4, 8, 4)
+    header, *body = [r.split(",") for r in rows]
+    for j, name in enumerate(header):  # the CSV reads back to the npz values exactly (nan and inf included)
+        np.testing.assert_array_equal(np.array([float(r[j]) for r in body]).astype(z[name].dtype), z[name], err_msg=name)
     for name in ("hist_metrics.png", "error_vs_mass.png", f"worst_1_variant{s['worst_variants'][0]}_errors.png"):
         img = matplotlib.image.imread(out / name)
         assert img.shape[0] > 200 and img[..., :3].std() > 0.05  # a real, non-blank figure

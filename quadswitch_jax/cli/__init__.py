@@ -14,7 +14,7 @@ import sys
 from quadswitch_jax.cli.common import run_command
 
 COMMANDS = {"simulate": "quadswitch_jax.cli.simulate", "sweep": "quadswitch_jax.cli.sweep",
-            "tune": "quadswitch_jax.cli.tune", "analyze": "quadswitch_jax.cli.analyze"}
+            "tune": "quadswitch_jax.cli.tune", "analyze": "quadswitch_jax.cli.analyze", "merge": "quadswitch_jax.cli.merge"}
 """Sub-command name -> its module (imported when the parser is built; JAX itself only when a command runs)."""
 
 

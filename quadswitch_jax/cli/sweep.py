@@ -3,6 +3,11 @@
 Writes into ``--out``: ``sweep_manifest.json`` and ``chunks/`` (for ``--resume``), ``metrics.npz``
 and ``metrics.csv`` (one row per variant), ``summary.json`` and the figures (histograms, error vs
 payload mass, worst-case trajectories re-simulated).
+
+Beyond one process: ``--shard I/M`` runs one of M slices of the sweep (a scheduler's job array; ``quadswitch
+merge`` joins them), and ``--coordinator HOST:PORT --num-processes N --process-id I`` (or ``--distributed``,
+which lets ``jax.distributed.initialize()`` read a cluster launcher's environment, e.g. SLURM) runs N
+cooperating processes: each its shard under ``--out/shards/``, process 0 merging into ``--out``.
 """
 
 from __future__ import annotations
@@ -51,11 +56,70 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
                     help="sampled variants that break a rule (e.g. (9e), a roll beyond pi/2) are found before anything "
                          "runs: refuse the sweep (default), or drop them: left out of every statistic, counted as "
                          "n_invalid, flagged in the 'invalid' column"),
+    ap.add_argument("--shard", type=_shard_arg, default=None, metavar="I/M",
+                    help="run only slice I of M (I from 0) of the seeded variant set, e.g. one job of a job array; "
+                         "its rows are those of the whole sweep; join the M directories with `quadswitch merge`")
+    ap.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                    help="jax.distributed coordinator (process 0's host and a free port): run this sweep as one of "
+                         "--num-processes cooperating processes")
+    ap.add_argument("--num-processes", type=positive_int, default=None, help="processes of the distributed sweep")
+    ap.add_argument("--process-id", type=int, default=None, help="this process's index in [0, --num-processes)")
+    ap.add_argument("--distributed", action="store_true",
+                    help="join a distributed sweep whose coordinator, size and index jax.distributed.initialize() reads "
+                         "from the cluster launcher's environment (e.g. SLURM)")
+    ap.add_argument("--init-timeout", type=positive_int, default=300,
+                    help="seconds a distributed sweep's processes wait for each other to connect (default 300)")
+    ap.add_argument("--heartbeat-timeout", type=positive_int, default=100,
+                    help="seconds without a heartbeat before a distributed sweep declares a process dead and stops "
+                         "every process (default 100)")
     ap.add_argument("--no-plots", action="store_true", help="skip the figures")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     from quadswitch_jax.cli.options import add_model_arguments
 
     return add_model_arguments(ap, several_controllers=True)
+
+
+def _shard_arg(text: str) -> tuple[int, int]:
+    from quadswitch_jax.sweep.shards import parse_shard
+
+    try:
+        return parse_shard(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err).removeprefix("--shard must be ")) from None
+
+
+def distributed_options(args) -> dict | None:
+    """The ``jax.distributed.initialize`` arguments asked for on the command line, checked (None: one process)."""
+    given = {k: getattr(args, k) for k in ("coordinator", "num_processes", "process_id") if getattr(args, k) is not None}
+    if not given and not args.distributed:
+        return None
+    if args.distributed and given:
+        raise ValueError("--distributed reads the cluster's environment: leave out --coordinator, --num-processes "
+                         "and --process-id (or give all three without --distributed)")
+    if given and len(given) < 3:
+        missing = sorted({"coordinator", "num_processes", "process_id"} - set(given))
+        raise ValueError(f"a distributed sweep needs --coordinator, --num-processes and --process-id; missing "
+                         f"{', '.join('--' + m.replace('_', '-') for m in missing)}")
+    if given:
+        host, sep, port = args.coordinator.rpartition(":")
+        if not (sep and host and port.isdigit() and 0 < int(port) < 65536):
+            raise ValueError(f"--coordinator must be HOST:PORT (port 1-65535); got {args.coordinator!r}")
+        if not 0 <= args.process_id < args.num_processes:
+            raise ValueError(f"--process-id must be in [0, --num-processes = {args.num_processes}); got {args.process_id}")
+    if args.shard is not None:
+        raise ValueError("--shard and a distributed sweep exclude each other: the processes of a distributed sweep "
+                         "take their shards themselves")
+    return {"coordinator_address": given.get("coordinator"), "num_processes": given.get("num_processes"),
+            "process_id": given.get("process_id")}
+
+
+def initialize_distributed(options: dict, timeout_s: int = 300, heartbeat_s: int = 100) -> None:
+    """``jax.distributed.initialize`` with CPU collectives (gloo) and the given timeouts, before any JAX work."""
+    import jax
+
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(**{k: v for k, v in options.items() if v is not None},
+                               initialization_timeout=int(timeout_s), heartbeat_timeout_seconds=int(heartbeat_s))
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -76,6 +140,14 @@ def sweep_main(args, argv) -> dict:
     from quadswitch_jax.cli.options import controller_names
 
     names = controller_names(args.controller)
+    distributed = distributed_options(args)
+    if (distributed is not None or args.shard is not None) and len(names) > 1:
+        raise ValueError("--shard and distributed sweeps run one --controller at a time (one job per controller)")
+    if distributed is not None:
+        if args.out is None:
+            raise ValueError("a distributed sweep needs --out (a directory every process can reach)")
+        initialize_distributed(distributed, args.init_timeout, args.heartbeat_timeout)
+        return _distributed_sweep(args, argv, names[0], args.out)
     if args.worst < 0:
         raise ValueError(f"--worst must be >= 0; got {args.worst}")
     out = args.out or Path("runs") / _dt.datetime.now().strftime("sweep-%Y%m%d-%H%M%S")
@@ -93,16 +165,10 @@ their ``<name>/`` directories)."""
 
 
 def _claim(args, out, marker="sweep_manifest.json"):
-    """Hold ``out`` while this process writes it (process 0 only: the one writer of a multi-host sweep)."""
-    import contextlib
-
-    import jax
-
+    """Hold ``out`` while this process writes it (each process of a distributed sweep holds its own shard's)."""
     from quadswitch_jax import outdir
     from quadswitch_jax.controllers import CONTROLLERS
 
-    if jax.process_index() != 0:
-        return contextlib.nullcontext()
     return outdir.claim(out, SWEEP_OUTPUTS + tuple(CONTROLLERS), overwrite=args.overwrite, resume=args.resume,
                         marker=marker)
 
@@ -117,16 +183,15 @@ def _compare(args, argv, names, prepared, out) -> dict:
 
     rows = compare.comparison_rows(summaries)
     table = compare.markdown_table(rows)
-    if jax.process_index() == 0:
-        outdir.write_text(out / "comparison.json", json.dumps(rows, indent=1))
-        outdir.write_text(out / "comparison.md", table)
-        if not args.no_plots:
-            import numpy as np
+    outdir.write_text(out / "comparison.json", json.dumps(rows, indent=1))
+    outdir.write_text(out / "comparison.md", table)
+    if not args.no_plots:
+        import numpy as np
 
-            from quadswitch_jax.sweep import plots as sweep_plots
+        from quadswitch_jax.sweep import plots as sweep_plots
 
-            columns = {name: dict(np.load(out / name / "metrics.npz")) for name in names}
-            sweep_plots.save_comparison_figure(columns, out / "comparison.png")
+        columns = {name: dict(np.load(out / name / "metrics.npz")) for name in names}
+        sweep_plots.save_comparison_figure(columns, out / "comparison.png")
     print(table)
     return {"comparison": rows, "summaries": summaries}
 
@@ -147,7 +212,10 @@ def _prepare(args, controller):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)  # warned once, and kept, by the sweep itself
         spec = sweep.validate_spec(spec, base, config, probe=0)  # the variants themselves: check_variants below
-    sweep.check_variants(spec, base, config, args.n, args.seed, invalid=args.invalid)  # every variant, before any work
+    lo, hi = sweep.shard_range(args.n, *args.shard) if args.shard is not None else (0, args.n)
+    if hi <= lo:
+        raise ValueError(f"--shard {args.shard[0]}/{args.shard[1]}: more shards than variants (--n {args.n})")
+    sweep.check_variants(spec, base, config, hi, args.seed, invalid=args.invalid, start=lo)  # every variant, before any work
     columns = sweep.column_names(spec, base, config)
     if args.worst_metric not in columns:
         raise ValueError(f"--worst-metric {args.worst_metric!r} is not a column of this sweep; columns: {', '.join(columns)}")
@@ -157,56 +225,113 @@ def _prepare(args, controller):
     return base, config, spec
 
 
+def _distributed_sweep(args, argv, controller, out) -> dict:
+    """This process's shard under ``out/shards/``; after every process is done, process 0 merges into ``out``."""
+    import jax
+
+    from quadswitch_jax.sweep import shards
+
+    me, count = jax.process_index(), jax.process_count()
+    args.shard = (me, count)
+    prepared = _prepare(args, controller)
+    own = shards.shard_dir(out, me, count)
+    with _claim(args, own):
+        summary = _sweep_into(args, argv, own, *prepared, plots=False)
+    print(f"[process {me}/{count}] shard done; waiting for the others", file=sys.stderr)
+    shards.barrier("quadswitch_sweep_done", 24 * 3600.0)
+    if me != 0:
+        return summary
+    merge_args = argparse.Namespace(dirs=[own.parent], out=out, overwrite=True, no_plots=args.no_plots,
+                                    worst=args.worst, worst_metric=args.worst_metric)
+    return merge_into(merge_args, argv, from_shards=True)
+
+
+def merge_into(args, argv, from_shards: bool = False) -> dict:
+    """``quadswitch merge``: the shards in ``args.dirs`` joined into ``args.out``, written as one run writes it.
+    ``from_shards``: process 0 of a distributed sweep, whose ``--out`` holds the shards (its merged outputs
+    are replaced; the shards are left)."""
+    from quadswitch_jax import outdir
+    from quadswitch_jax.sweep import shards
+
+    result, manifest = shards.merge_shards(args.dirs)
+    out = Path(args.out)
+    outputs = tuple(p for p in SWEEP_OUTPUTS if p not in ("sweep_manifest.json", "chunks"))
+    holder = outdir.locked(out) if from_shards else outdir.claim(out, outputs, overwrite=args.overwrite)
+    with holder:
+        result.summary["provenance"]["command"] = [Path(sys.argv[0]).name] + list(argv)
+        spec, seed, _, config, base = shards.sweep_inputs(manifest)
+        _write_results(args, result, out, spec, seed, config, base)
+    summary = result.summary
+    print(f"merged {summary['n_shards']} shards: {summary['n_variants']} variants, diverged {summary['n_diverged']} "
+          f"= {summary['failure_rate']:.4f}; wrote {out}/summary.json, metrics.npz, metrics.csv"
+          + ("" if args.no_plots else ", figures"))
+    return summary
+
+
+def _write_results(args, result, out, spec, seed, config, base, plots: bool = True) -> None:
+    """metrics.npz/.csv, the figures (unless ``--no-plots`` or not ``plots``) and summary.json of a sweep's result."""
+    from quadswitch_jax import outdir, sweep
+
+    import time
+
+    summary = result.summary
+    t0 = time.perf_counter()
+    sweep.write_outputs(result, out)
+    summary["output_write_s"] = time.perf_counter() - t0  # metrics.npz, metrics.csv, summary.json
+    if plots and not args.no_plots:
+        from quadswitch_jax.sweep import plots as sweep_plots
+
+        sweep_plots.save_sweep_figures(result.columns, out)
+        first = (summary.get("shard") or {}).get("start", 0)  # rows of a shard keep the sweep's variant indices
+        worst = sweep.worst_variants(result.columns, args.worst_metric, args.worst)
+        if worst:
+            cfg = dataclasses.replace(config, save_every=max(1, config.n_steps // 2000))
+            sweep_plots.save_worst_cases(spec, seed, worst, cfg, base, out, result.columns, first=first)
+        summary["worst_variants"] = [first + i for i in worst]
+    outdir.write_text(out / "summary.json", json.dumps(sweep._jsonable(summary), indent=1))
+
+
 def _one_sweep(args, argv, controller, out, prepared=None) -> dict:
     base, config, spec = prepared if prepared is not None else _prepare(args, controller)
     with _claim(args, out):  # after every check: refused inputs write nothing
         return _sweep_into(args, argv, out, base, config, spec)
 
 
-def _sweep_into(args, argv, out, base, config, spec) -> dict:
+def _sweep_into(args, argv, out, base, config, spec, plots: bool = True) -> dict:
     import jax
 
-    from quadswitch_jax import outdir, sweep
+    from quadswitch_jax import sweep
 
     budget = None if args.memory_budget_gb is None else int(args.memory_budget_gb * (1 << 30))
     print(f"quadswitch sweep: {args.n} variants, seed {args.seed}, {config.controller} controller, {config.plant} plant, "
           f"{config.actuation} actuation, {config.sensors} sensors{', lateral loop' if config.lateral else ''}; "
           f"{config.n_steps} steps of {config.dt:g} s, "
-          f"{'float64' if args.x64 else 'float32'}, {len(jax.devices())} device(s), output in {out}", file=sys.stderr)
+          f"{'float64' if args.x64 else 'float32'}, {len(jax.local_devices())} device(s)"
+          f"{'' if args.shard is None else ', shard %d/%d' % tuple(args.shard)}, output in {out}", file=sys.stderr)
     import quadswitch_jax as qs
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", qs.PhysicalPlausibilityWarning)  # e.g. the paper's base: kept in the summary
         result = sweep.run_sweep(spec, args.n, args.seed, config, base, out=out, chunk_size=args.chunk_size,
                                  memory_budget=budget, resume=args.resume, progress=not args.no_progress,
-                                 block_width=args.block_width, invalid=args.invalid)
+                                 block_width=args.block_width, invalid=args.invalid, shard=args.shard)
     summary = result.summary
     summary["provenance"]["command"] = [Path(sys.argv[0]).name] + list(argv)
     summary["warnings"] = sorted({str(w.message) for w in caught if issubclass(w.category, qs.PhysicalPlausibilityWarning)})
     for note in summary["warnings"]:
         print(f"warning: {note}", file=sys.stderr)
-    if jax.process_index() == 0:
-        sweep.write_outputs(result, out)
-        if not args.no_plots:
-            from quadswitch_jax.sweep import plots as sweep_plots
-
-            sweep_plots.save_sweep_figures(result.columns, out)
-            worst = sweep.worst_variants(result.columns, args.worst_metric, args.worst)
-            if worst:
-                cfg = dataclasses.replace(config, save_every=max(1, config.n_steps // 2000))
-                sweep_plots.save_worst_cases(spec, args.seed, worst, cfg, base, out, result.columns)
-            summary["worst_variants"] = worst
-            outdir.write_text(out / "summary.json", json.dumps(sweep._jsonable(summary), indent=1))
+    _write_results(args, result, out, spec, args.seed, config, base, plots=plots)
     lo, hi = summary["failure_rate_ci95"]
     asked = summary["chunk_size_requested"]
     rounded = (f" (--chunk-size {asked} rounded up to a multiple of block width {summary['block_width']} x "
                f"{len(summary['devices'])} device(s))" if asked is not None and asked != summary["chunk_size"] else "")
     print(f"[{config.controller}] diverged {summary['n_diverged']}/{summary['n_variants']} = {summary['failure_rate']:.4f} "
           f"(95 % CI {lo:.4f} - {hi:.4f}); chunk {summary['chunk_size']}{rounded}, compile {summary['compile_time_s'] or 0:.1f} s, "
-          f"wall {summary['wall_time_s']:.1f} s, {summary['variants_per_s'] or 0:.1f} variants/s")
+          f"wall {summary['wall_time_s']:.1f} s, {summary['variants_per_s'] or 0:.1f} variants/s; tables written in "
+          f"{summary['output_write_s']:.1f} s")
     q = summary["metrics"].get("max_e_z_m", {})
     if "q50" in q:
         print(f"max |e_z| after transient: median {q['q50'] * 100:.2f} cm, 95 % {q['q95'] * 100:.2f} cm, "
               f"99 % {q['q99'] * 100:.2f} cm; wrote {out}/summary.json, metrics.npz, metrics.csv"
-              + ("" if args.no_plots else ", figures"))
+              + ("" if args.no_plots or not plots else ", figures"))
     return summary

@@ -39,7 +39,9 @@ Where things are (every name below is also importable from this package):
   (:func:`make_observer`), :func:`settle_reference`, :func:`finalize`, the column table
   :data:`METRIC_COLUMNS`.
 - :mod:`~quadswitch_jax.sweep.runner`: :func:`run_sweep`, :class:`SweepResult`, chunk sizing, the
-  manifest and resume, multi-host gathering.
+  manifest and resume, :func:`shard_range`.
+- :mod:`~quadswitch_jax.sweep.shards`: :func:`merge_shards` (the shards of one sweep back into its
+  outputs), :func:`run_distributed` (one sweep over the processes of a ``jax.distributed`` job).
 - :mod:`~quadswitch_jax.sweep.stats`: :func:`wilson_interval`, :func:`summarize`.
 - :mod:`~quadswitch_jax.sweep.files`: :func:`write_outputs`, :func:`load_metrics`,
   :func:`worst_variants`, :func:`resimulate`.
@@ -82,8 +84,10 @@ from quadswitch_jax.sweep.runner import (
     bytes_per_variant,
     chunk_size_for_budget,
     run_sweep,
+    shard_range,
     sweep_config,
 )
+from quadswitch_jax.sweep.shards import merge_shards, run_distributed, shard_dir
 from quadswitch_jax.sweep.sampling import payload_bodies, sample_schedule, sample_variant, sample_variants
 from quadswitch_jax.sweep.spec import (
     DEFAULT_SPEC,
@@ -110,7 +114,7 @@ __all__ = [
     "BLOCK_WIDTH", "SweepResult", "SweepSpec", "available_memory_bytes", "block_width_for_budget", "bytes_per_variant", "check_variants", "chunk_size_for_budget",
     "column_names", "compare",
     "finalize", "load_metrics", "load_spec", "make_observer", "payload_bodies", "resimulate", "resolve_spec",
-    "run_sweep", "sample_schedule", "sample_variant", "sample_variants", "settle_reference", "spec_from_dict",
+    "run_sweep", "merge_shards", "run_distributed", "shard_dir", "shard_range", "sample_schedule", "sample_variant", "sample_variants", "settle_reference", "spec_from_dict",
     "spec_to_dict", "summarize", "sweep_config", "validate_spec", "wilson_interval", "worst_variants", "write_outputs",
 ]
 

@@ -30,25 +30,36 @@ def write_outputs(result: SweepResult, out) -> list[Path]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cols = result.columns
+    first = (result.summary.get("shard") or {}).get("start", 0)  # a shard's rows keep the sweep's variant indices
+    variant = np.arange(first, first + len(cols["diverged"]))
     with outdir.atomic_path(out / "metrics.npz") as tmp:  # each file whole or not at all (a killed run)
-        np.savez_compressed(tmp, variant=np.arange(len(cols["diverged"])), **cols, **result.arrays)
-    names = list(cols)
-    n = len(cols["diverged"])
+        np.savez_compressed(tmp, variant=variant, **cols, **result.arrays)
     with outdir.atomic_path(out / "metrics.csv") as tmp, open(tmp, "w") as f:
-        f.write(",".join(["variant"] + names) + "\n")
-        mats = [np.asarray(cols[k]) for k in names]
-        for i in range(n):
-            f.write(",".join([str(i)] + [_fmt(m[i]) for m in mats]) + "\n")
+        f.write(",".join(["variant", *cols]) + "\n")
+        _write_csv_rows(f, [variant, *cols.values()])
     outdir.write_text(out / "summary.json", json.dumps(_jsonable(result.summary), indent=1))
     return [out / "metrics.npz", out / "metrics.csv", out / "summary.json"]
 
 
-def _fmt(x) -> str:
-    if isinstance(x, (np.bool_, bool)):
-        return "1" if x else "0"
-    if np.issubdtype(np.asarray(x).dtype, np.integer):
-        return str(int(x))
-    return repr(float(x))
+CSV_BLOCK = 65536
+"""Rows formatted per write of ``metrics.csv`` (bounds the memory of the text, whatever the sweep's size)."""
+
+
+def _csv_format(column: np.ndarray) -> str:
+    """printf format of one column: integers and flags (0/1) as integers, floats with the digits that read
+    back to the same value (9 significant for float32, 17 for float64)."""
+    kind = column.dtype.kind
+    return "%d" if kind in "biu" else ("%.9g" if column.dtype.itemsize <= 4 else "%.17g")
+
+
+def _write_csv_rows(f, columns: list) -> None:
+    """The CSV rows of ``columns`` (each ``(n,)``), one printf per row, :data:`CSV_BLOCK` rows at a time."""
+    mats = [np.asarray(c) for c in columns]
+    row = ",".join(_csv_format(m) for m in mats)
+    n = len(mats[0])
+    for start in range(0, n, CSV_BLOCK):
+        lists = [m[start:start + CSV_BLOCK].tolist() for m in mats]
+        f.write("\n".join([row % r for r in zip(*lists)]) + "\n")
 
 
 def _jsonable(x):

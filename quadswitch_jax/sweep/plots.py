@@ -91,22 +91,24 @@ def save_sweep_figures(columns, out_dir) -> list[Path]:
     return paths
 
 
-def save_worst_cases(spec, seed, indices, config, base, out_dir, columns=None) -> list[Path]:
-    """Re-simulate the variants ``indices`` with a saved trajectory and write their error and
-    switching figures (``worst_<rank>_variant<i>_errors.png``, ``..._switching.png``)."""
+def save_worst_cases(spec, seed, indices, config, base, out_dir, columns=None, first: int = 0) -> list[Path]:
+    """Re-simulate the rows ``indices`` of ``columns`` (variant ``first + i``: a shard's rows start at its
+    first variant) with a saved trajectory and write their error and switching figures
+    (``worst_<rank>_variant<v>_errors.png``, ``..._switching.png``)."""
     from quadswitch_jax.sweep.files import resimulate
 
     out = Path(out_dir)
     paths = []
     for rank, i in enumerate(indices, start=1):
-        _, res = resimulate(spec, seed, int(i), config, base)
+        v = first + int(i)
+        _, res = resimulate(spec, seed, v, config, base)
         traj = res.trajectory
-        tag = f"worst_{rank}_variant{int(i)}"
+        tag = f"worst_{rank}_variant{v}"
         fig = plotting.fig_errors(traj)
         if columns is not None and bool(np.asarray(columns["diverged"])[i]):
-            fig.suptitle(f"variant {int(i)}: diverged at t = {float(np.asarray(columns['diverged_time_s'])[i]):.3f} s")
+            fig.suptitle(f"variant {v}: diverged at t = {float(np.asarray(columns['diverged_time_s'])[i]):.3f} s")
         else:
-            fig.suptitle(f"variant {int(i)}")
+            fig.suptitle(f"variant {v}")
         fig.tight_layout()
         for name, f in ((f"{tag}_errors.png", fig), (f"{tag}_switching.png", plotting.fig_switching(traj))):
             f.savefig(out / name, dpi=100)

@@ -12,11 +12,11 @@ header with the sweep's identity, its variant range and a CRC-32 per column, and
 checks every finished chunk before any work, refusing one that is not this sweep's, is truncated or
 fails its checksum. The output directory is locked while a run writes it (:mod:`quadswitch_jax.outdir`).
 
-Multi-host (not tested here): start every process with ``jax.distributed.initialize()``, then call
-:func:`run_sweep` with the same arguments on every process: the blocks go round robin over
-``jax.devices()`` of all hosts, each process runs those of its own devices, the rows are gathered with
-``multihost_utils.process_allgather`` (every process must have as many devices) and only process 0
-writes files. The output directory must be on a shared file system for resume.
+Shards: ``shard=(i, m)`` runs the i-th of m disjoint contiguous slices of the same seeded variant set
+(:func:`shard_range`), recorded as such in the manifest; :mod:`quadswitch_jax.sweep.shards` merges the
+shard directories into the outputs of one run, bit-identical (rows do not depend on where a variant ran).
+A process only ever runs on its own devices (``jax.local_devices()``): many processes, under
+``jax.distributed`` or a scheduler's job array, each run a shard (:func:`~quadswitch_jax.sweep.shards.run_distributed`).
 """
 
 from __future__ import annotations
@@ -158,19 +158,42 @@ def _versions() -> dict:
             "numpy": np.__version__, "format": FORMAT_VERSION}
 
 
-def _manifest(spec, seed, n, config, base, chunk_size, block_width) -> dict:
+def shard_range(n: int, index: int, count: int) -> tuple[int, int]:
+    """Variants ``[start, stop)`` of shard ``index`` of ``count`` over ``n`` variants: contiguous, disjoint,
+    covering 0..n-1, sizes differing by at most one."""
+    return index * n // count, (index + 1) * n // count
+
+
+def _check_shard(shard, n: int) -> tuple[int, int] | None:
+    if shard is None:
+        return None
+    ok = (isinstance(shard, (tuple, list)) and len(shard) == 2
+          and all(isinstance(x, (int, np.integer)) and not isinstance(x, bool) for x in shard))
+    if not ok or not (shard[1] >= 1 and 0 <= shard[0] < shard[1]):
+        raise ValueError(f"shard must be (index, count) with integers 0 <= index < count (--shard I/M, I from 0); got {shard!r}")
+    if shard[1] > n:
+        raise ValueError(f"shard count {shard[1]} exceeds the number of variants n = {n}: some shards would be empty")
+    return int(shard[0]), int(shard[1])
+
+
+def _manifest(spec, seed, n, config, base, chunk_size, block_width, shard=None, invalid="refuse") -> dict:
     from quadswitch_jax import io
 
+    shard_info = None
+    if shard is not None:
+        start, stop = shard_range(n, *shard)
+        shard_info = {"index": shard[0], "count": shard[1], "start": start, "stop": stop}
     return {"spec": spec_to_dict(spec), "seed": int(seed), "n_variants": int(n), "config": dataclasses.asdict(config),
             "base_scenario": io.scenario_to_dict(base), "dtype": str(jnp.asarray(base.vehicle.mass).dtype),
-            "versions": _versions(), "chunk_size": int(chunk_size), "block_width": int(block_width)}
+            "versions": _versions(), "chunk_size": int(chunk_size), "block_width": int(block_width),
+            "shard": shard_info, "invalid": invalid}
 
 
 def _json_roundtrip(x):
     return json.loads(json.dumps(x))
 
 
-_IDENTITY_KEYS = ("spec", "seed", "n_variants", "config", "base_scenario", "dtype", "versions")
+_IDENTITY_KEYS = ("spec", "seed", "n_variants", "config", "base_scenario", "dtype", "versions", "shard")
 
 
 def _check_resume(recorded: dict, asked: dict, out: Path) -> None:
@@ -189,7 +212,8 @@ def _digest(x) -> str:
 def _chunk_identity(manifest: dict) -> dict:
     """What every chunk file of a sweep carries in its header, and a resume checks: the seed, size, block
     width, chunk size, dtype and versions as they are, the spec, config and base scenario by digest."""
-    ident = {k: _json_roundtrip(manifest[k]) for k in ("seed", "n_variants", "block_width", "chunk_size", "dtype", "versions")}
+    ident = {k: _json_roundtrip(manifest[k]) for k in ("seed", "n_variants", "block_width", "chunk_size", "dtype", "versions",
+                                                       "shard")}
     ident.update({f"{k}_sha256": _digest(manifest[k]) for k in ("spec", "config", "base_scenario")})
     return ident
 
@@ -263,36 +287,22 @@ def _run_chunk(on, devices: tuple, start: int, stop: int, width: int) -> dict:
     """Rows ``start .. stop-1``: blocks of ``width`` variants, block j on ``devices[j % n]`` (dispatched
     together, so the devices run at once; ``on(device)`` gives its executable and inputs), the last block
     padded with copies of variant ``stop - 1``."""
-    nd, me = len(devices), jax.process_index()
+    nd = len(devices)
     n_blocks = -(-(stop - start) // width)
-    if jax.process_count() > 1:
-        n_blocks = -(-n_blocks // nd) * nd  # every process the same number of blocks, for the gather
     pending = []
     for j in range(n_blocks):
         d = devices[j % nd]
-        if d.process_index != me:
-            continue
         idx = np.minimum(np.arange(start + j * width, start + (j + 1) * width, dtype=np.int32), stop - 1)
         exe, base_d, key_d = on(d)
-        pending.append((j, exe(base_d, key_d, jax.device_put(idx, d))))
-    blocks = {j: jax.tree.map(np.asarray, r) for j, r in pending}
-    if jax.process_count() > 1:  # multi-host: every process gets every block
-        from jax.experimental import multihost_utils
-
-        mine = sorted(blocks)
-        every = multihost_utils.process_allgather(jax.tree.map(lambda *x: np.stack(x), *[blocks[j] for j in mine]),
-                                                  tiled=False)
-        for p in range(jax.process_count()):
-            owned = [j for j in range(n_blocks) if devices[j % nd].process_index == p]
-            for i, j in enumerate(owned):
-                blocks[j] = jax.tree.map(lambda x, p=p, i=i: np.asarray(x)[p, i], every)
-    return jax.tree.map(lambda *x: np.concatenate(x)[: stop - start], *[blocks[j] for j in range(n_blocks)])
+        pending.append(exe(base_d, key_d, jax.device_put(idx, d)))
+    blocks = [jax.tree.map(np.asarray, r) for r in pending]
+    return jax.tree.map(lambda *x: np.concatenate(x)[: stop - start], *blocks)
 
 
 def run_sweep(spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scenario | None = None, *,
               out: str | os.PathLike | None = None, chunk_size: int | None = None, memory_budget: int | None = None,
               resume: bool = False, progress: bool = True, devices=None, block_width: int | None = None,
-              invalid: str = "refuse") -> SweepResult:
+              invalid: str = "refuse", shard: tuple[int, int] | None = None) -> SweepResult:
     """Run ``n`` variants of ``base`` drawn from ``spec`` with ``seed``, chunked and spread over devices.
 
     Every variant runs through the same compiled block of ``block_width`` variants on one device, so a
@@ -313,11 +323,14 @@ def run_sweep(spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scena
         resume: continue the sweep recorded in ``out``; refused if anything recorded differs, or if a chunk
             file is not this sweep's, is truncated or fails its checksum.
         progress: progress bar on stderr.
-        devices: the devices to spread the blocks over (default all of ``jax.devices()``).
+        devices: the devices to spread the blocks over, all of this process (default ``jax.local_devices()``).
         block_width: variants per device per compiled call (default :func:`block_width_for_budget`).
         invalid: every sampled variant is validated before anything runs (:func:`~quadswitch_jax.sweep.spec.check_variants`);
             ``"refuse"`` (default): any invalid one refuses the sweep; ``"drop"``: they are left out of every
             statistic, counted as ``n_invalid`` and flagged in an ``invalid`` column.
+        shard: ``(i, m)``: run only shard i of m (0 <= i < m <= n), the variants ``shard_range(n, i, m)`` of the
+            same seeded set (same indices, same rows as in the whole sweep); the result holds those rows.
+            Required when several JAX processes run (``jax.process_count() > 1``): each runs its own shard.
 
     Returns:
         :class:`SweepResult`; diverged variants are flagged in ``columns["diverged"]`` (their other
@@ -332,18 +345,27 @@ def run_sweep(spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scena
     for name, v in (("chunk_size", chunk_size), ("block_width", block_width)):
         if v is not None and not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 1):
             raise ValueError(f"{name} must be an integer >= 1; got {v!r}")
+    shard = _check_shard(shard, n)
+    if shard is None and jax.process_count() > 1:
+        raise ValueError(f"{jax.process_count()} JAX processes are running: give each its shard, "
+                         "shard=(jax.process_index(), jax.process_count()) (or use sweep.run_distributed)")
+    devices = tuple(jax.local_devices() if devices is None else devices)
+    foreign = [d for d in devices if d.process_index != jax.process_index()]
+    if foreign:
+        raise ValueError(f"devices must belong to this process (jax.local_devices()); got {foreign[:2]}: "
+                         "several processes each run a shard (shard=(i, m))")
     base = paper_scenario() if base is None else base
     config = sweep_config(config)
     spec = validate_spec(spec, base, config, probe=0)  # the variants themselves: check_variants, every one
-    bad, broken = check_variants(spec, base, config, n, seed, invalid=invalid)
-    devices = tuple(jax.devices() if devices is None else devices)
+    lo, hi = shard_range(n, *shard) if shard is not None else (0, n)
+    bad, broken = check_variants(spec, base, config, hi, seed, invalid=invalid, start=lo)
     out_dir = Path(out) if out is not None else None
-    if out_dir is not None and jax.process_index() == 0:
+    args = (spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume, progress, devices, block_width,
+            shard, invalid)
+    if out_dir is not None:
         with outdir.locked(out_dir):  # one writer per directory
-            return _dropped(_run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume, progress,
-                                 devices, block_width), invalid, bad, broken)
-    return _dropped(_run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume, progress, devices,
-                         block_width), invalid, bad, broken)
+            return _dropped(_run(*args), invalid, bad, broken)
+    return _dropped(_run(*args), invalid, bad, broken)
 
 
 def _dropped(result: SweepResult, invalid: str, bad: np.ndarray, broken: list) -> SweepResult:
@@ -358,15 +380,15 @@ def _dropped(result: SweepResult, invalid: str, bad: np.ndarray, broken: list) -
     return result
 
 
-def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume, progress, devices, block_width):
+def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume, progress, devices, block_width,
+         shard, invalid):
     nd = len(devices)
     width = block_width or block_width_for_budget(base, spec, nd, memory_budget, devices[0].platform)
     width_source = "explicit" if block_width else ("platform default" if width == BLOCK_WIDTH.get(
         devices[0].platform, ACCELERATOR_BLOCK_WIDTH) else "memory budget")
     unit = width * nd
     cs = unit if chunk_size is None else -(-int(chunk_size) // unit) * unit
-    writer = jax.process_index() == 0
-    manifest = _manifest(spec, seed, n, config, base, cs, width)
+    manifest = _manifest(spec, seed, n, config, base, cs, width, shard, invalid)
     mpath = out_dir / MANIFEST if out_dir is not None else None
     fresh = mpath is None or not mpath.exists()
     done: dict[int, dict] = {}
@@ -385,8 +407,9 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
                 raise ValueError(f"cannot resume {out_dir} with {name} {asked}: it was recorded with {have} "
                                  f"(leave --{name.replace('_', '-')} out to reuse it)")
         width, cs = int(recorded["block_width"]), int(recorded["chunk_size"])
-        manifest = _manifest(spec, seed, n, config, base, cs, width)
-    n_chunks = -(-n // cs)
+        manifest = _manifest(spec, seed, n, config, base, cs, width, shard, invalid)
+    lo, hi = shard_range(n, *shard) if shard is not None else (0, n)
+    n_chunks = -(-(hi - lo) // cs)
     identity = _chunk_identity(manifest)
     if not fresh:  # every finished chunk checked before any work
         for p in sorted((out_dir / "chunks").glob("chunk_*.npz")):
@@ -394,7 +417,7 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
             if not 0 <= c < n_chunks:
                 raise ValueError(f"cannot resume {out_dir}: {p} is not a chunk of this sweep ({n_chunks} chunks of {cs}); "
                                  "remove it or use a new --out")
-            done[c] = _read_chunk(p, identity, c, c * cs, min((c + 1) * cs, n), out_dir)
+            done[c] = _read_chunk(p, identity, c, lo + c * cs, min(lo + (c + 1) * cs, hi), out_dir)
 
     prepared: dict = {}
     compile_s = 0.0
@@ -411,24 +434,24 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
 
     t0 = time.perf_counter()
     if len(done) < n_chunks:  # compiled before the manifest is written: a failure here leaves none
-        on(next(d for d in devices if d.process_index == jax.process_index()))
-    if fresh and out_dir is not None and writer:  # the inputs are good: now the sweep is recorded
+        on(devices[0])
+    if fresh and out_dir is not None:  # the inputs are good: now the sweep is recorded
         (out_dir / "chunks").mkdir(parents=True, exist_ok=True)
         outdir.write_text(mpath, json.dumps(manifest, indent=1))
 
     def rows(c):
-        return min(cs, n - c * cs)
+        return min(cs, hi - lo - c * cs)
 
-    bar = Progress(n, "variants", done=sum(rows(c) for c in done), enabled=progress)
+    bar = Progress(hi - lo, "variants", done=sum(rows(c) for c in done), enabled=progress)
     results: list = [done.get(c) for c in range(n_chunks)]
     ran = 0
     try:
         for c in range(n_chunks):
             if results[c] is not None:
                 continue
-            start, stop = c * cs, min((c + 1) * cs, n)
+            start, stop = lo + c * cs, min(lo + (c + 1) * cs, hi)
             res = _run_chunk(on, devices, start, stop, width)
-            if out_dir is not None and writer:
+            if out_dir is not None:
                 _write_chunk(out_dir / "chunks" / f"chunk_{c:06d}.npz", res, identity, c, start, stop)
             results[c] = res
             ran += stop - start
@@ -447,8 +470,8 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
     arrays = {k: np.concatenate([r["arrays"][k] for r in results]) for k in results[0]["arrays"]}
     summary = summarize(columns)
     summary.update({
-        "wall_time_s": wall, "compile_time_s": compile_s, "variants_run": ran, "variants_resumed": n - ran,
-        "variants_per_s": ran / run_s if ran and run_s > 0 else None,
+        "wall_time_s": wall, "compile_time_s": compile_s, "variants_run": ran, "variants_resumed": hi - lo - ran,
+        "variants_per_s": ran / run_s if ran and run_s > 0 else None, "shard": manifest["shard"],
         "chunk_size": cs, "chunk_size_requested": None if chunk_size is None else int(chunk_size),
         "chunk_size_source": "explicit, rounded up to a multiple of block_width x devices" if chunk_size is not None
         else "one block per device", "block_width": width, "block_width_source": width_source,

@@ -417,8 +417,8 @@ block is padded with copies of the last variant), and bounded memory."""
 
 
 def check_variants(spec: SweepSpec, base: Scenario, config: SimConfig, n: int, seed: int, *, invalid: str = "refuse",
-                   what: str = "sampled variants") -> tuple[np.ndarray, list[dict]]:
-    """Check every variant 0..n-1 that ``seed`` draws from ``spec`` (vectorised, :data:`VARIANT_BLOCK` at a
+                   what: str = "sampled variants", start: int = 0) -> tuple[np.ndarray, list[dict]]:
+    """Check every variant start..n-1 (a shard's; default all) that ``seed`` draws from ``spec`` (vectorised, :data:`VARIANT_BLOCK` at a
     time) against every rule of :func:`quadswitch_jax.validate`, before anything runs.
 
     Args:
@@ -427,23 +427,24 @@ def check_variants(spec: SweepSpec, base: Scenario, config: SimConfig, n: int, s
         what: how the message names the variants (e.g. the tuner's pools).
 
     Returns:
-        ``(bad, rules)``: the ``(n,)`` mask of invalid variants and the rules they break (``rule``, the
+        ``(bad, rules)``: the ``(n - start,)`` mask of invalid variants and the rules they break (``rule``, the
         ``message`` of its first offending variant, ``count``, ``example`` index; a variant counts once,
         under the first rule found broken).
     """
     if invalid not in INVALID_MODES:
         raise ValueError(f"invalid must be one of {INVALID_MODES} (--invalid); got {invalid!r}")
     spec = resolve_spec(spec, base)
-    bad, rules = np.zeros(n, bool), []
+    first_index = start
+    bad, rules = np.zeros(n - first_index, bool), []
     key = jax.random.key(seed)
-    for start in range(0, n, VARIANT_BLOCK):
+    for start in range(first_index, n, VARIANT_BLOCK):
         stop = min(start + VARIANT_BLOCK, n)
         idx = np.minimum(np.arange(start, start + VARIANT_BLOCK), n - 1).astype(np.int32)  # one compiled shape
         try:
             mask, found = invalid_variants(sample_variants(spec, base, key, jnp.asarray(idx)), config, rows=stop - start)
         except ValueError as err:  # a rule that holds for every variant (e.g. an option that ignores a sampled group)
             raise ValueError(f"{what} (seed {seed}) are invalid: {err}") from None
-        bad[start:stop] = mask[: stop - start]
+        bad[start - first_index:stop - first_index] = mask[: stop - start]
         for r in found:  # one entry per rule over all blocks: the message up to its values is the rule
             rule = re.split(r": |; got ", r["message"])[0]
             same = next((x for x in rules if x["rule"] == rule), None)
@@ -452,13 +453,13 @@ def check_variants(spec: SweepSpec, base: Scenario, config: SimConfig, n: int, s
             else:
                 same["count"] += r["count"]
     if bad.any() and invalid == "refuse":
-        first = int(np.argmax(bad))
+        first = int(np.argmax(bad)) + first_index
         lead = next(r for r in rules if r["example"] == first)
         others = [r for r in rules if r is not lead]
         more = ("; also " + "; ".join(f"{r['count']} (e.g. variant {r['example']}): {r['message']}" for r in others[:2])
                 if others else "")
         raise ValueError(
-            f"{int(bad.sum())} of {n} {what} (seed {seed}) are invalid, e.g. variant {first}: {lead['message']}{more}. "
+            f"{int(bad.sum())} of {n - first_index} {what} (seed {seed}) are invalid, e.g. variant {first}: {lead['message']}{more}. "
             "Keep the spec's distributions inside the valid region, or drop them (quadswitch sweep --invalid drop, "
             "run_sweep(..., invalid='drop')): they are then left out of every statistic and counted")
     return bad, rules

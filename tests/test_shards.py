@@ -1,0 +1,228 @@
+"""Sweeps beyond one process: shards, their merge, and a 2-process ``jax.distributed`` sweep on 127.0.0.1.
+
+The reference is always the same sweep run whole in one process: merged shards must give its rows
+bit for bit (a variant's row depends only on its index, the seed and the block width).
+"""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import quadswitch_jax as qs
+from quadswitch_jax import sweep as sw
+
+ROOT = Path(__file__).resolve().parent.parent
+N, SEED, WIDTH = 10, 4, 4
+CONFIG = qs.paper_config(t_final=0.5, metrics_start=0.1)
+SPEC = sw.spec_from_dict(sw.DEFAULT_SPEC)
+
+
+def _same_rows(a, b):
+    assert list(a.columns) == list(b.columns) and list(a.arrays) == list(b.arrays)
+    for k in a.columns:
+        np.testing.assert_array_equal(a.columns[k], b.columns[k], err_msg=k)
+    for k in a.arrays:
+        np.testing.assert_array_equal(a.arrays[k], b.arrays[k], err_msg=k)
+
+
+@pytest.fixture(scope="module")
+def whole():
+    return sw.run_sweep(SPEC, N, SEED, CONFIG, progress=False, block_width=WIDTH)
+
+
+@pytest.fixture(scope="module")
+def shard_dirs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("shards")
+    # three shards of unequal sizes (3, 3, 4), each with its own chunk size
+    for i, chunk in zip(range(3), (4, 8, 4)):
+        sw.run_sweep(SPEC, N, SEED, CONFIG, out=d / f"s{i}", progress=False, block_width=WIDTH, shard=(i, 3), chunk_size=chunk)
+    return d
+
+
+def test_shard_ranges_partition_the_variants():
+    for n in (1, 7, 10, 1000):
+        for m in range(1, min(n, 9) + 1):
+            ranges = [sw.shard_range(n, i, m) for i in range(m)]
+            assert ranges[0][0] == 0 and ranges[-1][1] == n
+            assert all(a[1] == b[0] for a, b in zip(ranges, ranges[1:]))  # contiguous, disjoint
+            sizes = [hi - lo for lo, hi in ranges]
+            assert max(sizes) - min(sizes) <= 1 and min(sizes) >= 1
+
+
+def test_a_shard_holds_the_whole_sweeps_rows(whole, shard_dirs):
+    res = sw.run_sweep(SPEC, N, SEED, CONFIG, progress=False, block_width=WIDTH, shard=(1, 3))
+    lo, hi = sw.shard_range(N, 1, 3)
+    assert res.summary["shard"] == {"index": 1, "count": 3, "start": lo, "stop": hi} and res.summary["n_variants"] == hi - lo
+    for k in whole.columns:
+        np.testing.assert_array_equal(res.columns[k], whole.columns[k][lo:hi], err_msg=k)
+
+
+def test_merged_shards_equal_the_whole_sweep(whole, shard_dirs):
+    merged, manifest = sw.merge_shards([shard_dirs / "s2", shard_dirs / "s0", shard_dirs / "s1"])  # any order
+    _same_rows(merged, whole)
+    assert merged.summary["metrics"] == whole.summary["metrics"]
+    for k in ("n_variants", "n_diverged", "failure_rate", "failure_rate_ci95"):
+        assert merged.summary[k] == whole.summary[k], k
+    assert merged.summary["n_shards"] == 3 and manifest["shard"] is None and manifest["n_variants"] == N
+    again, _ = sw.merge_shards([shard_dirs])  # a directory holding the shards
+    _same_rows(again, whole)
+
+
+def test_merge_refuses_missing_duplicate_foreign_and_unfinished_shards(tmp_path, shard_dirs):
+    with pytest.raises(ValueError, match=r"1 of 3 shards missing \(index 1\)"):
+        sw.merge_shards([shard_dirs / "s0", shard_dirs / "s2"])
+    with pytest.raises(ValueError, match="shard 0/3 is given twice"):
+        sw.merge_shards([shard_dirs / "s0", shard_dirs / "s0", shard_dirs / "s1", shard_dirs / "s2"])
+    foreign = tmp_path / "foreign"
+    sw.run_sweep(SPEC, N, SEED + 1, CONFIG, out=foreign, progress=False, block_width=WIDTH, shard=(1, 3))
+    with pytest.raises(ValueError, match=r"foreign is not a shard of the same sweep .*its seed differ"):
+        sw.merge_shards([shard_dirs / "s0", foreign, shard_dirs / "s2"])
+    other_count = tmp_path / "count"
+    sw.run_sweep(SPEC, N, SEED, CONFIG, out=other_count, progress=False, block_width=WIDTH, shard=(1, 2))
+    with pytest.raises(ValueError, match="shard count differ"):
+        sw.merge_shards([shard_dirs / "s0", other_count])
+    whole_dir = tmp_path / "whole"
+    sw.run_sweep(SPEC, N, SEED, CONFIG, out=whole_dir, progress=False, block_width=WIDTH)
+    with pytest.raises(ValueError, match="a whole sweep, not a shard"):
+        sw.merge_shards([whole_dir])
+    # an unfinished shard (its process was killed before its last chunk) and a corrupted chunk
+    import shutil
+
+    cut = tmp_path / "cut"
+    shutil.copytree(shard_dirs / "s2", cut)
+    (cut / "chunks" / "chunk_000000.npz").unlink()
+    with pytest.raises(ValueError, match=r"unfinished \(chunk 0, variants 6-9, missing\); rerun its job with --resume"):
+        sw.merge_shards([shard_dirs / "s0", shard_dirs / "s1", cut])
+    bad = tmp_path / "bad"
+    shutil.copytree(shard_dirs / "s2", bad)
+    chunk = bad / "chunks" / "chunk_000000.npz"
+    chunk.write_bytes(chunk.read_bytes()[:-100])
+    with pytest.raises(ValueError, match="chunk_000000.npz"):
+        sw.merge_shards([shard_dirs / "s0", shard_dirs / "s1", bad])
+
+
+@pytest.mark.parametrize("shard, message", [((3, 3), "0 <= index < count"), ((0, 0), "0 <= index < count"),
+                                            ((-1, 2), "0 <= index < count"), ((0, 11), "exceeds the number of variants"),
+                                            ("0/2", "must be \\(index, count\\)"), ((True, 2), "integers")])
+def test_bad_shards_are_refused_before_anything_runs(tmp_path, shard, message):
+    with pytest.raises(ValueError, match=message):
+        sw.run_sweep(SPEC, N, SEED, CONFIG, out=tmp_path / "x", progress=False, shard=shard)
+    assert not (tmp_path / "x").exists()
+
+
+def _env():
+    env = dict(os.environ)
+    env.pop("JAX_ENABLE_X64", None)
+    env.setdefault("JAX_COMPILATION_CACHE_DIR", str(ROOT / ".jax_cache"))
+    return env
+
+
+SWEEP = [sys.executable, "-m", "quadswitch_jax", "sweep", "--n", str(N), "--seed", str(SEED), "--t-final", "0.5",
+         "--transient", "0.1", "--host-devices", "1", "--no-progress", "--block-width", str(WIDTH), "--worst", "1"]
+
+
+@pytest.fixture(scope="module")
+def cli_whole(tmp_path_factory):
+    """The sweep run whole by the command line (float32, one process): the reference of the CLI tests."""
+    out = tmp_path_factory.mktemp("cli") / "whole"
+    p = subprocess.run(SWEEP + ["--out", str(out)], capture_output=True, text=True, env=_env(), timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    return out
+
+
+def test_cli_shards_and_merge_write_what_one_run_writes(tmp_path, cli_whole):
+    env = _env()
+    for i in range(2):
+        p = subprocess.run(SWEEP + ["--shard", f"{i}/2", "--out", str(tmp_path / f"s{i}"), "--no-plots"],
+                           capture_output=True, text=True, env=env, timeout=300)
+        assert p.returncode == 0, p.stderr[-2000:]
+    merge = [sys.executable, "-m", "quadswitch_jax", "merge", str(tmp_path / "s1"), str(tmp_path / "s0"),
+             "--out", str(tmp_path / "merged"), "--worst", "1"]
+    p = subprocess.run(merge, capture_output=True, text=True, env=env, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "merged 2 shards: 10 variants" in p.stdout
+    assert (tmp_path / "merged" / "metrics.csv").read_bytes() == (cli_whole / "metrics.csv").read_bytes()
+    a, b = (json.loads((d / "summary.json").read_text()) for d in (tmp_path / "merged", cli_whole))
+    assert a["metrics"] == b["metrics"] and a["worst_variants"] == b["worst_variants"]
+    assert (tmp_path / "merged" / f"worst_1_variant{a['worst_variants'][0]}_errors.png").exists()
+    # a shard's own table keeps the sweep's variant indices
+    first = (tmp_path / "s1" / "metrics.csv").read_text().splitlines()[1].split(",")[0]
+    assert int(first) == sw.shard_range(N, 1, 2)[0]
+    p = subprocess.run(merge, capture_output=True, text=True, env=env, timeout=300)  # --out now holds a merge
+    assert p.returncode == 2 and "is not empty" in p.stderr
+    p = subprocess.run(SWEEP + ["--shard", "2/2", "--out", str(tmp_path / "no")], capture_output=True, text=True, env=env,
+                       timeout=120)
+    assert p.returncode == 2 and "--shard" in p.stderr and "0 <= I < M" in p.stderr and not (tmp_path / "no").exists()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _distributed(out, resume=False, timeout=240):
+    """Two processes of one sweep on 127.0.0.1 (gloo, one CPU device each, short timeouts)."""
+    port, env = _free_port(), _env()
+    cmd = SWEEP + ["--out", str(out), "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2",
+                   "--init-timeout", "60", "--heartbeat-timeout", "10"] + (["--resume"] if resume else [])
+    procs = [subprocess.Popen(cmd + ["--process-id", str(i)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              env=env) for i in range(2)]
+    outs = [p.communicate(timeout=timeout) for p in procs]
+    for p, (o, e) in zip(procs, outs):
+        assert p.returncode == 0, e[-3000:]
+    return outs
+
+
+def test_two_process_distributed_sweep_equals_one_process(tmp_path, cli_whole):
+    out = tmp_path / "dist"
+    outs = _distributed(out)
+    assert "merged 2 shards" in outs[0][0] and "merged" not in outs[1][0]  # process 0 merges
+    z, one = sw.load_metrics(out), sw.load_metrics(cli_whole)
+    assert sorted(z) == sorted(one)
+    for k in one:
+        np.testing.assert_array_equal(z[k], one[k], err_msg=k)
+    assert (out / "metrics.csv").read_bytes() == (cli_whole / "metrics.csv").read_bytes()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["n_shards"] == 2 and summary["n_variants"] == N
+    # a process killed before its last chunk: the job rerun with --resume recomputes that chunk only
+    shard1 = sw.shard_dir(out, 1, 2)
+    (shard1 / "chunks" / "chunk_000001.npz").unlink()  # shard 1 holds variants 5-9: chunks of 4 and 1
+    before = (out / "metrics.csv").read_bytes()
+    _distributed(out, resume=True)
+    assert (out / "metrics.csv").read_bytes() == before
+    runs = [json.loads((sw.shard_dir(out, i, 2) / "summary.json").read_text()) for i in range(2)]
+    assert [(r["variants_run"], r["variants_resumed"]) for r in runs] == [(0, 5), (1, 4)]
+
+
+def test_a_distributed_sweep_without_its_peer_fails_in_seconds(tmp_path):
+    port = _free_port()
+    cmd = SWEEP + ["--out", str(tmp_path / "alone"), "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2",
+                   "--process-id", "0", "--init-timeout", "3", "--heartbeat-timeout", "3"]
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, text=True, env=_env(), timeout=120)
+    assert p.returncode != 0 and time.perf_counter() - t0 < 60
+    assert not (tmp_path / "alone" / "metrics.csv").exists()
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--coordinator", "127.0.0.1:1234"], "missing --num-processes, --process-id"),
+    (["--coordinator", "nohost", "--num-processes", "2", "--process-id", "0"], "HOST:PORT"),
+    (["--coordinator", "127.0.0.1:1234", "--num-processes", "2", "--process-id", "2"], "--process-id must be in"),
+    (["--distributed", "--num-processes", "2"], "--distributed reads the cluster's environment"),
+    (["--distributed", "--shard", "0/2"], "exclude each other"),
+])
+def test_distributed_options_are_checked_before_connecting(tmp_path, capsys, extra, message):
+    from quadswitch_jax.cli import main
+
+    assert main(["sweep", "--n", "4", "--out", str(tmp_path / "x"), "--no-progress"] + extra) == 2
+    err = capsys.readouterr().err
+    assert message in err, err
+    assert not (tmp_path / "x").exists()
