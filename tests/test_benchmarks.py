@@ -88,3 +88,21 @@ def test_device_check_runs_in_smoke_mode_on_cpu(tmp_path):
     # no 10^6 point in smoke mode: the throughput target is not met (not measured), and says so
     assert result["targets"]["closed_loop_1e9_at_1e6"] == {"target": 1e9, "measured": None, "met": False}
     assert "| paper sweep" in proc.stderr
+
+
+def test_ab_mode_times_both_trees_alternately(tmp_path):
+    root = BENCH.parent
+    if not (root / ".git").exists():
+        import pytest
+
+        pytest.skip("not a git checkout: no revision to export as B")
+    out = tmp_path / "ab.json"
+    proc = subprocess.run([sys.executable, str(BENCH / "ab.py"), "--baseline", "HEAD", "--batch", "4", "--t-final", "0.01",
+                           "--rounds", "2", "--repeats", "1", "--json", str(out)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r = json.loads(out.read_text())
+    assert r["order"] == [["A", "B"], ["B", "A"]] and len(r["A"]) == len(r["B"]) == 2
+    assert str(root) in r["A"][0]["module"] and str(root) not in r["B"][0]["module"]  # B ran the exported tree
+    for side in ("A", "B"):
+        _sane(r["median_variant_steps_per_s"][side])
+    _sane(r["ratio_of_medians"])
