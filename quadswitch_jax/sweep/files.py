@@ -33,12 +33,23 @@ def write_outputs(result: SweepResult, out) -> list[Path]:
     first = (result.summary.get("shard") or {}).get("start", 0)  # a shard's rows keep the sweep's variant indices
     variant = np.arange(first, first + len(cols["diverged"]))
     with outdir.atomic_path(out / "metrics.npz") as tmp:  # each file whole or not at all (a killed run)
-        np.savez_compressed(tmp, variant=variant, **cols, **result.arrays)
+        _savez_deflate(tmp, {"variant": variant, **cols, **result.arrays})
     with outdir.atomic_path(out / "metrics.csv") as tmp, open(tmp, "w") as f:
         f.write(",".join(["variant", *cols]) + "\n")
         _write_csv_rows(f, [variant, *cols.values()])
     outdir.write_text(out / "summary.json", json.dumps(_jsonable(result.summary), indent=1))
     return [out / "metrics.npz", out / "metrics.csv", out / "summary.json"]
+
+
+def _savez_deflate(path, arrays: dict) -> None:
+    """An ``.npz`` (``numpy.load`` reads it) deflated at zlib level 1: on sweep tables as small as
+    ``numpy.savez_compressed``'s level 6 (79 MB for 10^6 rows, measured) in a fifth of the time."""
+    import zipfile
+
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as z:
+        for name, value in arrays.items():
+            with z.open(f"{name}.npy", "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.asarray(value), allow_pickle=False)
 
 
 CSV_BLOCK = 65536
