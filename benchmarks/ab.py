@@ -52,7 +52,8 @@ for _ in range(repeats):
     t0 = time.perf_counter()
     jax.block_until_ready(compiled(scn))
     times.append(time.perf_counter() - t0)
-med = sorted(times)[len(times) // 2]
+import statistics
+med = statistics.median(times)
 print(json.dumps({"compile_s": compile_s, "median_s": med, "times_s": times,
                   "variant_steps_per_s": batch * config.n_steps / med, "steps": config.n_steps,
                   "module": qs.__file__}))

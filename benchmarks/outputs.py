@@ -3,7 +3,7 @@
 dtypes, taken from a 4-variant run) tiled to the size, so the text and the compression see real values.
 
 Prints a JSON object and a table: median of ``--repeats`` writes per size (npz + csv + summary), the
-file sizes, and the growth of the peak RSS (``ru_maxrss``) over the run.
+file sizes, and the process's peak RSS so far (``ru_maxrss``, after each size).
 
     python benchmarks/outputs.py [--sizes 10000 100000 1000000] [--repeats 3] [--json out.json]
 """
@@ -51,15 +51,15 @@ def measure(n: int, repeats: int) -> dict:
     from quadswitch_jax import sweep as sw
 
     result = tiled_result(n)
-    times = {"total": [], "npz_csv_json": []}
+    times = []
     with tempfile.TemporaryDirectory() as d:
         for _ in range(repeats):
             t0 = time.perf_counter()
             sw.write_outputs(result, d)
-            times["total"].append(time.perf_counter() - t0)
+            times.append(time.perf_counter() - t0)
         sizes = {p.name: p.stat().st_size for p in Path(d).iterdir()}
-    return {"rows": n, "columns": len(result.columns), "write_s_median": statistics.median(times["total"]),
-            "write_s": times["total"], "bytes": sizes, "peak_rss_gib_so_far": _rss_gib()}
+    return {"rows": n, "columns": len(result.columns), "write_s_median": statistics.median(times),
+            "write_s": times, "bytes": sizes, "peak_rss_gib_so_far": _rss_gib()}
 
 
 def main(argv=None) -> dict:

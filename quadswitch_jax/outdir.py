@@ -179,6 +179,26 @@ def locked(directory):
                 d.rmdir()  # only if empty
 
 
+def check_vacant(directory, *, overwrite: bool = False, resume: bool = False, marker: str | None = None) -> None:
+    """The refusals of :func:`claim`, without taking the lock or writing anything: ``ValueError`` when
+    ``directory`` is not empty unless ``overwrite`` or ``resume`` (which, with ``marker``, needs that
+    file), and for ``overwrite`` with ``resume``. A missing directory is vacant."""
+    if overwrite and resume:
+        raise ValueError("--overwrite and --resume exclude each other: --resume continues the run in --out, "
+                         "--overwrite replaces it")
+    d = Path(directory)
+    if d.exists() and not d.is_dir():
+        raise ValueError(f"output directory {d} is a file")
+    entries = _entries(d) if d.is_dir() else []
+    if entries and not (overwrite or resume):
+        shown = ", ".join(entries[:6]) + (f", ... ({len(entries)} entries)" if len(entries) > 6 else "")
+        raise ValueError(f"output directory {d} is not empty ({shown}); pass --overwrite to replace a previous run's "
+                         "outputs there, --resume to continue a run, or choose another --out")
+    if resume and marker is not None and entries and not (d / marker).exists():
+        raise ValueError(f"cannot resume {d}: it holds no {marker} to continue from (pass --overwrite to replace "
+                         "its contents, or choose another --out)")
+
+
 @contextlib.contextmanager
 def claim(directory, outputs: tuple[str, ...], *, overwrite: bool = False, resume: bool = False,
           marker: str | None = None):
@@ -186,20 +206,11 @@ def claim(directory, outputs: tuple[str, ...], *, overwrite: bool = False, resum
 
     Refused (``ValueError``, nothing written) when the directory is not empty, unless ``overwrite``
     (the entries matching ``outputs`` are removed first; anything else is left) or ``resume`` (which,
-    with ``marker``, needs that file: the state to continue); refused while another process writes there.
+    with ``marker``, needs that file: the state to continue); refused while another process writes there
+    (:func:`check_vacant`, under the lock).
     """
-    if overwrite and resume:
-        raise ValueError("--overwrite and --resume exclude each other: --resume continues the run in --out, "
-                         "--overwrite replaces it")
     with locked(directory) as d:
-        entries = _entries(d)
-        if entries and not (overwrite or resume):
-            shown = ", ".join(entries[:6]) + (f", ... ({len(entries)} entries)" if len(entries) > 6 else "")
-            raise ValueError(f"output directory {d} is not empty ({shown}); pass --overwrite to replace a previous run's "
-                             "outputs there, --resume to continue a run, or choose another --out")
-        if resume and marker is not None and entries and not (d / marker).exists():
-            raise ValueError(f"cannot resume {d}: it holds no {marker} to continue from (pass --overwrite to replace "
-                             "its contents, or choose another --out)")
+        check_vacant(d, overwrite=overwrite, resume=resume, marker=marker)
         if overwrite:
             for pattern in outputs:
                 for p in d.glob(pattern):

@@ -72,7 +72,7 @@ def test_benchmark_measuring_functions_run_in_float32():
 def test_device_check_runs_in_smoke_mode_on_cpu(tmp_path):
     import os
 
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHON=sys.executable)
     env.pop("JAX_ENABLE_X64", None)
     out = tmp_path / "device.json"
     proc = subprocess.run(["bash", str(BENCH / "device_check.sh"), "--smoke", "--json", str(out)], capture_output=True,

@@ -56,7 +56,7 @@ def test_shard_ranges_partition_the_variants():
             assert max(sizes) - min(sizes) <= 1 and min(sizes) >= 1
 
 
-def test_a_shard_holds_the_whole_sweeps_rows(whole, shard_dirs):
+def test_a_shard_holds_the_whole_sweeps_rows(whole):
     res = sw.run_sweep(SPEC, N, SEED, CONFIG, progress=False, block_width=WIDTH, shard=(1, 3))
     lo, hi = sw.shard_range(N, 1, 3)
     assert res.summary["shard"] == {"index": 1, "count": 3, "start": lo, "stop": hi} and res.summary["n_variants"] == hi - lo
@@ -104,8 +104,55 @@ def test_merge_refuses_missing_duplicate_foreign_and_unfinished_shards(tmp_path,
     shutil.copytree(shard_dirs / "s2", bad)
     chunk = bad / "chunks" / "chunk_000000.npz"
     chunk.write_bytes(chunk.read_bytes()[:-100])
-    with pytest.raises(ValueError, match="chunk_000000.npz"):
+    with pytest.raises(ValueError, match=r"cannot merge .*chunk_000000.npz.*rerun that shard's job with --resume"):
         sw.merge_shards([shard_dirs / "s0", shard_dirs / "s1", bad])
+    mixed = tmp_path / "mixed"  # the same shard run with --invalid drop: its statistics would not be the sweep's
+    sw.run_sweep(SPEC, N, SEED, CONFIG, out=mixed, progress=False, block_width=WIDTH, shard=(1, 3), invalid="drop")
+    with pytest.raises(ValueError, match="its invalid differ"):
+        sw.merge_shards([shard_dirs / "s0", mixed, shard_dirs / "s2"])
+
+
+def test_dropped_variants_merge_as_in_the_whole_sweep(tmp_path):
+    # a roll beyond pi/2 breaks (9e): about 13 % of these variants are invalid, in every shard
+    spec = sw.spec_from_dict({"params": {"initial.euler[0]": {"dist": "uniform", "low": 0.0, "high": 1.8}}})
+    n = 12
+    whole = sw.run_sweep(spec, n, 0, CONFIG, progress=False, block_width=WIDTH, invalid="drop")
+    assert 0 < whole.summary["invalid_variants"]["n_invalid"] < n
+    for i in range(2):
+        part = sw.run_sweep(spec, n, 0, CONFIG, out=tmp_path / f"d{i}", progress=False, block_width=WIDTH, shard=(i, 2),
+                            invalid="drop")
+        lo, hi = sw.shard_range(n, i, 2)
+        np.testing.assert_array_equal(part.columns["invalid"], whole.columns["invalid"][lo:hi])
+        examples = [v for v in whole.summary["invalid_variants"]["examples"] if lo <= v < hi]
+        assert part.summary["invalid_variants"]["examples"] == examples  # the sweep's indices, not the shard's rows
+    merged, _ = sw.merge_shards([tmp_path / "d1", tmp_path / "d0"])
+    _same_rows(merged, whole)
+    assert merged.summary["metrics"] == whole.summary["metrics"]
+    assert merged.summary["invalid_variants"] == whole.summary["invalid_variants"]
+
+
+def test_run_distributed_in_one_process_is_the_whole_sweep(tmp_path, whole):
+    result = sw.run_distributed(SPEC, N, SEED, CONFIG, out=tmp_path / "one", progress=False, block_width=WIDTH)
+    _same_rows(result, whole)
+    assert result.summary["n_shards"] == 1 and (sw.shard_dir(tmp_path / "one", 0, 1) / sw.MANIFEST).exists()
+    for key in ("steps", "settle_band", "adt_threshold_base_s", "block_width", "transient_window_s"):
+        assert result.summary[key] == whole.summary[key], key
+
+
+def test_csv_values_read_back_exactly_in_both_precisions(tmp_path):
+    from quadswitch_jax.sweep.files import _write_csv_rows
+
+    rng = np.random.default_rng(1)
+    cols = [np.arange(5), rng.standard_normal(5), rng.standard_normal(5).astype(np.float32),
+            np.array([np.nan, np.inf, -np.inf, 1e-300, 5e-324]), np.array([1e38, -3.4e38, np.nan, 1e-45, 0.1], np.float32),
+            np.array([True, False, True, True, False]), np.array([0, -1, 7, 2**31 - 1, 3], np.int32)]
+    path = tmp_path / "t.csv"
+    with open(path, "w") as f:
+        _write_csv_rows(f, cols)
+    rows = [r.split(",") for r in path.read_text().splitlines()]
+    assert len(rows) == 5
+    for j, c in enumerate(cols):
+        np.testing.assert_array_equal(np.array([float(r[j]) for r in rows]).astype(c.dtype), c, err_msg=str(j))
 
 
 @pytest.mark.parametrize("shard, message", [((3, 3), "0 <= index < count"), ((0, 0), "0 <= index < count"),
@@ -157,6 +204,9 @@ def test_cli_shards_and_merge_write_what_one_run_writes(tmp_path, cli_whole):
     assert int(first) == sw.shard_range(N, 1, 2)[0]
     p = subprocess.run(merge, capture_output=True, text=True, env=env, timeout=300)  # --out now holds a merge
     assert p.returncode == 2 and "is not empty" in p.stderr
+    into_shard = merge[:-4] + ["--out", str(tmp_path / "s0"), "--overwrite"]
+    p = subprocess.run(into_shard, capture_output=True, text=True, env=env, timeout=300)
+    assert p.returncode == 2 and "holds a sweep or a shard of its own" in p.stderr
     p = subprocess.run(SWEEP + ["--shard", "2/2", "--out", str(tmp_path / "no")], capture_output=True, text=True, env=env,
                        timeout=120)
     assert p.returncode == 2 and "--shard" in p.stderr and "0 <= I < M" in p.stderr and not (tmp_path / "no").exists()
@@ -200,6 +250,8 @@ def test_two_process_distributed_sweep_equals_one_process(tmp_path, cli_whole):
     assert (out / "metrics.csv").read_bytes() == before
     runs = [json.loads((sw.shard_dir(out, i, 2) / "summary.json").read_text()) for i in range(2)]
     assert [(r["variants_run"], r["variants_resumed"]) for r in runs] == [(0, 5), (1, 4)]
+    merged = json.loads((out / "summary.json").read_text())
+    assert (merged["variants_run"], merged["variants_resumed"]) == (1, 9)
 
 
 def test_a_distributed_sweep_without_its_peer_fails_in_seconds(tmp_path):
@@ -218,11 +270,17 @@ def test_a_distributed_sweep_without_its_peer_fails_in_seconds(tmp_path):
     (["--coordinator", "127.0.0.1:1234", "--num-processes", "2", "--process-id", "2"], "--process-id must be in"),
     (["--distributed", "--num-processes", "2"], "--distributed reads the cluster's environment"),
     (["--distributed", "--shard", "0/2"], "exclude each other"),
+    (["--coordinator", "127.0.0.1:1234", "--num-processes", "2", "--process-id", "0", "--worst", "-1"],
+     "--worst: must be an integer >= 0"),
 ])
 def test_distributed_options_are_checked_before_connecting(tmp_path, capsys, extra, message):
     from quadswitch_jax.cli import main
 
-    assert main(["sweep", "--n", "4", "--out", str(tmp_path / "x"), "--no-progress"] + extra) == 2
+    try:
+        code = main(["sweep", "--n", "4", "--out", str(tmp_path / "x"), "--no-progress"] + extra)
+    except SystemExit as exit_:  # argparse's own refusals
+        code = exit_.code
+    assert code == 2
     err = capsys.readouterr().err
     assert message in err, err
     assert not (tmp_path / "x").exists()

@@ -261,7 +261,9 @@ def test_verdict_refuses_gains_worse_on_a_guarded_metric():
     missing = {"metrics": {"rms_e_phi_rad": {}}, "n_diverged": 8, "failure_rate": 1.0}
     assert check(missing) == [False, False, False]  # every tuned variant diverged: no quantile, no pass
     # the saturation fraction is in the table where the actuation can saturate, in percent
-    assert "saturation_fraction" not in {r["metric"] for r in verdict.rows}
+    from quadswitch_jax.tune.verdict import REPORTED
+
+    assert tune.reported_metrics("ideal") == REPORTED and "saturation_fraction" not in REPORTED
     sat = {"metrics": {"saturation_fraction": {"q50": 0.02, "q99": 0.04}}, "n_variants": 8, "n_diverged": 0, "failure_rate": 0.0}
     rotors = tune.verdict_from_summaries(sat, sat, seed=11, guards=(), metrics=tune.reported_metrics("rotors"))
     assert [r["metric"] for r in rotors.rows] == ["saturation_fraction"]

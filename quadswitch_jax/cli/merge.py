@@ -12,6 +12,7 @@ import argparse
 from pathlib import Path
 
 from quadswitch_jax.cli.common import output_dir
+from quadswitch_jax.cli.sweep import nonnegative_int
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -21,15 +22,28 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                     help="shard directories, or directories holding them (e.g. a distributed sweep's --out/shards)")
     ap.add_argument("--out", type=output_dir, required=True, help="directory for the merged outputs")
     ap.add_argument("--overwrite", action="store_true", help="replace a previous merge's outputs in --out")
-    ap.add_argument("--worst", type=int, default=3, help="re-simulate and plot this many worst variants (default 3)")
+    ap.add_argument("--worst", type=nonnegative_int, default=3, help="re-simulate and plot this many worst variants (default 3)")
     ap.add_argument("--worst-metric", default="max_e_z_m", help="column that ranks the worst variants (diverged first)")
     ap.add_argument("--no-plots", action="store_true", help="skip the figures")
     return ap
 
 
 def merge_main(args, argv) -> dict:
-    from quadswitch_jax.cli.sweep import merge_into
+    """Merge; float64 shards switch this process to float64 first (their base scenario is re-built to
+    re-simulate the worst variants)."""
+    import json
 
-    if args.worst < 0:
-        raise ValueError(f"--worst must be >= 0; got {args.worst}")
+    import jax
+
+    from quadswitch_jax.cli.sweep import merge_into
+    from quadswitch_jax.sweep import MANIFEST
+    from quadswitch_jax.sweep.shards import _shard_dirs
+
+    first = _shard_dirs(args.dirs)[0] / MANIFEST
+    try:
+        dtype = json.loads(first.read_text()).get("dtype")
+    except (OSError, ValueError, AttributeError) as err:
+        raise ValueError(f"cannot merge: {first} is unreadable ({err})") from None
+    if dtype == "float64":
+        jax.config.update("jax_enable_x64", True)
     return merge_into(args, argv)

@@ -50,7 +50,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     ap.add_argument("--host-devices", type=int, default=None,
                     help="split the CPU into this many JAX devices and shard the variants over them (XLA runs one "
                          "small-batch loop per device; default: the usable cores; the rows do not depend on it)")
-    ap.add_argument("--worst", type=int, default=3, help="re-simulate and plot this many worst variants (default 3)")
+    ap.add_argument("--worst", type=nonnegative_int, default=3, help="re-simulate and plot this many worst variants (default 3)")
     ap.add_argument("--worst-metric", default="max_e_z_m", help="column that ranks the worst variants (diverged first)")
     ap.add_argument("--invalid", default="refuse", choices=("refuse", "drop"),
                     help="sampled variants that break a rule (e.g. (9e), a roll beyond pi/2) are found before anything "
@@ -77,6 +77,17 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     from quadswitch_jax.cli.options import add_model_arguments
 
     return add_model_arguments(ap, several_controllers=True)
+
+
+def nonnegative_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0; got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0; got {text!r}")
+    return value
 
 
 def _shard_arg(text: str) -> tuple[int, int]:
@@ -148,8 +159,6 @@ def sweep_main(args, argv) -> dict:
             raise ValueError("a distributed sweep needs --out (a directory every process can reach)")
         initialize_distributed(distributed, args.init_timeout, args.heartbeat_timeout)
         return _distributed_sweep(args, argv, names[0], args.out)
-    if args.worst < 0:
-        raise ValueError(f"--worst must be >= 0; got {args.worst}")
     out = args.out or Path("runs") / _dt.datetime.now().strftime("sweep-%Y%m%d-%H%M%S")
     if len(names) == 1:
         return _one_sweep(args, argv, names[0], out)
@@ -174,8 +183,6 @@ def _claim(args, out, marker="sweep_manifest.json"):
 
 
 def _compare(args, argv, names, prepared, out) -> dict:
-    import jax
-
     from quadswitch_jax import outdir
 
     summaries = {name: _one_sweep(args, argv, name, out / name, prepared=p) for name, p in zip(names, prepared)}
@@ -212,9 +219,10 @@ def _prepare(args, controller):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)  # warned once, and kept, by the sweep itself
         spec = sweep.validate_spec(spec, base, config, probe=0)  # the variants themselves: check_variants below
-    lo, hi = sweep.shard_range(args.n, *args.shard) if args.shard is not None else (0, args.n)
-    if hi <= lo:
-        raise ValueError(f"--shard {args.shard[0]}/{args.shard[1]}: more shards than variants (--n {args.n})")
+    try:
+        lo, hi = sweep.variant_range(args.n, sweep.check_shard(args.shard, args.n))
+    except ValueError as err:
+        raise ValueError(f"--shard {args.shard[0]}/{args.shard[1]}: {err}") from None
     sweep.check_variants(spec, base, config, hi, args.seed, invalid=args.invalid, start=lo)  # every variant, before any work
     columns = sweep.column_names(spec, base, config)
     if args.worst_metric not in columns:
@@ -226,38 +234,60 @@ def _prepare(args, controller):
 
 
 def _distributed_sweep(args, argv, controller, out) -> dict:
-    """This process's shard under ``out/shards/``; after every process is done, process 0 merges into ``out``."""
+    """One process of a distributed sweep: every variant and ``--out`` checked on every process, then this
+    process's shard under ``out/shards/`` and, on process 0, the merge into ``out``
+    (:func:`quadswitch_jax.sweep.shards.distributed_steps`). Process 0 holds ``out`` throughout."""
+    import contextlib
+
     import jax
 
-    from quadswitch_jax.sweep import shards
-
-    me, count = jax.process_index(), jax.process_count()
-    args.shard = (me, count)
-    prepared = _prepare(args, controller)
-    own = shards.shard_dir(out, me, count)
-    with _claim(args, own):
-        summary = _sweep_into(args, argv, own, *prepared, plots=False)
-    print(f"[process {me}/{count}] shard done; waiting for the others", file=sys.stderr)
-    shards.barrier("quadswitch_sweep_done", 24 * 3600.0)
-    if me != 0:
-        return summary
-    merge_args = argparse.Namespace(dirs=[own.parent], out=out, overwrite=True, no_plots=args.no_plots,
-                                    worst=args.worst, worst_metric=args.worst_metric)
-    return merge_into(merge_args, argv, from_shards=True)
-
-
-def merge_into(args, argv, from_shards: bool = False) -> dict:
-    """``quadswitch merge``: the shards in ``args.dirs`` joined into ``args.out``, written as one run writes it.
-    ``from_shards``: process 0 of a distributed sweep, whose ``--out`` holds the shards (its merged outputs
-    are replaced; the shards are left)."""
     from quadswitch_jax import outdir
     from quadswitch_jax.sweep import shards
 
-    result, manifest = shards.merge_shards(args.dirs)
-    out = Path(args.out)
-    outputs = tuple(p for p in SWEEP_OUTPUTS if p not in ("sweep_manifest.json", "chunks"))
-    holder = outdir.locked(out) if from_shards else outdir.claim(out, outputs, overwrite=args.overwrite)
+    me, count = jax.process_index(), jax.process_count()
+    prepared = _prepare(args, controller)  # every variant, on every process: an invalid one refuses the whole job
+    _refuse_sweep_dir(out, "a distributed sweep's --out")
+    outdir.check_vacant(out, overwrite=args.overwrite, resume=args.resume, marker=shards.SHARDS_DIR)
+    shards.barrier(f"quadswitch-checked-{count}", max(600.0, float(args.init_timeout)))  # nothing written before
+    holder = (outdir.claim(out, shards.MERGED_OUTPUTS, overwrite=args.overwrite, resume=not args.overwrite)
+              if me == 0 else contextlib.nullcontext())
+
+    def run_shard(own, shard):
+        args.shard = shard
+        with _claim(args, own):
+            _sweep_into(args, argv, own, *prepared, plots=False)
+        print(f"[process {me}/{count}] shard {me}/{count} done; waiting for the others", file=sys.stderr)
+
+    def merge(dirs):
+        return merge_into(argparse.Namespace(dirs=dirs, out=out, overwrite=args.overwrite, no_plots=args.no_plots,
+                                             worst=args.worst, worst_metric=args.worst_metric), argv, held=True)
+
     with holder:
+        merged = shards.distributed_steps(out, run_shard, merge, 24 * 3600.0)
+    return merged if merged is not None else {"process": me, "shard": [me, count]}
+
+
+def _refuse_sweep_dir(out, what: str) -> None:
+    from quadswitch_jax.sweep import MANIFEST
+
+    if (Path(out) / MANIFEST).exists():
+        raise ValueError(f"{what} {out} holds a sweep or a shard of its own ({MANIFEST}); choose another directory")
+
+
+def merge_into(args, argv, held: bool = False) -> dict:
+    """``quadswitch merge``: the shards in ``args.dirs`` joined into ``args.out``, written as one run writes it.
+    ``held``: ``out`` is already claimed by the caller (process 0 of a distributed sweep, whose ``out``
+    holds the shards: only the merged outputs are written there)."""
+    from quadswitch_jax import outdir
+    from quadswitch_jax.sweep import shards
+
+    out = Path(args.out)
+    _refuse_sweep_dir(out, "merge --out")
+    with outdir.claim(out, shards.MERGED_OUTPUTS, overwrite=args.overwrite and not held, resume=held):
+        result, manifest = shards.merge_shards(args.dirs)
+        if not args.no_plots and args.worst and args.worst_metric not in result.columns:
+            raise ValueError(f"--worst-metric {args.worst_metric!r} is not a column of this sweep; columns: "
+                             f"{', '.join(result.columns)}")
         result.summary["provenance"]["command"] = [Path(sys.argv[0]).name] + list(argv)
         spec, seed, _, config, base = shards.sweep_inputs(manifest)
         _write_results(args, result, out, spec, seed, config, base)
@@ -270,9 +300,9 @@ def merge_into(args, argv, from_shards: bool = False) -> dict:
 
 def _write_results(args, result, out, spec, seed, config, base, plots: bool = True) -> None:
     """metrics.npz/.csv, the figures (unless ``--no-plots`` or not ``plots``) and summary.json of a sweep's result."""
-    from quadswitch_jax import outdir, sweep
-
     import time
+
+    from quadswitch_jax import outdir, sweep
 
     summary = result.summary
     t0 = time.perf_counter()
@@ -282,7 +312,7 @@ def _write_results(args, result, out, spec, seed, config, base, plots: bool = Tr
         from quadswitch_jax.sweep import plots as sweep_plots
 
         sweep_plots.save_sweep_figures(result.columns, out)
-        first = (summary.get("shard") or {}).get("start", 0)  # rows of a shard keep the sweep's variant indices
+        first = sweep.first_variant(summary)  # rows of a shard keep the sweep's variant indices
         worst = sweep.worst_variants(result.columns, args.worst_metric, args.worst)
         if worst:
             cfg = dataclasses.replace(config, save_every=max(1, config.n_steps // 2000))

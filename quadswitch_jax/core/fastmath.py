@@ -17,8 +17,10 @@ evaluation), as accurate as they are, instead of the derivative of the polynomia
 the float64 derivative).
 
 Float64 arrays (``jax_enable_x64``, the reference and gradient checks) take ``jnp.sin``/``jnp.cos``:
-the polynomials are accurate to float32 only. So do other backends (``jax.default_backend()`` at trace
-time is not ``"cpu"``): the polynomial's gain was measured on XLA CPU's loop emitter only, and GPUs have
+the polynomials are accurate to float32 only. So does a process whose default backend is not CPU
+(``jax.default_backend()`` at trace time; a CPU computation inside a GPU process therefore takes them too;
+``jax.lax.platform_dependent`` would choose per lowering, but its branch structure changes what the
+benchmarks' flop counter sees): the polynomial's gain was measured on XLA CPU's loop emitter only, and GPUs have
 fast sin/cos of their own (not measured here: no GPU was available; ``benchmarks/device_check.sh``).
 """
 

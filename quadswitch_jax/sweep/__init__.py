@@ -55,6 +55,7 @@ from __future__ import annotations
 from quadswitch_jax.sweep import compare
 from quadswitch_jax.sweep.distributions import KINDS
 from quadswitch_jax.sweep.files import (
+    first_variant,
     _jsonable,  # noqa: F401 -- private, used by cli.sweep
     load_metrics,
     resimulate,
@@ -83,11 +84,12 @@ from quadswitch_jax.sweep.runner import (
     block_width_for_budget,
     bytes_per_variant,
     chunk_size_for_budget,
+    check_shard,
     run_sweep,
     shard_range,
     sweep_config,
+    variant_range,
 )
-from quadswitch_jax.sweep.shards import merge_shards, run_distributed, shard_dir
 from quadswitch_jax.sweep.sampling import payload_bodies, sample_schedule, sample_variant, sample_variants
 from quadswitch_jax.sweep.spec import (
     DEFAULT_SPEC,
@@ -105,6 +107,7 @@ from quadswitch_jax.sweep.spec import (
     spec_to_dict,
     validate_spec,
 )
+from quadswitch_jax.sweep.shards import merge_shards, run_distributed, shard_dir
 from quadswitch_jax.sweep.stats import QUANTILES, summarize, wilson_interval
 
 __all__ = [
@@ -114,8 +117,8 @@ __all__ = [
     "BLOCK_WIDTH", "SweepResult", "SweepSpec", "available_memory_bytes", "block_width_for_budget", "bytes_per_variant", "check_variants", "chunk_size_for_budget",
     "column_names", "compare",
     "finalize", "load_metrics", "load_spec", "make_observer", "payload_bodies", "resimulate", "resolve_spec",
-    "run_sweep", "merge_shards", "run_distributed", "shard_dir", "shard_range", "sample_schedule", "sample_variant", "sample_variants", "settle_reference", "spec_from_dict",
-    "spec_to_dict", "summarize", "sweep_config", "validate_spec", "wilson_interval", "worst_variants", "write_outputs",
+    "check_shard", "first_variant", "merge_shards", "run_distributed", "run_sweep", "sample_schedule", "sample_variant", "sample_variants", "settle_reference", "spec_from_dict",
+    "shard_dir", "shard_range", "spec_to_dict", "summarize", "sweep_config", "variant_range", "validate_spec", "wilson_interval", "worst_variants", "write_outputs",
 ]
 
 

@@ -30,7 +30,7 @@ def write_outputs(result: SweepResult, out) -> list[Path]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cols = result.columns
-    first = (result.summary.get("shard") or {}).get("start", 0)  # a shard's rows keep the sweep's variant indices
+    first = first_variant(result.summary)  # a shard's rows keep the sweep's variant indices
     variant = np.arange(first, first + len(cols["diverged"]))
     with outdir.atomic_path(out / "metrics.npz") as tmp:  # each file whole or not at all (a killed run)
         _savez_deflate(tmp, {"variant": variant, **cols, **result.arrays})
@@ -39,6 +39,11 @@ def write_outputs(result: SweepResult, out) -> list[Path]:
         _write_csv_rows(f, [variant, *cols.values()])
     outdir.write_text(out / "summary.json", json.dumps(_jsonable(result.summary), indent=1))
     return [out / "metrics.npz", out / "metrics.csv", out / "summary.json"]
+
+
+def first_variant(summary: dict) -> int:
+    """The variant index of a result's first row: a shard's start, else 0."""
+    return (summary.get("shard") or {}).get("start", 0)
 
 
 def _savez_deflate(path, arrays: dict) -> None:

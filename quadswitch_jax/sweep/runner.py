@@ -1,4 +1,4 @@
-"""Running a sweep: blocks, chunks, devices, resume, gathering across hosts.
+"""Running a sweep: blocks, chunks, devices, resume, shards.
 
 Determinism: every variant runs through one compiled executable of :data:`BLOCK_WIDTH` variants on
 one device (:func:`block_width_for_budget`; the last block of a sweep padded with copies of its last
@@ -164,7 +164,12 @@ def shard_range(n: int, index: int, count: int) -> tuple[int, int]:
     return index * n // count, (index + 1) * n // count
 
 
-def _check_shard(shard, n: int) -> tuple[int, int] | None:
+def variant_range(n: int, shard) -> tuple[int, int]:
+    """The variants ``[start, stop)`` a sweep of ``n`` runs: all, or those of ``shard = (i, m)``."""
+    return shard_range(n, *shard) if shard is not None else (0, n)
+
+
+def check_shard(shard, n: int) -> tuple[int, int] | None:
     if shard is None:
         return None
     ok = (isinstance(shard, (tuple, list)) and len(shard) == 2
@@ -176,7 +181,8 @@ def _check_shard(shard, n: int) -> tuple[int, int] | None:
     return int(shard[0]), int(shard[1])
 
 
-def _manifest(spec, seed, n, config, base, chunk_size, block_width, shard=None, invalid="refuse") -> dict:
+def _manifest(spec, seed, n, config, base, chunk_size, block_width, shard=None, invalid="refuse",
+              platform_name="cpu") -> dict:
     from quadswitch_jax import io
 
     shard_info = None
@@ -185,15 +191,15 @@ def _manifest(spec, seed, n, config, base, chunk_size, block_width, shard=None, 
         shard_info = {"index": shard[0], "count": shard[1], "start": start, "stop": stop}
     return {"spec": spec_to_dict(spec), "seed": int(seed), "n_variants": int(n), "config": dataclasses.asdict(config),
             "base_scenario": io.scenario_to_dict(base), "dtype": str(jnp.asarray(base.vehicle.mass).dtype),
-            "versions": _versions(), "chunk_size": int(chunk_size), "block_width": int(block_width),
-            "shard": shard_info, "invalid": invalid}
+            "versions": _versions(), "device_platform": platform_name, "chunk_size": int(chunk_size),
+            "block_width": int(block_width), "shard": shard_info, "invalid": invalid}
 
 
 def _json_roundtrip(x):
     return json.loads(json.dumps(x))
 
 
-_IDENTITY_KEYS = ("spec", "seed", "n_variants", "config", "base_scenario", "dtype", "versions", "shard")
+_IDENTITY_KEYS = ("spec", "seed", "n_variants", "config", "base_scenario", "dtype", "versions", "device_platform", "shard")
 
 
 def _check_resume(recorded: dict, asked: dict, out: Path) -> None:
@@ -212,8 +218,8 @@ def _digest(x) -> str:
 def _chunk_identity(manifest: dict) -> dict:
     """What every chunk file of a sweep carries in its header, and a resume checks: the seed, size, block
     width, chunk size, dtype and versions as they are, the spec, config and base scenario by digest."""
-    ident = {k: _json_roundtrip(manifest[k]) for k in ("seed", "n_variants", "block_width", "chunk_size", "dtype", "versions",
-                                                       "shard")}
+    ident = {k: _json_roundtrip(manifest.get(k)) for k in ("seed", "n_variants", "block_width", "chunk_size", "dtype",
+                                                            "versions", "device_platform", "shard")}
     ident.update({f"{k}_sha256": _digest(manifest[k]) for k in ("spec", "config", "base_scenario")})
     return ident
 
@@ -231,15 +237,17 @@ def _write_chunk(path: Path, res: dict, identity: dict, c: int, start: int, stop
         np.savez(f, __header__=np.frombuffer(json.dumps(header).encode(), np.uint8), **flat)
 
 
-def _read_chunk(path: Path, identity: dict, c: int, start: int, stop: int, out: Path) -> dict:
+def _read_chunk(path: Path, identity: dict, c: int, start: int, stop: int, out: Path, action: str = "resume") -> dict:
     """A finished chunk, checked: readable, this sweep's (identity), the expected variants, every column
-    its recorded checksum and length; otherwise a ``ValueError`` that names the file."""
-    where = f"cannot resume {out}: chunk file {path}"
-    fix = f"delete it to recompute variants {start}-{stop - 1}, or use a new --out"
+    its recorded checksum and length; otherwise a ``ValueError`` that names the file and what to do
+    (``action``: ``"resume"`` a sweep in ``out``, or ``"merge"`` the shard in ``out``)."""
+    where = f"cannot {action} {out}: chunk file {path}"
+    fix = (f"delete it to recompute variants {start}-{stop - 1}, or use a new --out" if action == "resume" else
+           f"delete it and rerun that shard's job with --resume (it recomputes variants {start}-{stop - 1}), then merge again")
     try:
         data = outdir.read_npz(path, "chunk file")
     except ValueError as err:
-        raise ValueError(f"cannot resume {out}: {err}; {fix}") from None
+        raise ValueError(f"cannot {action} {out}: {err}; {fix}") from None
     try:
         header = json.loads(data.pop("__header__").tobytes().decode())
     except (KeyError, ValueError, AttributeError):
@@ -345,7 +353,7 @@ def run_sweep(spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scena
     for name, v in (("chunk_size", chunk_size), ("block_width", block_width)):
         if v is not None and not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 1):
             raise ValueError(f"{name} must be an integer >= 1; got {v!r}")
-    shard = _check_shard(shard, n)
+    shard = check_shard(shard, n)
     if shard is None and jax.process_count() > 1:
         raise ValueError(f"{jax.process_count()} JAX processes are running: give each its shard, "
                          "shard=(jax.process_index(), jax.process_count()) (or use sweep.run_distributed)")
@@ -357,25 +365,26 @@ def run_sweep(spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scena
     base = paper_scenario() if base is None else base
     config = sweep_config(config)
     spec = validate_spec(spec, base, config, probe=0)  # the variants themselves: check_variants, every one
-    lo, hi = shard_range(n, *shard) if shard is not None else (0, n)
+    lo, hi = variant_range(n, shard)
     bad, broken = check_variants(spec, base, config, hi, seed, invalid=invalid, start=lo)
     out_dir = Path(out) if out is not None else None
     args = (spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume, progress, devices, block_width,
             shard, invalid)
     if out_dir is not None:
         with outdir.locked(out_dir):  # one writer per directory
-            return _dropped(_run(*args), invalid, bad, broken)
-    return _dropped(_run(*args), invalid, bad, broken)
+            return _dropped(_run(*args), invalid, bad, broken, lo)
+    return _dropped(_run(*args), invalid, bad, broken, lo)
 
 
-def _dropped(result: SweepResult, invalid: str, bad: np.ndarray, broken: list) -> SweepResult:
-    """With ``invalid="drop"``: the ``invalid`` column, the statistics without those rows, and what was dropped."""
+def _dropped(result: SweepResult, invalid: str, bad: np.ndarray, broken: list, first: int = 0) -> SweepResult:
+    """With ``invalid="drop"``: the ``invalid`` column, the statistics without those rows, and what was dropped
+    (``first``: the variant index of row 0, a shard's start)."""
     if invalid != "drop":
         return result
     result.columns["invalid"] = bad
     result.summary.update(summarize(result.columns))
     result.summary["invalid_variants"] = {
-        "mode": "drop", "n_invalid": int(bad.sum()), "examples": [int(i) for i in np.nonzero(bad)[0][:10]],
+        "mode": "drop", "n_invalid": int(bad.sum()), "examples": [first + int(i) for i in np.nonzero(bad)[0][:10]],
         "rules": [{k: r[k] for k in ("rule", "count", "example", "message")} for r in broken]}
     return result
 
@@ -388,7 +397,7 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
         devices[0].platform, ACCELERATOR_BLOCK_WIDTH) else "memory budget")
     unit = width * nd
     cs = unit if chunk_size is None else -(-int(chunk_size) // unit) * unit
-    manifest = _manifest(spec, seed, n, config, base, cs, width, shard, invalid)
+    manifest = _manifest(spec, seed, n, config, base, cs, width, shard, invalid, devices[0].platform)
     mpath = out_dir / MANIFEST if out_dir is not None else None
     fresh = mpath is None or not mpath.exists()
     done: dict[int, dict] = {}
@@ -407,8 +416,8 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
                 raise ValueError(f"cannot resume {out_dir} with {name} {asked}: it was recorded with {have} "
                                  f"(leave --{name.replace('_', '-')} out to reuse it)")
         width, cs = int(recorded["block_width"]), int(recorded["chunk_size"])
-        manifest = _manifest(spec, seed, n, config, base, cs, width, shard, invalid)
-    lo, hi = shard_range(n, *shard) if shard is not None else (0, n)
+        manifest = _manifest(spec, seed, n, config, base, cs, width, shard, invalid, devices[0].platform)
+    lo, hi = variant_range(n, shard)
     n_chunks = -(-(hi - lo) // cs)
     identity = _chunk_identity(manifest)
     if not fresh:  # every finished chunk checked before any work
@@ -417,7 +426,7 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
             if not 0 <= c < n_chunks:
                 raise ValueError(f"cannot resume {out_dir}: {p} is not a chunk of this sweep ({n_chunks} chunks of {cs}); "
                                  "remove it or use a new --out")
-            done[c] = _read_chunk(p, identity, c, lo + c * cs, min(lo + (c + 1) * cs, hi), out_dir)
+            done[c] = _read_chunk(p, identity, c, *chunk_range(lo, hi, cs, c), out_dir)
 
     prepared: dict = {}
     compile_s = 0.0
@@ -449,7 +458,7 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
         for c in range(n_chunks):
             if results[c] is not None:
                 continue
-            start, stop = lo + c * cs, min(lo + (c + 1) * cs, hi)
+            start, stop = chunk_range(lo, hi, cs, c)
             res = _run_chunk(on, devices, start, stop, width)
             if out_dir is not None:
                 _write_chunk(out_dir / "chunks" / f"chunk_{c:06d}.npz", res, identity, c, start, stop)
@@ -466,23 +475,45 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
     bar.close()
     wall = time.perf_counter() - t0
     run_s = wall - compile_s
-    columns = {k: np.concatenate([r["columns"][k] for r in results]) for k in results[0]["columns"]}
-    arrays = {k: np.concatenate([r["arrays"][k] for r in results]) for k in results[0]["arrays"]}
+    columns, arrays = join_rows(results)
     summary = summarize(columns)
     summary.update({
         "wall_time_s": wall, "compile_time_s": compile_s, "variants_run": ran, "variants_resumed": hi - lo - ran,
         "variants_per_s": ran / run_s if ran and run_s > 0 else None, "shard": manifest["shard"],
         "chunk_size": cs, "chunk_size_requested": None if chunk_size is None else int(chunk_size),
         "chunk_size_source": "explicit, rounded up to a multiple of block_width x devices" if chunk_size is not None
-        else "one block per device", "block_width": width, "block_width_source": width_source,
-        "bytes_per_variant_estimate": bytes_per_variant(base, spec), "n_chunks": n_chunks,
+        else "one block per device", "block_width_source": width_source, "n_chunks": n_chunks,
         "devices": [str(d) for d in devices], "process_count": jax.process_count(),
+        **sweep_description(spec, config, base, width), "provenance": provenance(manifest),
+    })
+    return SweepResult(columns, arrays, summary)
+
+
+def chunk_range(lo: int, hi: int, chunk_size: int, c: int) -> tuple[int, int]:
+    """Variants ``[start, stop)`` of chunk ``c`` of the rows ``lo .. hi - 1`` (a sweep's or a shard's)."""
+    return lo + c * chunk_size, min(lo + (c + 1) * chunk_size, hi)
+
+
+def join_rows(results: list) -> tuple[dict, dict]:
+    """The columns and per-switch arrays of consecutive chunks, concatenated in order."""
+    columns = {k: np.concatenate([r["columns"][k] for r in results]) for k in results[0]["columns"]}
+    arrays = {k: np.concatenate([r["arrays"][k] for r in results]) for k in results[0]["arrays"]}
+    return columns, arrays
+
+
+def sweep_description(spec: SweepSpec, config: SimConfig, base: Scenario, block_width: int) -> dict:
+    """The summary fields that follow from what the sweep is (not from how or where it ran)."""
+    return {
+        "block_width": int(block_width), "bytes_per_variant_estimate": bytes_per_variant(base, spec),
         "t_final_s": config.t_final, "dt_s": config.dt, "steps": config.n_steps,
         "transient_window_s": [0.0, config.metrics_start], "divergence_bound_xi": config.divergence_bound,
         "settle_band": {"z_m": spec.settle_band[0], "phi_rad": spec.settle_band[1], "theta_rad": spec.settle_band[2],
                         "psi_rad": spec.settle_band[3], "reference": "e* = (e_z*, 0, 0, 0), e_z* the controller's static height error (sweep.settle_reference)"},
         "adt_threshold_base_s": float(adt_threshold(base.gains).threshold),
-        "provenance": {**manifest, "python": platform.python_version(),
-                       "platform": platform.platform(), "backend": jax.default_backend()},
-    })
-    return SweepResult(columns, arrays, summary)
+    }
+
+
+def provenance(manifest: dict) -> dict:
+    """``summary["provenance"]``: the manifest and the interpreter, OS and backend that ran it."""
+    return {**manifest, "python": platform.python_version(), "platform": platform.platform(),
+            "backend": jax.default_backend()}
