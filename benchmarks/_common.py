@@ -42,3 +42,14 @@ def time_call(fn, *args, repeats: int = 3) -> dict:
         jax.block_until_ready(fn(*args))
         times.append(time.perf_counter() - t0)
     return {"median_s": statistics.median(times), "runs_s": times}
+
+
+def emit_json(obj: dict, path: str | None = None) -> None:
+    """Print the benchmark's JSON object on stdout and, with ``path`` (``--json``), write it there too."""
+    import json
+    from pathlib import Path
+
+    text = json.dumps(obj, indent=1)
+    print(text)
+    if path:
+        Path(path).write_text(text)

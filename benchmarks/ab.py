@@ -98,7 +98,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--json", help="also write the JSON object here")
     args = ap.parse_args(argv)
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from _common import machine
+    from _common import emit_json, machine
 
     with tempfile.TemporaryDirectory() as d:
         b_tree = export(args.baseline, Path(d))
@@ -118,10 +118,7 @@ def main(argv=None) -> dict:
            "ratio_of_medians": med["A"] / med["B"],
            "median_of_round_ratios": statistics.median(a / b for a, b in zip(rate["A"], rate["B"])),
            "compile_s_median": {s: statistics.median(x["compile_s"] for x in runs[s]) for s in runs}}
-    text = json.dumps(out, indent=1)
-    print(text)
-    if args.json:
-        Path(args.json).write_text(text)
+    emit_json(out, args.json)
     print(f"\n| side | median variant-steps/s | compile |\n|---|---|---|\n"
           f"| A (working tree) | {med['A']:.3g} | {out['compile_s_median']['A']:.1f} s |\n"
           f"| B ({args.baseline}) | {med['B']:.3g} | {out['compile_s_median']['B']:.1f} s |\n"

@@ -18,7 +18,6 @@ unseen); its numbers mean nothing. Usage: ``bash benchmarks/device_check.sh [--j
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import sys
 import time
@@ -29,6 +28,8 @@ import jax
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
+
+from _common import emit_json  # noqa: E402
 
 TARGET_STEPS_PER_S = 1e9
 TARGET_MILLION_60S_S = 120.0
@@ -127,10 +128,7 @@ def main(argv=None) -> dict:
         "million_x_60s_under_2_min": {"target_s": TARGET_MILLION_60S_S, "estimate_s": est,
                                       "met": est is not None and est <= TARGET_MILLION_60S_S},
     }
-    text = json.dumps(out, indent=1)
-    print(text)
-    if args.json:
-        Path(args.json).write_text(text)
+    emit_json(out, args.json)
     print("\n| part | size | result |\n|---|---|---|", file=sys.stderr)
     for r in out["closed_loop"]:
         print(f"| closed loop {t_loop:g} s | {r['batch']} | " + (f"{r['variant_steps_per_s']:.3g} variant-steps/s, "

@@ -11,7 +11,6 @@ file sizes, and the process's peak RSS so far (``ru_maxrss``, after each size).
 from __future__ import annotations
 
 import argparse
-import json
 import resource
 import statistics
 import sys
@@ -24,7 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import machine  # noqa: E402
+from _common import emit_json, machine  # noqa: E402
 
 
 def _rss_gib() -> float:
@@ -69,10 +68,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--json", help="also write the JSON object here")
     args = ap.parse_args(argv)
     out = {"machine": machine(), "points": [measure(n, args.repeats) for n in args.sizes]}
-    text = json.dumps(out, indent=1)
-    print(text)
-    if args.json:
-        Path(args.json).write_text(text)
+    emit_json(out, args.json)
     print("\n| rows | write (median) | metrics.csv | metrics.npz | peak RSS so far |\n|---|---|---|---|---|", file=sys.stderr)
     for p in out["points"]:
         b = p["bytes"]

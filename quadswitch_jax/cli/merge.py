@@ -11,8 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from quadswitch_jax.cli.common import output_dir
-from quadswitch_jax.cli.sweep import nonnegative_int
+from quadswitch_jax.cli.common import nonnegative_int, output_dir
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:

@@ -20,7 +20,7 @@ import sys
 import warnings
 from pathlib import Path
 
-from quadswitch_jax.cli.common import output_dir, positive_float, positive_int, seed_int
+from quadswitch_jax.cli.common import nonnegative_int, output_dir, positive_float, positive_int, seed_int
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -79,17 +79,6 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     return add_model_arguments(ap, several_controllers=True)
 
 
-def nonnegative_int(text: str) -> int:
-    """argparse type: an integer >= 0."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0; got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0; got {text!r}")
-    return value
-
-
 def _shard_arg(text: str) -> tuple[int, int]:
     from quadswitch_jax.sweep.shards import parse_shard
 
@@ -128,9 +117,16 @@ def initialize_distributed(options: dict, timeout_s: int = 300, heartbeat_s: int
     """``jax.distributed.initialize`` with CPU collectives (gloo) and the given timeouts, before any JAX work."""
     import jax
 
+    import inspect
+
+    timeouts = {"initialization_timeout": int(timeout_s), "heartbeat_timeout_seconds": int(heartbeat_s)}
+    accepted = inspect.signature(jax.distributed.initialize).parameters
+    missing = [k for k in timeouts if k not in accepted]
+    if missing:  # heartbeat_timeout_seconds came with jax 0.7
+        raise ValueError(f"a distributed sweep needs jax.distributed.initialize({', '.join(missing)}=...), which jax "
+                         f"{jax.__version__} does not take; install jax >= 0.7 (the constraints pin a newer one)")
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
-    jax.distributed.initialize(**{k: v for k, v in options.items() if v is not None},
-                               initialization_timeout=int(timeout_s), heartbeat_timeout_seconds=int(heartbeat_s))
+    jax.distributed.initialize(**{k: v for k, v in options.items() if v is not None}, **timeouts)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
