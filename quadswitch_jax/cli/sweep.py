@@ -115,9 +115,9 @@ def distributed_options(args) -> dict | None:
 
 def initialize_distributed(options: dict, timeout_s: int = 300, heartbeat_s: int = 100) -> None:
     """``jax.distributed.initialize`` with CPU collectives (gloo) and the given timeouts, before any JAX work."""
-    import jax
-
     import inspect
+
+    import jax
 
     timeouts = {"initialization_timeout": int(timeout_s), "heartbeat_timeout_seconds": int(heartbeat_s)}
     accepted = inspect.signature(jax.distributed.initialize).parameters
@@ -295,15 +295,17 @@ def merge_into(args, argv, held: bool = False) -> dict:
 
 
 def _write_results(args, result, out, spec, seed, config, base, plots: bool = True) -> None:
-    """metrics.npz/.csv, the figures (unless ``--no-plots`` or not ``plots``) and summary.json of a sweep's result."""
+    """metrics.npz/.csv, the figures (unless ``--no-plots``) and summary.json of a sweep's result; with
+    ``plots=False`` (a distributed sweep's shard, merged afterwards) summary.json only."""
     import time
 
     from quadswitch_jax import outdir, sweep
 
     summary = result.summary
     t0 = time.perf_counter()
-    sweep.write_outputs(result, out)
-    summary["output_write_s"] = time.perf_counter() - t0  # metrics.npz, metrics.csv, summary.json
+    if plots:
+        sweep.write_outputs(result, out)
+        summary["output_write_s"] = time.perf_counter() - t0  # metrics.npz, metrics.csv, summary.json
     if plots and not args.no_plots:
         from quadswitch_jax.sweep import plots as sweep_plots
 
@@ -353,11 +355,12 @@ def _sweep_into(args, argv, out, base, config, spec, plots: bool = True) -> dict
                f"{len(summary['devices'])} device(s))" if asked is not None and asked != summary["chunk_size"] else "")
     print(f"[{config.controller}] diverged {summary['n_diverged']}/{summary['n_variants']} = {summary['failure_rate']:.4f} "
           f"(95 % CI {lo:.4f} - {hi:.4f}); chunk {summary['chunk_size']}{rounded}, compile {summary['compile_time_s'] or 0:.1f} s, "
-          f"wall {summary['wall_time_s']:.1f} s, {summary['variants_per_s'] or 0:.1f} variants/s; tables written in "
-          f"{summary['output_write_s']:.1f} s")
+          f"wall {summary['wall_time_s']:.1f} s, {summary['variants_per_s'] or 0:.1f} variants/s"
+          + (f"; tables written in {summary['output_write_s']:.1f} s" if "output_write_s" in summary else ""))
     q = summary["metrics"].get("max_e_z_m", {})
     if "q50" in q:
         print(f"max |e_z| after transient: median {q['q50'] * 100:.2f} cm, 95 % {q['q95'] * 100:.2f} cm, "
-              f"99 % {q['q99'] * 100:.2f} cm; wrote {out}/summary.json, metrics.npz, metrics.csv"
+              f"99 % {q['q99'] * 100:.2f} cm; wrote {out}/summary.json"
+              + (", metrics.npz, metrics.csv" if plots else " (the merge writes the tables)")
               + ("" if args.no_plots or not plots else ", figures"))
     return summary
