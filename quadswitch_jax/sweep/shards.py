@@ -155,8 +155,8 @@ def merge_shards(dirs) -> tuple[SweepResult, dict]:
         "compile_time_s": max(r.get("compile_time_s") or 0.0 for r in runs) if timed else None,
         "variants_run": sum(r.get("variants_run", 0) for r in runs) if timed else None,
         "variants_resumed": sum(r.get("variants_resumed", 0) for r in runs) if timed else None,
-        "timing_note": "the shards ran at once: wall time is the slowest shard's run (its summary.json), variants/s "
-                       "the variants run over it",
+        "timing_note": "wall time is the slowest shard's (its summary.json) and variants/s the variants run over it: "
+                       "the rate of shards that ran at once (a job array's may not have)",
         "chunk_sizes": [int(by_index[i][1]["chunk_size"]) for i in range(count)],
         "devices": sorted({str(x) for r in runs if r for x in r.get("devices", [])}),
         "warnings": sorted({w for r in runs if r for w in r.get("warnings", [])}),
