@@ -179,10 +179,12 @@ def locked(directory):
                 d.rmdir()  # only if empty
 
 
-def check_vacant(directory, *, overwrite: bool = False, resume: bool = False, marker: str | None = None) -> None:
+def check_vacant(directory, *, overwrite: bool = False, resume: bool = False, marker: str | None = None,
+                 resumable: bool = True) -> None:
     """The refusals of :func:`claim`, without taking the lock or writing anything: ``ValueError`` when
     ``directory`` is not empty unless ``overwrite`` or ``resume`` (which, with ``marker``, needs that
-    file), and for ``overwrite`` with ``resume``. A missing directory is vacant."""
+    file), and for ``overwrite`` with ``resume``. A missing directory is vacant. ``resumable``: the
+    command has a ``--resume`` to suggest."""
     if overwrite and resume:
         raise ValueError("--overwrite and --resume exclude each other: --resume continues the run in --out, "
                          "--overwrite replaces it")
@@ -192,8 +194,9 @@ def check_vacant(directory, *, overwrite: bool = False, resume: bool = False, ma
     entries = _entries(d) if d.is_dir() else []
     if entries and not (overwrite or resume):
         shown = ", ".join(entries[:6]) + (f", ... ({len(entries)} entries)" if len(entries) > 6 else "")
+        resume_hint = ", --resume to continue a run," if resumable else ""
         raise ValueError(f"output directory {d} is not empty ({shown}); pass --overwrite to replace a previous run's "
-                         "outputs there, --resume to continue a run, or choose another --out")
+                         f"outputs there{resume_hint} or choose another --out")
     if resume and marker is not None and entries and not (d / marker).exists():
         raise ValueError(f"cannot resume {d}: it holds no {marker} to continue from (pass --overwrite to replace "
                          "its contents, or choose another --out)")
@@ -201,7 +204,7 @@ def check_vacant(directory, *, overwrite: bool = False, resume: bool = False, ma
 
 @contextlib.contextmanager
 def claim(directory, outputs: tuple[str, ...], *, overwrite: bool = False, resume: bool = False,
-          marker: str | None = None):
+          marker: str | None = None, resumable: bool = True):
     """Hold ``directory`` for a command that writes ``outputs`` (glob patterns relative to it).
 
     Refused (``ValueError``, nothing written) when the directory is not empty, unless ``overwrite``
@@ -210,7 +213,7 @@ def claim(directory, outputs: tuple[str, ...], *, overwrite: bool = False, resum
     (:func:`check_vacant`, under the lock).
     """
     with locked(directory) as d:
-        check_vacant(d, overwrite=overwrite, resume=resume, marker=marker)
+        check_vacant(d, overwrite=overwrite, resume=resume, marker=marker, resumable=resumable)
         if overwrite:
             for pattern in outputs:
                 for p in d.glob(pattern):

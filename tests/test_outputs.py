@@ -129,6 +129,7 @@ def test_non_empty_out_is_refused_without_overwrite(tmp_path, monkeypatch):
     for name, args in commands.items():
         code, err = cli_in_process(*args, "--out", str(d))
         assert code == 2 and "is not empty" in err and "--overwrite" in err, (name, err)
+        assert ("--resume" in err) == (name != "simulate"), (name, err)  # only suggested where the command has it
         assert sorted(p.name for p in d.iterdir()) == ["metrics.csv", "notes.txt"], name  # nothing written
     code, err = cli_in_process(*SWEEP_ARGS, "--out", str(d), "--overwrite", "--resume")
     assert code == 2 and "exclude each other" in err

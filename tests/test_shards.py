@@ -82,11 +82,11 @@ def test_merge_refuses_missing_duplicate_foreign_and_unfinished_shards(tmp_path,
         sw.merge_shards([shard_dirs / "s0", shard_dirs / "s0", shard_dirs / "s1", shard_dirs / "s2"])
     foreign = tmp_path / "foreign"
     sw.run_sweep(SPEC, N, SEED + 1, CONFIG, out=foreign, progress=False, block_width=WIDTH, shard=(1, 3))
-    with pytest.raises(ValueError, match=r"foreign is not a shard of the same sweep .*its seed differ"):
+    with pytest.raises(ValueError, match=r"foreign is not a shard of the same sweep .*they differ in: seed\)"):
         sw.merge_shards([shard_dirs / "s0", foreign, shard_dirs / "s2"])
     other_count = tmp_path / "count"
     sw.run_sweep(SPEC, N, SEED, CONFIG, out=other_count, progress=False, block_width=WIDTH, shard=(1, 2))
-    with pytest.raises(ValueError, match="shard count differ"):
+    with pytest.raises(ValueError, match=r"they differ in: shard count\)"):
         sw.merge_shards([shard_dirs / "s0", other_count])
     whole_dir = tmp_path / "whole"
     sw.run_sweep(SPEC, N, SEED, CONFIG, out=whole_dir, progress=False, block_width=WIDTH)
@@ -108,7 +108,7 @@ def test_merge_refuses_missing_duplicate_foreign_and_unfinished_shards(tmp_path,
         sw.merge_shards([shard_dirs / "s0", shard_dirs / "s1", bad])
     mixed = tmp_path / "mixed"  # the same shard run with --invalid drop: its statistics would not be the sweep's
     sw.run_sweep(SPEC, N, SEED, CONFIG, out=mixed, progress=False, block_width=WIDTH, shard=(1, 3), invalid="drop")
-    with pytest.raises(ValueError, match="its invalid differ"):
+    with pytest.raises(ValueError, match=r"they differ in: invalid\)"):
         sw.merge_shards([shard_dirs / "s0", mixed, shard_dirs / "s2"])
 
 

@@ -74,7 +74,7 @@ def simulate_main(args, argv) -> dict:
     sched_adt = qs.schedule_average_dwell_time(qs.finite_switch_times(scenario.plant_schedule, config.t_final), chatter)
 
     out = args.out or Path("runs") / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    with outdir.claim(out, SIMULATE_OUTPUTS, overwrite=args.overwrite):  # after every check: refused inputs write nothing
+    with outdir.claim(out, SIMULATE_OUTPUTS, overwrite=args.overwrite, resumable=False):  # after every check: refused inputs write nothing
         return _simulate_into(out, args, argv, scenario, config, chatter, notes, sched_adt)
 
 

@@ -279,7 +279,7 @@ def merge_into(args, argv, held: bool = False) -> dict:
 
     out = Path(args.out)
     _refuse_sweep_dir(out, "merge --out")
-    with outdir.claim(out, shards.MERGED_OUTPUTS, overwrite=args.overwrite and not held, resume=held):
+    with outdir.claim(out, shards.MERGED_OUTPUTS, overwrite=args.overwrite and not held, resume=held, resumable=False):
         result, manifest = shards.merge_shards(args.dirs)
         if not args.no_plots and args.worst and args.worst_metric not in result.columns:
             raise ValueError(f"--worst-metric {args.worst_metric!r} is not a column of this sweep; columns: "

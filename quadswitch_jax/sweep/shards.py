@@ -114,9 +114,9 @@ def merge_shards(dirs) -> tuple[SweepResult, dict]:
         if m["shard"]["count"] != first["shard"]["count"]:
             differ.append("shard count")
         if differ:
-            raise ValueError(f"cannot merge: {d} is not a shard of the same sweep as {where} (its {', '.join(differ)} "
-                             "differ); merge only the shards of one spec, seed, n, config, base scenario, version, "
-                             "block width and --invalid mode")
+            raise ValueError(f"cannot merge: {d} is not a shard of the same sweep as {where} (they differ in: "
+                             f"{', '.join(differ)}); merge only the shards of one spec, seed, n, config, base scenario, "
+                             "version, block width and --invalid mode")
     count, n = first["shard"]["count"], first["n_variants"]
     by_index: dict[int, tuple[Path, dict]] = {}
     for d, m in shards:
@@ -155,8 +155,9 @@ def merge_shards(dirs) -> tuple[SweepResult, dict]:
         "compile_time_s": max(r.get("compile_time_s") or 0.0 for r in runs) if timed else None,
         "variants_run": sum(r.get("variants_run", 0) for r in runs) if timed else None,
         "variants_resumed": sum(r.get("variants_resumed", 0) for r in runs) if timed else None,
-        "timing_note": "wall time is the slowest shard's (its summary.json) and variants/s the variants run over it: "
-                       "the rate of shards that ran at once (a job array's may not have)",
+        "timing_note": "wall time is the slowest shard's (its summary.json, compile included) and variants/s the "
+                       "variants run over that shard's run time (compile excluded, as in one run's summary): the rate "
+                       "of shards that ran at once (a job array's may not have)",
         "chunk_sizes": [int(by_index[i][1]["chunk_size"]) for i in range(count)],
         "devices": sorted({str(x) for r in runs if r for x in r.get("devices", [])}),
         "warnings": sorted({w for r in runs if r for w in r.get("warnings", [])}),
