@@ -148,16 +148,15 @@ def rotor_command(tau, actuator) -> jax.Array:
 def saturated(tau, actuator, actuation: str) -> jax.Array:
     """``()`` bool: the actuation cannot apply the commanded wrench tau as asked.
 
-    ``"limits"``: some component of tau lies outside its box (:func:`clip_wrench` changes it);
-    ``"rotors"``: some rotor of :func:`unmix` (tau) lies outside [0, rotor_thrust_max] (:func:`rotor_command`
-    clips it); ``"ideal"``: never. The motor lag is not saturation (it delays, it does not clip).
+    ``"limits"``: :func:`clip_wrench` changes tau (some component outside its box); ``"rotors"``:
+    :func:`rotor_command` clips some rotor of :func:`unmix` (tau) to [0, rotor_thrust_max]; ``"ideal"``:
+    never. Defined by the clipping functions themselves, so the flag and the model cannot disagree. The
+    motor lag is not saturation (it delays, it does not clip).
     """
     if actuation == "limits":
-        thrust_out = (tau[0] < actuator.thrust_min) | (tau[0] > actuator.thrust_max)
-        return thrust_out | jnp.any(jnp.abs(tau[1:]) > actuator.torque_max)
+        return jnp.any(clip_wrench(tau, actuator) != tau)
     if actuation == "rotors":
-        f = unmix(tau, actuator)
-        return jnp.any((f < 0.0) | (f > actuator.rotor_thrust_max))
+        return jnp.any(rotor_command(tau, actuator) != unmix(tau, actuator))
     return jnp.zeros((), bool)
 
 

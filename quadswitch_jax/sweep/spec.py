@@ -434,32 +434,31 @@ def check_variants(spec: SweepSpec, base: Scenario, config: SimConfig, n: int, s
     if invalid not in INVALID_MODES:
         raise ValueError(f"invalid must be one of {INVALID_MODES} (--invalid); got {invalid!r}")
     spec = resolve_spec(spec, base)
-    first_index = start
-    bad, rules = np.zeros(n - first_index, bool), []
+    bad, rules = np.zeros(n - start, bool), []
     key = jax.random.key(seed)
-    for start in range(first_index, n, VARIANT_BLOCK):
-        stop = min(start + VARIANT_BLOCK, n)
-        idx = np.minimum(np.arange(start, start + VARIANT_BLOCK), n - 1).astype(np.int32)  # one compiled shape
+    for lo in range(start, n, VARIANT_BLOCK):
+        hi = min(lo + VARIANT_BLOCK, n)
+        idx = np.minimum(np.arange(lo, lo + VARIANT_BLOCK), n - 1).astype(np.int32)  # one compiled shape
         try:
-            mask, found = invalid_variants(sample_variants(spec, base, key, jnp.asarray(idx)), config, rows=stop - start)
+            mask, found = invalid_variants(sample_variants(spec, base, key, jnp.asarray(idx)), config, rows=hi - lo)
         except ValueError as err:  # a rule that holds for every variant (e.g. an option that ignores a sampled group)
             raise ValueError(f"{what} (seed {seed}) are invalid: {err}") from None
-        bad[start - first_index:stop - first_index] = mask[: stop - start]
+        bad[lo - start:hi - start] = mask[: hi - lo]
         for r in found:  # one entry per rule over all blocks: the message up to its values is the rule
             rule = re.split(r": |; got ", r["message"])[0]
             same = next((x for x in rules if x["rule"] == rule), None)
             if same is None:
-                rules.append({**r, "example": r["example"] + start, "rule": rule})
+                rules.append({**r, "example": r["example"] + lo, "rule": rule})
             else:
                 same["count"] += r["count"]
     if bad.any() and invalid == "refuse":
-        first = int(np.argmax(bad)) + first_index
+        first = int(np.argmax(bad)) + start
         lead = next(r for r in rules if r["example"] == first)
         others = [r for r in rules if r is not lead]
         more = ("; also " + "; ".join(f"{r['count']} (e.g. variant {r['example']}): {r['message']}" for r in others[:2])
                 if others else "")
         raise ValueError(
-            f"{int(bad.sum())} of {n - first_index} {what} (seed {seed}) are invalid, e.g. variant {first}: {lead['message']}{more}. "
+            f"{int(bad.sum())} of {n - start} {what} (seed {seed}) are invalid, e.g. variant {first}: {lead['message']}{more}. "
             "Keep the spec's distributions inside the valid region, or drop them (quadswitch sweep --invalid drop, "
             "run_sweep(..., invalid='drop')): they are then left out of every statistic and counted")
     return bad, rules

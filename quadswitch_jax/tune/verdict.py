@@ -33,6 +33,7 @@ def reported_metrics(actuation: str) -> tuple[str, ...]:
     """:data:`REPORTED`, and the saturation fraction where the actuation can saturate (not ``"ideal"``)."""
     return REPORTED if actuation == "ideal" else (*REPORTED, "saturation_fraction")
 
+
 _SCALE = {"m": (100.0, "cm"), "rad": (math.degrees(1.0), "deg"), "fraction": (100.0, "%")}
 
 
