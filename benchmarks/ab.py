@@ -59,6 +59,43 @@ print(json.dumps({"compile_s": compile_s, "median_s": med, "times_s": times,
                   "module": qs.__file__}))
 """
 
+MEASURE_GRADIENT = r"""
+import dataclasses, json, statistics, sys, time, warnings
+import jax, jax.numpy as jnp
+import quadswitch_jax as qs
+from quadswitch_jax import sweep as sw, tune
+warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
+batch, t_final, repeats = int(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3])
+base = qs.paper_scenario()
+spec = sw.validate_spec(sw.spec_from_dict(sw.DEFAULT_SPEC), base, qs.paper_config())
+variants = dataclasses.replace(base, vehicle=tune.sample_pool(spec, base, 0, batch).vehicle)
+params = tune.to_unconstrained(base.gains)
+def run(fn, args, static):
+    t0 = time.perf_counter()
+    compiled = jax.jit(lambda *a: fn(*a, **static)).lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(*args))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        times.append(time.perf_counter() - t0)
+    return {"compile_s": compile_s, "median_s": statistics.median(times), "times_s": times}
+out = {"batch": batch, "t_final_s": t_final, "module": qs.__file__}
+cfg = tune.tune_config(t_final=t_final, checkpoint=False)
+static = {"config": cfg, "spec": tune.LossSpec()}
+out["forward"] = run(tune.batch_loss, (params, variants, base), static)
+out["gradient"] = run(jax.value_and_grad(tune.batch_loss, has_aux=True), (params, variants, base), static)
+mission = tune.mission_config(qs.paper_config(t_final=t_final))
+reference = tune.variant_metrics(variants, base, mission)[0]
+mstatic = {"config": mission, "spec": tune.MissionLoss()}
+out["mission_gradient"] = run(jax.value_and_grad(tune.mission_loss, has_aux=True), (params, variants, jnp.asarray(reference), base), mstatic)
+out["gradient_to_forward"] = out["gradient"]["median_s"] / out["forward"]["median_s"]
+out["variant_steps_per_s"] = batch * cfg.n_steps / out["gradient"]["median_s"]
+out["compile_s"] = out["gradient"]["compile_s"]
+print(json.dumps(out))
+"""
+
 
 def export(ref: str, into: Path) -> Path:
     """The tree of git revision ``ref`` as files under ``into`` (``git archive``; no worktree left behind)."""
@@ -76,7 +113,8 @@ def export(ref: str, into: Path) -> Path:
 def run_side(tree: Path, args) -> dict:
     env = dict(os.environ, PYTHONPATH=str(tree), XLA_FLAGS=f"--xla_force_host_platform_device_count={args.host_devices}")
     env.pop("JAX_ENABLE_X64", None)
-    proc = subprocess.run([sys.executable, "-c", MEASURE, str(args.batch), str(args.t_final), str(args.repeats),
+    script = MEASURE_GRADIENT if args.measure == "gradient" else MEASURE
+    proc = subprocess.run([sys.executable, "-c", script, str(args.batch), str(args.t_final), str(args.repeats),
                            args.integrator], cwd=tree, env=env, capture_output=True, text=True, timeout=3600)
     if proc.returncode != 0:
         raise SystemExit(f"the measurement failed in {tree}:\n{proc.stderr[-3000:]}")
@@ -95,6 +133,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--repeats", type=int, default=3, help="timed calls per process (median)")
     ap.add_argument("--host-devices", type=int, default=1, help="XLA host devices (the batch runs on the first)")
     ap.add_argument("--integrator", default="rk2")
+    ap.add_argument("--measure", choices=["closed_loop", "gradient"], default="closed_loop",
+                    help="closed_loop: rollout_batch's rate; gradient: value_and_grad of the tracking cost "
+                         "(no remat) and of the mission objective (the tuner's remat), with their forward")
     ap.add_argument("--json", help="also write the JSON object here")
     args = ap.parse_args(argv)
     sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -112,12 +153,19 @@ def main(argv=None) -> dict:
                       file=sys.stderr)
     rate = {s: [x["variant_steps_per_s"] for x in runs[s]] for s in runs}
     med = {s: statistics.median(rate[s]) for s in rate}
-    out = {"machine": machine(), "baseline": args.baseline, "batch": args.batch, "t_final_s": args.t_final,
+    out = {"machine": machine(), "measure": args.measure, "baseline": args.baseline, "batch": args.batch, "t_final_s": args.t_final,
            "integrator": args.integrator, "rounds": args.rounds, "repeats": args.repeats, "order": order,
            "A": runs["A"], "B": runs["B"], "median_variant_steps_per_s": med,
            "ratio_of_medians": med["A"] / med["B"],
            "median_of_round_ratios": statistics.median(a / b for a, b in zip(rate["A"], rate["B"])),
            "compile_s_median": {s: statistics.median(x["compile_s"] for x in runs[s]) for s in runs}}
+    if args.measure == "gradient":  # wall times of each part, and the speed-up B/A of each
+        for part in ("forward", "gradient", "mission_gradient"):
+            t = {side: statistics.median(x[part]["median_s"] for x in runs[side]) for side in runs}
+            out[f"{part}_median_s"] = t
+            out[f"{part}_speedup"] = t["B"] / t["A"]
+        out["gradient_to_forward_median"] = {side: statistics.median(x["gradient_to_forward"] for x in runs[side])
+                                             for side in runs}
     emit_json(out, args.json)
     print(f"\n| side | median variant-steps/s | compile |\n|---|---|---|\n"
           f"| A (working tree) | {med['A']:.3g} | {out['compile_s_median']['A']:.1f} s |\n"

@@ -36,6 +36,7 @@ from jax import lax
 from quadswitch_jax.controllers import CONTROLLERS, ControlOutput, Measurement, xi_norm
 from quadswitch_jax.controllers.adaptive import adaptive_rates
 from quadswitch_jax.controllers.law import control_law
+from quadswitch_jax.core.batch_last import vmap_batch_last
 from quadswitch_jax.core.disturbance import disturbance, reference
 from quadswitch_jax.core.integrators import INTEGRATORS
 from quadswitch_jax.core.linalg import (
@@ -321,6 +322,10 @@ def check_batch(scenarios: Scenario, single: Scenario) -> None:
 def rollout_batch(scenarios: Scenario, config: SimConfig, single: Scenario, observer: Observer = STANDARD) -> RolloutResult:
     """``rollout`` vmapped over the leaves of ``scenarios`` that carry a batch axis (see ``batch_in_axes``).
 
+    The result is ``jax.vmap(rollout)``'s (leading variant axis on every leaf); inside, the scan runs on
+    the variant-last layout of :func:`~quadswitch_jax.core.batch_last.vmap_batch_last` (the same
+    single-variant code, evaluated with the variants on the minor axis: ~1.6x faster on CPU at 4096).
+
     Called with concrete values (outside a trace) it validates every variant first (``ValueError`` naming
     the parameter, the rule and the value); inside ``jit`` call ``validate(scenarios, config, batched=True)``
     first, outside the trace.
@@ -328,8 +333,14 @@ def rollout_batch(scenarios: Scenario, config: SimConfig, single: Scenario, obse
     if is_concrete(scenarios, single):
         check_batch(scenarios, single)
         validate(scenarios, config, batched=True)
-    run = lambda s: rollout(s, config, observer)  # noqa: E731
-    return jax.vmap(run, in_axes=(batch_in_axes(scenarios, single),))(scenarios)
+    axes = batch_in_axes(scenarios, single)
+    sizes = {jnp.shape(b)[0] for b, s in zip(jax.tree.leaves(scenarios), jax.tree.leaves(single)) if jnp.ndim(b) == jnp.ndim(s) + 1}
+    if not sizes:
+        raise ValueError("rollout_batch: no leaf of scenarios carries a batch axis (each leaf has single's dimensions); "
+                         "use rollout for one variant")
+    if len(sizes) > 1:
+        raise ValueError(f"rollout_batch: batched leaves differ in length: {sorted(sizes)} variants")
+    return vmap_batch_last(lambda s: rollout(s, config, observer), axes, sizes.pop())(scenarios)
 
 
 rollout_jit = jax.jit(rollout, static_argnames=("config", "observer"))

@@ -1,0 +1,206 @@
+"""The batch-last evaluator (core/batch_last.py) against jax.vmap, rule by rule, and the closed loop through it.
+
+jax.vmap is the independent reference: every test runs the same single-variant function both ways.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax import lax
+
+import quadswitch_jax as qs
+from quadswitch_jax.core import batch_last
+from quadswitch_jax.core.fastmath import sincos
+from quadswitch_jax.core.rollout import batch_in_axes, rollout
+from quadswitch_jax.scenarios import realistic_sensors
+
+B = 7
+RNG = np.random.default_rng(0)
+
+
+def both(fun, tree, in_axes):
+    """(jax.vmap result, batch-last result) of ``fun`` over ``tree``, both jitted."""
+    ref = jax.jit(jax.vmap(fun, in_axes=(in_axes,)))(tree)
+    got = jax.jit(batch_last.vmap_batch_last(fun, in_axes, B))(tree)
+    return ref, got
+
+
+def assert_same(ref, got, rtol=1e-13, atol=1e-14):
+    assert jax.tree.structure(ref) == jax.tree.structure(got)
+    for a, b in zip(jax.tree.leaves(ref), jax.tree.leaves(got)):
+        assert np.shape(a) == np.shape(b) and np.asarray(a).dtype == np.asarray(b).dtype
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=rtol, atol=atol)
+
+
+def shape_ops(t):
+    x, m, i = t["x"], t["m"], t["i"]
+    parts = [x[0] * 2.0 + 1.0, jnp.maximum(x[1], 0.3), jnp.where(x[2] > 0, x[2], -x[2])]
+    v = jnp.stack(parts)  # stack
+    c = jnp.concatenate([v, x[::2], jnp.ones(2)])  # concatenate of batched and unbatched, strided slice
+    r = m.reshape(2, 6).T  # reshape, transpose
+    p = jnp.pad(v, (1, 2))
+    return {
+        "c": c, "r": r, "p": p,
+        "sum": jnp.sum(m, axis=-1), "max": jnp.max(m, axis=0), "arg": jnp.argmax(m, axis=1),
+        "cum": jnp.cumsum(x), "row": m[i], "col": m[:, i], "clamped": m[i + 5],  # dynamic_slice with a batched index
+        "fixed": m[1], "squeezed": jnp.squeeze(m[None, 1:2], axis=(0, 1)), "bcast": jnp.broadcast_to(x[:, None], (3, 2)),
+        "split": jnp.split(c, [2, 5])[1], "unbatched": jnp.arange(3.0) * 2.0,
+    }
+
+
+def test_shape_and_elementwise_rules_equal_vmap():
+    tree = {"x": jnp.asarray(RNG.normal(size=(B, 3))), "m": jnp.asarray(RNG.normal(size=(3, 4))),
+            "i": jnp.asarray(RNG.integers(-1, 4, size=B), jnp.int32)}
+    axes = {"x": 0, "m": None, "i": 0}
+    assert_same(*both(shape_ops, tree, axes))
+    # the batched matrix and an unbatched index: the plain dynamic_slice path
+    tree2 = {"x": tree["x"], "m": jnp.asarray(RNG.normal(size=(B, 3, 4))), "i": jnp.asarray(2, jnp.int32)}
+    assert_same(*both(shape_ops, tree2, {"x": 0, "m": 0, "i": None}))
+
+
+def fallbacks(t):
+    x, m, i = t["x"], t["m"], t["i"]
+    big = jnp.arange(100.0) * x[0]
+    return {
+        "long_dot": jnp.ones((20, 20)) @ jnp.tile(x, 7)[:20], "gather": x[jnp.array([2, 0, 2])], "big_row": big[i],  # dot_general, gather, a long table
+        "cond": lax.cond(x[0] > 0, lambda: x * 2.0, lambda: -x),
+        "while": lax.while_loop(lambda c: c[1] < 3, lambda c: (c[0] * 1.5, c[1] + 1), (x, 0))[0],
+        "noise": jax.random.normal(jax.random.fold_in(jax.random.key(3), i), (2,)),
+        "sincos": jnp.stack(sincos(x)),  # custom_jvp
+        "update": x.at[i % 3].set(5.0),  # scatter
+    }
+
+
+def test_fallback_primitives_equal_vmap():
+    tree = {"x": jnp.asarray(RNG.normal(size=(B, 3))), "m": jnp.asarray(RNG.normal(size=(B, 4, 3))),
+            "i": jnp.asarray(RNG.integers(0, 100, size=B), jnp.int32)}
+    assert_same(*both(fallbacks, tree, {"x": 0, "m": 0, "i": 0}))
+
+
+def dots(t):
+    x, m, w = t["x"], t["m"], t["w"]
+    return {"mv": m @ x, "vm": x @ w, "vv": x @ x, "mm": m @ w, "shared": w.T @ jnp.ones(3),
+            "batch_dims": jnp.einsum("bij,bj->bi", jnp.stack([m, 2.0 * m]), jnp.stack([x, -x])),
+            "int": jnp.arange(3) @ jnp.round(x).astype(jnp.int32)}
+
+
+def test_dot_general_rule_equals_vmap():
+    tree = {"x": jnp.asarray(RNG.normal(size=(B, 3))), "m": jnp.asarray(RNG.normal(size=(B, 4, 3))),
+            "w": jnp.asarray(RNG.normal(size=(3, 5)))}
+    assert_same(*both(dots, tree, {"x": 0, "m": 0, "w": None}))
+
+
+def scanned(t):
+    """A scan whose step counter is unbatched, a carry that becomes batched only through its update,
+    and a checkpointed body."""
+    x, a = t["x"], t["a"]
+
+    @jax.checkpoint
+    def body(c, y):
+        k, acc, late = c
+        acc = acc * jnp.cos(a * y) + x[k % 3]
+        late = jnp.maximum(late, acc[0])  # initially unbatched (a constant)
+        return (k + 1, acc, late), acc[1] * y
+
+    (k, acc, late), ys = lax.scan(body, (0, jnp.zeros(2), -jnp.inf), jnp.linspace(0.0, 1.0, 5))
+    return k, acc, late, ys
+
+
+def test_scan_carries_and_checkpoint_equal_vmap_and_their_gradients():
+    tree = {"x": jnp.asarray(RNG.normal(size=(B, 3, 2))), "a": jnp.asarray(RNG.uniform(0.5, 2.0, size=B))}
+    axes = {"x": 0, "a": 0}
+    ref, got = both(scanned, tree, axes)
+    assert_same(ref, got)
+    assert np.shape(got[0]) == (B,)  # an unbatched output is broadcast as vmap does
+
+    def loss(vm):
+        def f(a):
+            out = vm(scanned, {"x": tree["x"], "a": a}, axes)
+            return jnp.sum(out[1] ** 2) + jnp.sum(out[3])
+        return jax.grad(f)(tree["a"])
+
+    g_ref = loss(lambda f, t, ax: jax.vmap(f, in_axes=(ax,))(t))
+    g_got = loss(lambda f, t, ax: batch_last.vmap_batch_last(f, ax, B)(t))
+    np.testing.assert_allclose(np.asarray(g_got), np.asarray(g_ref), rtol=1e-12)
+
+
+def test_the_scan_carry_is_a_struct_of_arrays_over_the_variants():
+    """The point of the evaluator: inside the rollout's scan, each element of a small per-variant value is its
+    own (B,) array (12 plant states, 4 + 4 + 4 of q'', tau and rotors, 3 x 6 adaptive gains, ...)."""
+    base = qs.paper_scenario()
+    masses = jnp.asarray(RNG.uniform(1.3, 2.0, size=(B, 3)))
+    scns = dataclasses.replace(base, vehicle=dataclasses.replace(base.vehicle, mass=masses))
+    config = qs.paper_config(t_final=0.01, save_every=10)
+    jaxpr = jax.make_jaxpr(lambda s: qs.rollout_batch(s, config, base))(scns)
+    scans = [e for e in jaxpr.jaxpr.eqns if e.primitive.name == "scan"]
+    assert scans
+    p = scans[0].params
+    carry = p["jaxpr"].in_avals[p["num_consts"]:][:p["num_carry"]]
+    shapes = [tuple(a.shape) for a in carry]
+    assert set(shapes) <= {(), (B,)}  # the step counter is unbatched, everything else one (B,) lane per element
+    assert shapes.count((B,)) >= 12 + 4 + 4 + 4 + 18
+
+
+def _variants(base, n, rng):
+    v = base.vehicle
+    return dataclasses.replace(base, vehicle=dataclasses.replace(
+        v, mass=jnp.asarray(np.asarray(v.mass) * rng.uniform(0.9, 1.1, (n, 3)), v.mass.dtype),
+        inertia=jnp.asarray(np.asarray(v.inertia) * rng.uniform(0.9, 1.1, (n, 3, 3)), v.inertia.dtype)))
+
+
+def _relative_to_scale(a, b):
+    """max |a - b| / max(scale, 1): the scale of each component is its largest |value| over the variants (and the
+    saved times), floored at 1 so that a component that ends near zero by cancellation (z'' = T cos / m - g at
+    hover) is held to the tolerance in its own units."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if not a.size:
+        return 0.0
+    scale = np.max(np.abs(a), axis=(0, 1) if a.ndim > 2 else 0, keepdims=True)
+    return float(np.max(np.abs(a - b) / np.maximum(scale, 1.0)))
+
+
+@pytest.mark.parametrize("dtype,tol", [(jnp.float64, 1e-12), (jnp.float32, 1e-5)])
+def test_rollout_batch_equals_vmapped_rollout_on_the_paper_scenario(dtype, tol):
+    """rollout_batch (batch-last) against jax.vmap(rollout) (the previous implementation), 10 s of the paper
+    scenario with 16 payload variants: every leaf within tol of its own scale, every flag and count equal."""
+    base = qs.as_dtype(qs.paper_scenario(), dtype)
+    scns = _variants(base, 16, np.random.default_rng(1))
+    config = qs.paper_config(t_final=10.0, save_every=500)
+    ref = jax.jit(lambda s: jax.vmap(lambda x: rollout(x, config), in_axes=(batch_in_axes(s, base),))(s))(scns)
+    got = jax.jit(lambda s: qs.rollout_batch(s, config, base))(scns)
+    for a, b in zip(jax.tree.leaves(ref), jax.tree.leaves(got)):
+        assert np.shape(a) == np.shape(b) and np.asarray(a).dtype == np.asarray(b).dtype
+        if np.issubdtype(np.asarray(a).dtype, np.floating):
+            assert _relative_to_scale(a, b) <= tol
+        else:
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.parametrize("options", [
+    dict(sensors="noisy", actuation="rotors", accel_delay=2, checkpoint=True),
+    dict(plant="rigid_body", lateral=True, actuation="limits"),
+    dict(timing="continuous", integrator="rk4"),
+    dict(controller="pid"),
+])
+def test_rollout_batch_equals_vmapped_rollout_with_options(options):
+    base = qs.paper_scenario()
+    if options.get("sensors") == "noisy":
+        base = dataclasses.replace(base, sensor=realistic_sensors())
+    scns = _variants(base, 5, np.random.default_rng(2))
+    config = dataclasses.replace(qs.paper_config(t_final=2.0, save_every=100), **options)
+    ref = jax.jit(lambda s: jax.vmap(lambda x: rollout(x, config), in_axes=(batch_in_axes(s, base),))(s))(scns)
+    got = jax.jit(lambda s: qs.rollout_batch(s, config, base))(scns)
+    for a, b in zip(jax.tree.leaves(ref), jax.tree.leaves(got)):
+        if np.issubdtype(np.asarray(a).dtype, np.floating):
+            assert _relative_to_scale(a, b) <= 1e-9  # measured <= 1.5e-11 (noisy sensors amplify the last bits)
+        else:
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_rollout_batch_refuses_a_batch_without_a_batched_leaf():
+    base = qs.paper_scenario()
+    with pytest.raises(ValueError, match="no leaf of scenarios carries a batch axis"):
+        qs.rollout_batch(base, qs.paper_config(t_final=0.01), base)
