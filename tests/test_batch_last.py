@@ -134,14 +134,30 @@ def test_the_scan_carry_is_a_struct_of_arrays_over_the_variants():
     masses = jnp.asarray(RNG.uniform(1.3, 2.0, size=(B, 3)))
     scns = dataclasses.replace(base, vehicle=dataclasses.replace(base.vehicle, mass=masses))
     config = qs.paper_config(t_final=0.01, save_every=10)
-    jaxpr = jax.make_jaxpr(lambda s: qs.rollout_batch(s, config, base))(scns)
+    shapes = _carry_shapes(scns, config, base, "batch_last")
+    assert set(shapes) <= {(), (B,)}  # the step counter is unbatched, everything else one (B,) lane per element
+    assert shapes.count((B,)) >= 12 + 4 + 4 + 4 + 18
+
+
+def _carry_shapes(scns, config, base, layout):
+    jaxpr = jax.make_jaxpr(lambda s: qs.rollout_batch(s, config, base, layout=layout))(scns)
     scans = [e for e in jaxpr.jaxpr.eqns if e.primitive.name == "scan"]
     assert scans
     p = scans[0].params
-    carry = p["jaxpr"].in_avals[p["num_consts"]:][:p["num_carry"]]
-    shapes = [tuple(a.shape) for a in carry]
-    assert set(shapes) <= {(), (B,)}  # the step counter is unbatched, everything else one (B,) lane per element
-    assert shapes.count((B,)) >= 12 + 4 + 4 + 4 + 18
+    return [tuple(a.shape) for a in p["jaxpr"].in_avals[p["num_consts"]:][:p["num_carry"]]]
+
+
+def test_auto_layout_is_batch_last_from_the_threshold_on_and_vmap_below():
+    from quadswitch_jax.core.rollout import BATCH_LAST_MIN_VARIANTS as n
+    base = qs.paper_scenario()
+    config = qs.paper_config(t_final=0.002, save_every=2)
+    for size, batch_last in ((n, True), (n - 1, False)):
+        masses = jnp.asarray(RNG.uniform(1.3, 2.0, size=(size, 3)))
+        scns = dataclasses.replace(base, vehicle=dataclasses.replace(base.vehicle, mass=masses))
+        shapes = _carry_shapes(scns, config, base, "auto")
+        assert ((size, 3) not in shapes) == batch_last and ((size,) in shapes)
+    with pytest.raises(ValueError, match="layout must be one of"):
+        qs.rollout_batch(scns, config, base, layout="columns")
 
 
 def _variants(base, n, rng):
@@ -170,7 +186,7 @@ def test_rollout_batch_equals_vmapped_rollout_on_the_paper_scenario(dtype, tol):
     scns = _variants(base, 16, np.random.default_rng(1))
     config = qs.paper_config(t_final=10.0, save_every=500)
     ref = jax.jit(lambda s: jax.vmap(lambda x: rollout(x, config), in_axes=(batch_in_axes(s, base),))(s))(scns)
-    got = jax.jit(lambda s: qs.rollout_batch(s, config, base))(scns)
+    got = jax.jit(lambda s: qs.rollout_batch(s, config, base, layout="batch_last"))(scns)
     for a, b in zip(jax.tree.leaves(ref), jax.tree.leaves(got)):
         assert np.shape(a) == np.shape(b) and np.asarray(a).dtype == np.asarray(b).dtype
         if np.issubdtype(np.asarray(a).dtype, np.floating):
@@ -181,9 +197,8 @@ def test_rollout_batch_equals_vmapped_rollout_on_the_paper_scenario(dtype, tol):
 
 @pytest.mark.parametrize("options", [
     dict(sensors="noisy", actuation="rotors", accel_delay=2, checkpoint=True),
-    dict(plant="rigid_body", lateral=True, actuation="limits"),
-    dict(timing="continuous", integrator="rk4"),
-    dict(controller="pid"),
+    dict(plant="rigid_body", lateral=True, actuation="limits", controller="pid"),
+    dict(timing="continuous", integrator="rk4", controller="single_mode_adaptive"),
 ])
 def test_rollout_batch_equals_vmapped_rollout_with_options(options):
     base = qs.paper_scenario()
@@ -192,7 +207,7 @@ def test_rollout_batch_equals_vmapped_rollout_with_options(options):
     scns = _variants(base, 5, np.random.default_rng(2))
     config = dataclasses.replace(qs.paper_config(t_final=2.0, save_every=100), **options)
     ref = jax.jit(lambda s: jax.vmap(lambda x: rollout(x, config), in_axes=(batch_in_axes(s, base),))(s))(scns)
-    got = jax.jit(lambda s: qs.rollout_batch(s, config, base))(scns)
+    got = jax.jit(lambda s: qs.rollout_batch(s, config, base, layout="batch_last"))(scns)
     for a, b in zip(jax.tree.leaves(ref), jax.tree.leaves(got)):
         if np.issubdtype(np.asarray(a).dtype, np.floating):
             assert _relative_to_scale(a, b) <= 1e-9  # measured <= 1.5e-11 (noisy sensors amplify the last bits)

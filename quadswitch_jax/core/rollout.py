@@ -319,17 +319,34 @@ def check_batch(scenarios: Scenario, single: Scenario) -> None:
             size, where = jnp.shape(b)[0], name
 
 
-def rollout_batch(scenarios: Scenario, config: SimConfig, single: Scenario, observer: Observer = STANDARD) -> RolloutResult:
+BATCH_LAST_MIN_VARIANTS = 512
+"""``rollout_batch(layout="auto")`` evaluates batch-last from this many variants on, ``jax.vmap`` below.
+Measured on the 2-core AMD EPYC (docs/benchmarks.md, "Batch-last core"): batch-last runs the closed loop
+~2x faster at 1024-4096 variants, 1.5x at 256 and no faster at 32, and compiles 1.7x (default config) to
+2.9x (RK4, rotors, noisy sensors) longer; below ~512 variants a short run loses more to compiling than
+it gains."""
+
+LAYOUTS = ("auto", "batch_last", "vmap")
+
+
+def rollout_batch(scenarios: Scenario, config: SimConfig, single: Scenario, observer: Observer = STANDARD,
+                  layout: str = "auto") -> RolloutResult:
     """``rollout`` vmapped over the leaves of ``scenarios`` that carry a batch axis (see ``batch_in_axes``).
 
-    The result is ``jax.vmap(rollout)``'s (leading variant axis on every leaf); inside, the scan runs on
-    the variant-last layout of :func:`~quadswitch_jax.core.batch_last.vmap_batch_last` (the same
-    single-variant code, evaluated with the variants on the minor axis: ~1.6x faster on CPU at 4096).
+    The result is ``jax.vmap(rollout)``'s (leading variant axis on every leaf) whatever ``layout`` says
+    about how it is computed: ``"vmap"`` is ``jax.vmap`` (row-major ``(B, 3)`` arrays inside the scan);
+    ``"batch_last"`` evaluates the same single-variant code with the variants on the minor axis, each
+    element of the state its own ``(B,)`` array (:func:`~quadswitch_jax.core.batch_last.vmap_batch_last`;
+    ~2x faster on CPU at 1024-4096 variants, slower to compile); ``"auto"`` takes batch-last from
+    :data:`BATCH_LAST_MIN_VARIANTS` variants on. The two agree to rounding (float64 3e-14 of scale,
+    float32 2e-6; ``tests/test_batch_last.py``).
 
     Called with concrete values (outside a trace) it validates every variant first (``ValueError`` naming
     the parameter, the rule and the value); inside ``jit`` call ``validate(scenarios, config, batched=True)``
     first, outside the trace.
     """
+    if layout not in LAYOUTS:
+        raise ValueError(f"rollout_batch: layout must be one of {LAYOUTS}; got {layout!r}")
     if is_concrete(scenarios, single):
         check_batch(scenarios, single)
         validate(scenarios, config, batched=True)
@@ -340,7 +357,11 @@ def rollout_batch(scenarios: Scenario, config: SimConfig, single: Scenario, obse
                          "use rollout for one variant")
     if len(sizes) > 1:
         raise ValueError(f"rollout_batch: batched leaves differ in length: {sorted(sizes)} variants")
-    return vmap_batch_last(lambda s: rollout(s, config, observer), axes, sizes.pop())(scenarios)
+    size = sizes.pop()
+    run = lambda s: rollout(s, config, observer)  # noqa: E731
+    if layout == "vmap" or (layout == "auto" and size < BATCH_LAST_MIN_VARIANTS):
+        return jax.vmap(run, in_axes=(axes,))(scenarios)
+    return vmap_batch_last(run, axes, size)(scenarios)
 
 
 rollout_jit = jax.jit(rollout, static_argnames=("config", "observer"))

@@ -36,7 +36,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from quadswitch_jax import outdir
-from quadswitch_jax.core.batch_last import vmap_batch_last
 from quadswitch_jax.core.checks import SEED_LIMIT
 from quadswitch_jax.core.params import Scenario, SimConfig
 from quadswitch_jax.core.rollout import rollout
@@ -80,7 +79,7 @@ def _block_fn(spec: SweepSpec, config: SimConfig):
     key = (spec, config)
     if key not in _JITTED:
         def run(base, key_, indices):
-            return vmap_batch_last(lambda i: _variant_outputs(spec, config, base, key_, i), 0, indices.shape[0])(indices)
+            return jax.vmap(lambda i: _variant_outputs(spec, config, base, key_, i))(indices)
 
         _JITTED[key] = jax.jit(run)
     return _JITTED[key]
