@@ -8,9 +8,13 @@ below, through the public API only (``paper_scenario``, ``paper_config``, ``roll
 change to the benchmark scripts cannot bias the ratio.
 
 Prints a JSON object (the per-round rates of both, their medians, the ratio of medians and the median
-of the per-round ratios A/B) and a table.
+of the per-round ratios A/B) and a table. ``--measure gradient`` times instead the tuner-side costs through
+``tune``'s public API: the tracking cost's forward and ``value_and_grad`` without remat and the mission
+objective's ``value_and_grad`` (the tuner's remat), at ``--batch`` variants over ``--t-final`` seconds, with
+each part's speed-up B/A.
 
     python benchmarks/ab.py --baseline main --batch 4096 --rounds 5
+    python benchmarks/ab.py --baseline main --measure gradient --batch 256 --t-final 10 --rounds 3
 """
 
 from __future__ import annotations
