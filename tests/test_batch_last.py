@@ -61,6 +61,28 @@ def test_shape_and_elementwise_rules_equal_vmap():
     assert_same(*both(shape_ops, tree2, {"x": 0, "m": 0, "i": None}))
 
 
+def dense_ops(t):
+    """The same kinds of operations on values above SOA_LIMIT elements per variant (held dense, (*shape, B))."""
+    x, m, i = t["x"], t["m"], t["i"]
+    return {
+        "ew": jnp.where(m > 0, m * 2.0 + 1.0, jnp.maximum(-m, 0.25)), "bcast": jnp.broadcast_to(x[:, None], (70, 2)),
+        "reshape": m.reshape(10, 9), "T": m.T, "strided": x[::3], "cat": jnp.concatenate([x, jnp.ones(5)]),
+        "stack": jnp.stack([x, 2.0 * x]), "pad": jnp.pad(x, (1, 2)), "sum": jnp.sum(m, axis=1), "max": jnp.max(m, axis=0),
+        "arg": jnp.argmax(m, axis=1), "cum": jnp.cumsum(x), "row": m[i], "col": m[:, i], "clamped": m[i + 5],
+        "split": jnp.split(x, [20, 50])[1], "squeezed": jnp.squeeze(m[None, 2:3], axis=(0, 1)),
+    }
+
+
+def test_dense_rules_for_large_values_equal_vmap():
+    from quadswitch_jax.core.batch_last import SOA_LIMIT
+    assert 70 > SOA_LIMIT and 90 > SOA_LIMIT
+    tree = {"x": jnp.asarray(RNG.normal(size=(B, 70))), "m": jnp.asarray(RNG.normal(size=(B, 9, 10))),
+            "i": jnp.asarray(RNG.integers(-1, 9, size=B), jnp.int32)}
+    assert_same(*both(dense_ops, tree, {"x": 0, "m": 0, "i": 0}))
+    shared = {"x": tree["x"], "m": tree["m"][0], "i": tree["i"]}  # a shared large table, a per-variant index
+    assert_same(*both(dense_ops, shared, {"x": 0, "m": None, "i": 0}))
+
+
 def fallbacks(t):
     x, m, i = t["x"], t["m"], t["i"]
     big = jnp.arange(100.0) * x[0]

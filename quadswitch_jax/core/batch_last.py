@@ -65,6 +65,8 @@ def _to_batched(x, size):
 
 
 def _vmap_fallback(eqn, vals, flags, size):
+    """``jax.vmap`` of the one primitive on its dense operands, the variant axis last in and out."""
+
     def one(*xs):
         return _bind(eqn, xs)
 
@@ -73,6 +75,8 @@ def _vmap_fallback(eqn, vals, flags, size):
 
 
 def _dynamic_slice(eqn, vals, flags, size):
+    """Dense ``dynamic_slice``: shared starts slice with the variant axis whole; a per-variant start (a row of
+    a table of at most 64 rows) selects the row per lane."""
     operand, starts = vals[0], list(vals[1:])
     sizes = tuple(eqn.params["slice_sizes"])
     shape = eqn.invars[0].aval.shape
@@ -97,6 +101,7 @@ def _dynamic_slice(eqn, vals, flags, size):
 
 
 def _scan(eqn, vals, flags, size):
+    """``scan`` re-emitted with its body evaluated batch-last, its carry flattened to (B,) parts."""
     p = eqn.params
     n_consts, n_carry = p["num_consts"], p["num_carry"]
     body = p["jaxpr"]
