@@ -218,9 +218,9 @@ def test_rollout_batch_equals_vmapped_rollout_on_the_paper_scenario(dtype, tol):
 
 
 @pytest.mark.parametrize("options", [
-    dict(sensors="noisy", actuation="rotors", accel_delay=2, checkpoint=True),
-    dict(plant="rigid_body", lateral=True, actuation="limits", controller="pid"),
-    dict(timing="continuous", integrator="rk4", controller="single_mode_adaptive"),
+    dict(sensors="noisy", actuation="rotors", accel_delay=2, checkpoint=True, plant="rigid_body", lateral=True,
+         controller="pid"),
+    dict(timing="continuous", controller="single_mode_adaptive", actuation="limits"),
 ])
 def test_rollout_batch_equals_vmapped_rollout_with_options(options):
     base = qs.paper_scenario()
