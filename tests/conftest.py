@@ -2,7 +2,8 @@
 
 Compiled programs go to a persistent cache in ``.jax_cache/`` (git-ignored), which the CLI, notebook
 and benchmark subprocesses inherit through the environment: the same program compiled in several
-processes of one run (or in a later run) is compiled once.
+processes of one run (or in a later run) is compiled once; the pytest-xdist workers (``-n 2``) share it
+too (an entry read while another worker writes it is a warning and a recompile in JAX, not an error).
 """
 
 import os
