@@ -297,10 +297,13 @@ def batch_in_axes(batched, single):
     return jax.tree.map(lambda b, s: 0 if jnp.ndim(b) == jnp.ndim(s) + 1 else None, batched, single)
 
 
-def check_batch(scenarios: Scenario, single: Scenario) -> None:
-    """Refuse a batch that ``rollout_batch`` would mis-map: ``single`` must be one scenario, and each leaf of
-    ``scenarios`` has the dimensions of ``single``'s (shared) or one more (batched, all with the same length)."""
-    check_structure(single)
+def batch_size(scenarios: Scenario, single: Scenario) -> int:
+    """The number of variants in ``scenarios``, from shapes only (also inside a trace): each leaf has the
+    dimensions of ``single``'s (shared) or one more (batched, all with the same length, at least one).
+
+    Raises:
+        ValueError: naming the leaf whose shape breaks the rule, or saying that no leaf is batched.
+    """
     size, where = None, None
     flat_b, _ = jax.tree_util.tree_flatten_with_path(scenarios)
     flat_s = jax.tree.leaves(single)
@@ -317,6 +320,10 @@ def check_batch(scenarios: Scenario, single: Scenario) -> None:
                 raise ValueError(f"rollout_batch: batched leaves differ in length: {where} has {size} variants, "
                                  f"{name} has {jnp.shape(b)[0]}")
             size, where = jnp.shape(b)[0], name
+    if size is None:
+        raise ValueError("rollout_batch: no leaf of scenarios carries a batch axis (each leaf has single's dimensions); "
+                         "use rollout for one variant")
+    return size
 
 
 BATCH_LAST_MIN_VARIANTS = 512
@@ -347,17 +354,13 @@ def rollout_batch(scenarios: Scenario, config: SimConfig, single: Scenario, obse
     """
     if layout not in LAYOUTS:
         raise ValueError(f"rollout_batch: layout must be one of {LAYOUTS}; got {layout!r}")
-    if is_concrete(scenarios, single):
-        check_batch(scenarios, single)
+    concrete = is_concrete(scenarios, single)
+    if concrete:
+        check_structure(single)
+    size = batch_size(scenarios, single)
+    if concrete:
         validate(scenarios, config, batched=True)
     axes = batch_in_axes(scenarios, single)
-    sizes = {jnp.shape(b)[0] for b, s in zip(jax.tree.leaves(scenarios), jax.tree.leaves(single)) if jnp.ndim(b) == jnp.ndim(s) + 1}
-    if not sizes:
-        raise ValueError("rollout_batch: no leaf of scenarios carries a batch axis (each leaf has single's dimensions); "
-                         "use rollout for one variant")
-    if len(sizes) > 1:
-        raise ValueError(f"rollout_batch: batched leaves differ in length: {sorted(sizes)} variants")
-    size = sizes.pop()
     run = lambda s: rollout(s, config, observer)  # noqa: E731
     if layout == "vmap" or (layout == "auto" and size < BATCH_LAST_MIN_VARIANTS):
         return jax.vmap(run, in_axes=(axes,))(scenarios)
