@@ -1,7 +1,8 @@
 """Cells of ``notebooks/04_baselines.ipynb`` (written by ``python tools/make_notebooks.py``).
 
 The test suite executes it with ``QUADSWITCH_T_FINAL=15``, which also makes its sweeps small unless
-``QUADSWITCH_SWEEP_N`` is set.
+``QUADSWITCH_SWEEP_N`` is set, and ``QUADSWITCH_CONTROLLERS=switched_adaptive,pd`` (two of the four controllers:
+each one compiles five programs; the others are tested in ``tests/test_baselines.py`` and the CLI tests).
 """
 
 from nbformat.v4 import new_code_cell, new_markdown_cell
@@ -19,8 +20,9 @@ CELLS = [
         "`accel_delay`), actuator limits and a rotor model (`actuation='limits' | 'rotors'`), and the full rigid-body plant "
         "(`plant='rigid_body'`).\n\n"
         "`QUADSWITCH_T_FINAL` sets the horizon (default 60 s), `QUADSWITCH_SWEEP_N` the variants per sweep "
-        "(default 1000; 32 when `QUADSWITCH_T_FINAL` is set, as in the test suite). The 10,000-variant tables in the "
-        "README come from the CLI command printed at the end."
+        "(default 1000; 32 when `QUADSWITCH_T_FINAL` is set, as in the test suite), `QUADSWITCH_CONTROLLERS` which "
+        "controllers fly (comma-separated, default all four; the test suite flies `switched_adaptive,pd`, which the "
+        "cells below always need). The 10,000-variant tables in the README come from the CLI command printed at the end."
     ),
     new_code_cell(
         "import os, dataclasses, warnings\n"
@@ -33,7 +35,7 @@ CELLS = [
         "warnings.simplefilter('ignore', qs.PhysicalPlausibilityWarning)  # the paper's phases 2 and 3\n"
         "T_FINAL = float(os.environ.get('QUADSWITCH_T_FINAL', '60'))\n"
         "N = int(os.environ.get('QUADSWITCH_SWEEP_N', '32' if 'QUADSWITCH_T_FINAL' in os.environ else '1000'))\n"
-        "CONTROLLERS = list(qs.CONTROLLERS)\n"
+        "CONTROLLERS = os.environ.get('QUADSWITCH_CONTROLLERS', ','.join(qs.CONTROLLERS)).split(',')\n"
         "base = qs.paper_scenario()\n"
         "def config(**kw):\n"
         "    return qs.paper_config(t_final=T_FINAL, save_every=20, **kw)"
