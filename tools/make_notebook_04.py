@@ -2,7 +2,7 @@
 
 The test suite executes it with ``QUADSWITCH_T_FINAL=15``, which also makes its sweeps small unless
 ``QUADSWITCH_SWEEP_N`` is set, and ``QUADSWITCH_CONTROLLERS=switched_adaptive,pd`` (two of the four controllers:
-each one compiles five programs; the others are tested in ``tests/test_baselines.py`` and the CLI tests).
+each one compiles five or six programs; the others are tested in ``tests/test_baselines.py`` and the CLI tests).
 """
 
 from nbformat.v4 import new_code_cell, new_markdown_cell
