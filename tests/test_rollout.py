@@ -1,4 +1,5 @@
 import dataclasses
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -9,24 +10,48 @@ import quadswitch_jax as qs
 from tests.conftest import tree_allclose
 
 
+# Section 5 (docs/model.md): masses, z-loop gains and the yaw pulse d_p = 2e-4 N m on [20, 25) s, in phase 3.
+MASS, K1, K2, D_Z, D_PSI, G = (1.5, 1.6, 1.7), (120.0, 150.0, 200.0), (100.0, 120.0, 140.0), 2.0, 1e-4, 9.81
+PULSE = 2e-4
+PHASES = (0, 1, 2, 1, 0)  # 0-based subsystem before 8 s, on [8, 11), [11, 30), [30, 45), from 45 s
+
+
+def z_offset(phase):
+    """The settled z error of the law's PD part: -m g / (D_z K1) (docs/model.md; (5a) has no gravity term)."""
+    return -MASS[phase] * G / (D_Z * K1[phase])
+
+
+# The quasi-static slack around that offset: (D_z - m) z_d'' (the feed-forward's mass mismatch, |z_d''| <= 0.01)
+# and d_z = 0.05 sin(0.5 t), over the z loop's stiffness D_z K1, at most (0.5 * 0.01 + 0.05) / 240 = 0.23 mm.
+Z_SLACK = (0.5 * 0.01 + 0.05) / (D_Z * min(K1))
+
+
 def test_paper_scenario_bounded_small_errors(paper_run):
+    """The errors of the paper run against hand-derived values (float64, dt = 1 ms, after the 5 s transient)."""
     result, config = paper_run
     m = result.metrics
     assert not bool(m.diverged)
     leaves = jax.tree.leaves(result)
     assert all(np.all(np.isfinite(np.asarray(x))) for x in leaves if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating))
     max_err = np.asarray(m.max_abs_error)
-    # Measured (float64, dt = 1 ms, after 5 s, through all four switches and the yaw pulse):
-    # |e_z| <= 6.61 cm (the PD gravity offset of subsystem 1 plus the z_d lag), |e_phi|, |e_theta| <= 0.0136 deg,
-    # |e_psi| <= 0.573 deg (the 2e-4 N m pulse). Bounds with ~20 % margin:
-    assert max_err[0] < 0.08
-    assert np.degrees(max_err[1:3]).max() < 0.02
-    assert np.degrees(max_err[3]) < 0.7
-    # every switch: the error in the 5 s after each switch stays within the same bounds
+    # yaw: the largest |e_psi| is the pulse's static error in phase 3, d_p / (D_psi K1_3) = 0.01 rad (the yaw loop is
+    # overdamped with its slow pole at K1/K2 = 1.4 /s, settled within the 5 s pulse; rho ~ 0.01 adds ~0.1 %):
+    np.testing.assert_allclose(max_err[3], PULSE / (D_PSI * K1[2]), rtol=2e-3)  # measured 0.99931
     t, e = np.asarray(result.trajectory.t), np.asarray(result.trajectory.error)
-    for ts in qs.scenarios.PAPER_SWITCH_TIMES:
+    # z after each switch: the z loop is overdamped in every phase ((D_z K2)^2 > 4 m D_z K1), so |e_z| moves
+    # monotonically from one phase's offset to the next's, within the quasi-static slack
+    for ts, before, after in zip(qs.scenarios.PAPER_SWITCH_TIMES, PHASES, PHASES[1:]):
         w = (t >= ts) & (t < ts + 5)
-        assert np.abs(e[w, 0]).max() < 0.08 and np.degrees(np.abs(e[w, 1:])).max() < 0.7
+        bound = max(abs(z_offset(before)), abs(z_offset(after))) + Z_SLACK
+        assert np.abs(e[w, 0]).max() <= bound, (ts, np.abs(e[w, 0]).max(), bound)
+        # roll and pitch after a switch: measured <= 5.9e-4 deg (8 s), the largest after each event matched by the
+        # independent reference in tests/test_reference.py; bound = that + 20 %
+        assert np.degrees(np.abs(e[w, 1:3])).max() < 7.1e-4, ts
+    # the largest |e_z| and roll/pitch after the transient are the tail of the initial 2 m / 0.1 rad transient at
+    # t = 5 s (measured 6.605 cm, 0.01357 deg; the reference of tests/test_reference.py follows the first 0.75 s):
+    # bounds = measured + 5 %
+    assert abs(z_offset(0)) < max_err[0] < 1.05 * 0.06605
+    assert np.degrees(max_err[1:3]).max() < 1.05 * 0.01357
 
 
 @pytest.mark.parametrize("t_check, phase", [(7.9, 0), (29.9, 2), (44.9, 1), (59.9, 0)])
@@ -35,10 +60,8 @@ def test_steady_z_offset_is_pd_gravity_offset(paper_run, t_check, phase):
     result, _ = paper_run
     t = np.asarray(result.trajectory.t)
     k = int(np.argmin(np.abs(t - t_check)))
-    m, k1 = [1.5, 1.6, 1.7][phase], [120.0, 150.0, 200.0][phase]
-    expected = -m * 9.81 / (2.0 * k1)
-    # 1 mm: the remaining terms (sinusoidal d_z / (D K1) ~ 0.2 mm, z_d'' lag, rho ~ 0.01) are smaller
-    np.testing.assert_allclose(float(result.trajectory.error[k, 0]), expected, atol=1e-3)
+    # within the quasi-static slack (0.23 mm) plus 0.1 mm for the z_d'' lag and rho ~ 0.01
+    np.testing.assert_allclose(float(result.trajectory.error[k, 0]), z_offset(phase), atol=Z_SLACK + 1e-4)
 
 
 def test_float32_close_to_float64(paper, paper_run):
@@ -54,6 +77,12 @@ def test_float32_close_to_float64(paper, paper_run):
     # x, y integrate the uncontrolled drift (~60 m): agree to 1e-3 relative
     p32, p64 = np.asarray(result32.final.plant.position), np.asarray(result64.final.plant.position)
     np.testing.assert_allclose(p32[:2], p64[:2], rtol=1e-3)
+    # the README's headline (float32, dt = 1 ms, 60 s, after the 5 s transient), to its printed digits
+    rms_cm = 100 * float(qs.rms_error(result32.metrics)[0])
+    max_psi_deg = float(np.degrees(result32.metrics.max_abs_error[3]))
+    assert f"{rms_cm:.2f}" == "5.22" and f"{max_psi_deg:.3f}" == "0.573", (rms_cm, max_psi_deg)
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    assert "RMS e_z 5.22 cm and max |e_psi| 0.573 deg" in readme  # the sentence these digits are pinned for
 
 
 def test_time_is_integer_count_times_dt():
