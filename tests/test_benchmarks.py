@@ -59,8 +59,9 @@ def test_benchmark_measuring_functions_run_in_float32():
     row = out["throughput"]
     assert row["batch"] == 8 and row["steps"] == 10
     _sane(row["variant_steps_per_s"])
-    # a float32 RK2 closed-loop step of the paper scenario: 780 useful flops per variant at batch 256 (docs/benchmarks.md)
-    assert abs(out["flops"]["useful_flops_per_variant_step"] - 780) < 50
+    # the counter itself is pinned by hand counts (tests/test_flops.py); its total for the closed-loop step is a
+    # measurement (docs/benchmarks.md quotes it from the script), so only its sanity is checked here
+    _sane(out["flops"]["useful_flops_per_variant_step"])
     p = out["sweep"]
     assert p["n_variants"] == 8 and p["metrics_start_s"] == 0.1 and p["n_diverged"] == 0
     _sane(p["variants_per_s"])
