@@ -17,6 +17,7 @@ import quadswitch_jax as qs
 from quadswitch_jax import analysis as an
 from quadswitch_jax.analysis import command
 from quadswitch_jax.analysis import jacobian as jac
+from tests.test_cli_io import cli_in_process
 
 warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
 
@@ -156,14 +157,53 @@ def test_spectral_radius_is_differentiable(paper):
     assert grad == pytest.approx(fd, rel=1e-5)
 
 
-def test_predicted_edge_agrees_with_simulation_from_a_settled_hover(paper):
+@pytest.mark.parametrize("sigma, axis", [(0, "psi"), (1, "z"), (2, "z")])  # the crossing modes of docs/analysis.md
+def test_predicted_edge_agrees_with_simulation_from_a_settled_hover(paper, sigma, axis):
+    """Each phase's predicted edge (settled adaptive values) against the edge found by simulation from a
+    settled hover; one compile serves the three phases (the phase is a value of the frozen scenario)."""
     config = qs.paper_config()
-    predicted = an.stability_edge(paper, config, 0, adaptive="settled")
-    simulated = an.simulated_edge(paper, config, 0)
+    predicted = an.stability_edge(paper, config, sigma, adaptive="settled")
+    simulated = an.simulated_edge(paper, config, sigma)
     assert predicted.status == "edge" and simulated.dt_stable is not None and simulated.dt_unstable is not None
-    # the issue asks for 10 %; measured 0.1 % (docs/analysis.md): hold it to 1 %
+    assert predicted.crossing_axis == axis
+    # the issue asks for 10 %; measured within 0.12 % in every phase (phase 1: 6.753 ms predicted, 6.751 / 6.761 ms
+    # simulated; 2: 13.32 / 13.32 / 13.34; 3: 12.14 / 12.13 / 12.15, docs/analysis.md): hold it to 1 %
     assert simulated.dt_stable == pytest.approx(predicted.dt_edge, rel=0.01)
     assert simulated.dt_unstable == pytest.approx(predicted.dt_edge, rel=0.01)
+
+
+@pytest.fixture(scope="module")
+def gains_beyond_the_edge(paper, tmp_path_factory):
+    """A gains file with D_psi x 8 (predicted phase-1 edge 0.84 ms < dt = 1 ms: test_warning_for_a_known_divergence).
+    Only D: the other gains stay the paper's (its weakly typed scalars too, so the Jacobian compiled for that
+    test serves this one; a file's scalars are strongly typed, a new program)."""
+    path = tmp_path_factory.mktemp("gains") / "d_psi_x8.json"
+    path.write_text(json.dumps({"gains": {"d": np.asarray(paper.gains.d.at[:, 3].multiply(8)).tolist()}}))
+    return path
+
+
+@pytest.mark.parametrize("command", ["simulate", "sweep", "tune"])
+def test_each_command_warns_beyond_the_edge_before_its_work(command, gains_beyond_the_edge, tmp_path):
+    """simulate, sweep and tune print the stability warning on stderr, after their checks and before any work,
+    for gains beyond the predicted edge, and print none for the paper's gains. Each is stopped at its output
+    directory (not empty: refused, exit 2, after the warning), so no rollout is compiled; 6 s visits phase 1
+    only, on the config test_warning_for_a_known_divergence compiles the Jacobian for."""
+    taken = tmp_path / "taken"
+    taken.mkdir()
+    (taken / "keep.txt").write_text("x")
+    extra = {"simulate": (), "sweep": ("--n", "4"), "tune": ()}[command]
+    base = (command, "--t-final", "6", *extra, "--no-plots", "--out", str(taken))
+    for gains, warned in ((("--gains", str(gains_beyond_the_edge)), True), ((), False)):
+        code, stderr = cli_in_process(*base, *gains)
+        lines = stderr.splitlines()
+        assert code == 2 and lines[-1].startswith(f"quadswitch {command}: error: output directory "), stderr
+        warning = [i for i, line in enumerate(lines) if "stability edge" in line]
+        if warned:
+            assert len(warning) == 1, stderr
+            assert lines[warning[0]].startswith("warning: control period dt = 1 ms is beyond the predicted stability "
+                                                "edge of payload phase 1"), stderr
+        else:
+            assert warning == [], stderr
 
 
 def test_report_and_command(paper, tmp_path):
