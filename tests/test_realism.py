@@ -149,7 +149,7 @@ def test_gradient_through_noise_and_rotors_is_finite(paper):
         s = dataclasses.replace(scn, gains=dataclasses.replace(scn.gains, k1=k1))
         return jnp.sum(qs.rollout(s, cfg).metrics.sum_sq_error)
 
-    g = jax.grad(loss)(scn.gains.k1)
+    g = jax.jit(jax.grad(loss))(scn.gains.k1)
     assert np.all(np.isfinite(np.asarray(g))) and np.any(np.asarray(g) != 0)
 
 

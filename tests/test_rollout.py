@@ -137,8 +137,9 @@ def test_checkpoint_option_same_result_and_gradient():
         s = dataclasses.replace(scn, gains=dataclasses.replace(scn.gains, k1=k1))
         return jnp.sum(qs.rollout(s, config).metrics.sum_sq_control)
 
-    g1 = jax.grad(loss)(scn.gains.k1, cfg)
-    g2 = jax.grad(loss)(scn.gains.k1, dataclasses.replace(cfg, checkpoint=True))
+    grad = jax.jit(jax.grad(loss), static_argnums=1)  # one program per config, not op-by-op dispatch
+    g1 = grad(scn.gains.k1, cfg)
+    g2 = grad(scn.gains.k1, dataclasses.replace(cfg, checkpoint=True))
     np.testing.assert_allclose(g1, g2, rtol=1e-10)
     assert np.all(np.isfinite(g1)) and np.any(g1 != 0)
 
