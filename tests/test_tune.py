@@ -1,11 +1,18 @@
 """Gain tuning (``quadswitch_jax.tune``, ``quadswitch tune``): gradients, safety, constraints, a real decrease.
 
-Float64 throughout (conftest). To keep compilation down, the gradient tests share one config and one
-batch shape (two variants, boundary layer batched), and the tuning tests share another.
+Float64 throughout (conftest). To keep compilation down, the short-horizon gradient tests (and the
+float64 side of the float32 one) share one config and one batch shape (two variants, boundary layer
+batched); everything on the short mission shares the tuner's programs: the mission config
+``MISSION_CONFIG``, the default leaves, pools of 8 and 4 variants (every leaf batched), batches of 4,
+and the sweep's one block executable. One ``quadswitch tune`` run (the module fixture ``tuned``) is
+shared by the tests that read its outputs.
 """
 
+import contextlib
 import dataclasses
+import io as _io
 import json
+import math
 import subprocess
 import sys
 import warnings
@@ -45,7 +52,8 @@ def scaled_vehicles(vehicle, scales):
 
 def pair(base, boundary_layers):
     """Two payload variants (-15 %, +12 %) of ``base`` with a per-variant boundary layer (batched leaf)."""
-    gains = dataclasses.replace(base.gains, boundary_layer=jnp.asarray(boundary_layers, dtype=jnp.float64))
+    dtype = jnp.asarray(base.vehicle.mass).dtype
+    gains = dataclasses.replace(base.gains, boundary_layer=jnp.asarray(boundary_layers, dtype))
     return dataclasses.replace(base, vehicle=scaled_vehicles(base.vehicle, [0.85, 1.12]), gains=gains)
 
 
@@ -60,12 +68,12 @@ def all_finite(tree):
 
 def test_pools_are_exactly_the_sweeps_variants():
     """``tune --spec`` draws its pools with the sweep's sampler: the training pool of seed s is the first
-    n variants ``quadswitch sweep --seed s`` runs (compared through the sweep's own output columns)."""
-    base = qs.paper_scenario()
-    config = qs.paper_config(t_final=1.0, metrics_start=0.2)
-    spec = sw.validate_spec(sw.spec_from_dict(sw.DEFAULT_SPEC), base, config)
-    pool = tune.sample_pool(spec, base, 7, 5)
-    swept = sw.run_sweep(spec, 5, 7, config, base, progress=False)
+    n variants ``quadswitch sweep --seed s`` runs (compared through the sweep's own output columns). On the
+    short mission with a pool of 8: the tuner's training pool shape and the sweep executable of the other tests."""
+    base = short_mission()
+    spec = sw.validate_spec(sw.spec_from_dict(sw.DEFAULT_SPEC), base, MISSION_CONFIG)
+    pool = tune.sample_pool(spec, base, 7, 8)
+    swept = sw.run_sweep(spec, 8, 7, MISSION_CONFIG, base, progress=False)
     for k in range(3):
         np.testing.assert_array_equal(np.asarray(pool.vehicle.mass[:, k]), swept.columns[f"mass_{k + 1}_kg"])
     assert np.ptp(np.asarray(pool.vehicle.mass[:, 0])) > 0.01  # really drawn, not the nominal body
@@ -119,8 +127,8 @@ def test_gradient_matches_central_finite_differences():
         direction = jnp.asarray(rng.standard_normal(params[name].shape))
         plus = dict(params, **{name: params[name] + h * direction})
         minus = dict(params, **{name: params[name] - h * direction})
-        fd = (float(tune.loss_jit(plus, variants, base, GRAD_CONFIG, SPEC)[0])
-              - float(tune.loss_jit(minus, variants, base, GRAD_CONFIG, SPEC)[0])) / (2 * h)
+        # the loss values from the gradient's own compiled program (its primal; no second program to compile)
+        fd = (grad_of(base, variants, plus)[0] - grad_of(base, variants, minus)[0]) / (2 * h)
         ad = float(jnp.sum(grad[name] * direction))
         errors[name] = abs(ad - fd) / max(abs(fd), 1e-12)
         assert abs(fd) > 1e-8, name  # a real signal, not 0 = 0
@@ -165,12 +173,28 @@ def test_adt_penalty_is_zero_when_feasible_and_pushes_the_threshold_down():
     params = tune.to_unconstrained(gains, ("k1", "k2", "q"))
     start = float(qs.adt_threshold(gains).threshold)  # 6.7597 s
     assert float(tune.adt_penalty(gains, 0.9 * 18.5, 10.0)) == 0.0
-    pen = lambda p: tune.adt_penalty(tune.to_gains(p, gains), 6.0, 1.0)  # noqa: E731  limit below vartheta*
-    assert float(pen(params)) > 0
+    # jitted with the gains an argument: one compile for the descent and the derivative check below
+    # (op by op it dispatched every primitive of ten steps)
+    penalty = jax.jit(lambda p, g0: tune.adt_penalty(tune.to_gains(p, g0), 6.0, 1.0))  # limit below vartheta*
+    grad = jax.jit(jax.grad(penalty))
+    assert float(penalty(params, gains)) > 0
     for _ in range(10):  # normalised gradient steps of 0.02 in the free parameters
-        g = jax.grad(pen)(params)
+        g = grad(params, gains)
         params = jax.tree.map(lambda u, d: u - 0.02 * d / optax_norm(g), params, g)
     assert float(qs.adt_threshold(tune.to_gains(params, gains)).threshold) < start - 0.1
+    # the penalty's gradient (the ADT term of the mission objective, zero wherever the limit holds, as on the
+    # short mission) against central differences, off the paper's ties (K, Q proportional to I) where
+    # vartheta* is a min/max over equal eigenvalues; at h = 1e-5 the relative error measured <= 2.5e-9
+    # (truncation ~h^2: 2.7e-7 at h = 1e-4), bound 1e-6
+    generic = generic_gains(gains)
+    p0 = tune.to_unconstrained(generic, ("k1", "k2", "q"))
+    g0 = grad(p0, generic)
+    rng, h = np.random.default_rng(3), 1e-5
+    for name in p0:
+        v = jnp.asarray(rng.standard_normal(p0[name].shape))
+        fd = (float(penalty(dict(p0, **{name: p0[name] + h * v}), generic))
+              - float(penalty(dict(p0, **{name: p0[name] - h * v}), generic))) / (2 * h)
+        assert abs(fd) > 1e-6 and float(jnp.sum(g0[name] * v)) == pytest.approx(fd, rel=1e-6), name
     assert qs.schedule_average_dwell_time(qs.paper_scenario().plant_schedule) == pytest.approx(18.5)
 
 
@@ -182,33 +206,49 @@ def test_cvar_aggregate():
 
 # ---------------------------------------------------------------------------------------------- the mission tuner
 # A short mission for the tests: 3 s at 2 ms, metrics after 0.5 s, a yaw pulse on [1, 2) s and two
-# switches 1 -> 2 -> 3 (every subsystem's gains matter; with N0 = 2 two switches never constrain the ADT).
+# switches 1 -> 2 -> 3 (every subsystem's gains matter; with N0 = 2 two switches never constrain the ADT:
+# the schedule's ADT is infinite, so the tuner's MissionLoss on it is the default one, adt_limit = inf).
+# As a --scenario file, and the library's base is that file's overrides applied the same way, so the CLI's
+# and the library's runs share compiled programs. It also gives the paper's varpi = 0.1 and the PD's
+# Kp = 120, Kd = 100 (the defaults) explicitly: the defaults are weak-typed scalars / arrays, a loaded,
+# sampled or tuned value is not, and a leaf's weak type is part of a compiled program's signature (a spec
+# sampling varpi, or the PD's gains after one Adam step, each compiled the mission's programs again).
+MISSION = {"plant_schedule": {"switch_times": [1.2, 2.2], "subsystems": [1, 2, 3]},
+           "disturbance": {"pulse_start": 1.0, "pulse_width": 1.0},
+           "gains": {"boundary_layer": 0.1}, "baseline": {"kp": [120.0] * 4, "kd": [100.0] * 4},
+           "config": {"t_final": 3.0, "dt": 2e-3, "metrics_start": 0.5}}
 MISSION_CONFIG = qs.paper_config(t_final=3.0, dt=2e-3, metrics_start=0.5)
 
 
 def short_mission():
-    base = qs.paper_scenario()
-    sched = qs.make_schedule([1.2, 2.2], [1, 2, 3])
-    dist = dataclasses.replace(base.disturbance, pulse_start=jnp.asarray(1.0), pulse_width=jnp.asarray(1.0))
-    return dataclasses.replace(base, plant_schedule=sched, controller_schedule=sched, disturbance=dist)
+    """The short mission's scenario, as ``quadswitch ... --scenario`` loads the file of ``MISSION``."""
+    return io.apply_overrides(qs.paper_scenario(), qs.paper_config(), MISSION)[0]
+
+
+def mission_spec():
+    """The tuner's default spec (masses and inertias +-20 %), resolved on the short mission."""
+    return sw.validate_spec(sw.spec_from_dict(sw.DEFAULT_SPEC), short_mission(), MISSION_CONFIG)
 
 
 def test_mission_objective_terms_are_the_sweeps_metrics():
     """The objective's metrics (its observer, the tuner's remat config) equal the sweep's columns of the
-    same variants and window."""
+    same variants and window; at the base gains each term costs its weight. The tuner's default objective
+    (``MissionLoss()``, default leaves) on a pool of 4: the tuner's validation program."""
     base = short_mission()
-    spec = sw.validate_spec(sw.spec_from_dict(sw.DEFAULT_SPEC), base, MISSION_CONFIG)
+    spec = mission_spec()
     pool = tune.sample_pool(spec, base, 3, 4)
     metrics, diverged = tune.variant_metrics(pool, base, tune.mission_config(MISSION_CONFIG))
     swept = sw.run_sweep(spec, 4, 3, MISSION_CONFIG, base, progress=False)
     assert not diverged.any()
     for i, name in enumerate(tune.OBJECTIVE_METRICS):
         np.testing.assert_allclose(metrics[:, i], swept.columns[name], rtol=1e-12, err_msg=name)
-    # each term is relative to the same variant under the base gains: the base gains cost sum(w) exactly
-    weights = tune.MissionWeights(growth_weight=0.0)
+    # each term is relative to the same variant under the base gains: the base gains cost sum(w) exactly. The
+    # growth hinge (w_g max(||xi|| - 5, 0)^2) adds nothing here: ||xi|| stays far below 5 on these variants
+    # (errors of centimetres and degrees), so a rise of the costs above sum(w) would be a wrong normalisation
+    weights = tune.MissionWeights()
     params = tune.to_unconstrained(base.gains)
     loss, aux = tune.mission_loss_jit(params, pool, jnp.asarray(metrics), base, tune.mission_config(MISSION_CONFIG),
-                                      tune.MissionLoss(weights))
+                                      tune.MissionLoss())
     np.testing.assert_allclose(np.asarray(aux.costs), sum(weights.metrics), rtol=1e-12)
     # the guard hinge starts at (1 - margin) x base: at the base gains each guarded ratio exceeds it by the margin
     hinge = weights.guard_weight * len(weights.guarded) * weights.guard_margin ** 2
@@ -216,25 +256,38 @@ def test_mission_objective_terms_are_the_sweeps_metrics():
 
 
 def test_mission_objective_gradient_matches_central_finite_differences():
+    """The gradient the tuner descends (its objective, config, default leaves and batch of 4 pool variants)
+    against central differences in float64, over the whole short mission: metrics from 0.5 s, the yaw pulse
+    on [1, 2) s, the switches at 1.2 and 2.2 s. Three random directions per leaf: one over every subsystem,
+    one over subsystem 2's row only (active on [1.2, 2.2) s) and one over subsystem 3's (from 2.2 s), whose
+    gradients exist only through the switches."""
     base = short_mission()
     base = dataclasses.replace(base, gains=generic_gains(base.gains, seed=2))
-    config = tune.mission_config(qs.paper_config(t_final=0.8, dt=2e-3, metrics_start=0.1))
-    variants = dataclasses.replace(base, vehicle=scaled_vehicles(base.vehicle, [0.9, 1.1]))
+    variants = tune.sample_pool(mission_spec(), base, 5, 4)  # masses and inertias drawn, every leaf batched
+    config = tune.mission_config(MISSION_CONFIG)
     ref, _ = tune.variant_metrics(variants, base, config)
     ref = jnp.asarray(ref)
-    spec = tune.MissionLoss(adt_limit=0.9 * 18.5)
-    params = tune.to_unconstrained(base.gains, GRAD_LEAVES)
+    spec = tune.MissionLoss()  # the tuner's on this mission (the ADT term: test_adt_penalty_... checks its gradient)
+    params = tune.to_unconstrained(base.gains)  # the default leaves k1, k2, d, alpha
+    assert set(params) == set(tune.default_leaves("switched_adaptive"))
     (loss, aux), grad = tune.mission_value_and_grad_jit(params, variants, ref, base, config, spec)
     assert not np.asarray(aux.diverged).any() and np.isfinite(float(loss))
-    h, rng, errors = 1e-5, np.random.default_rng(1), {}
-    for name in GRAD_LEAVES:
-        direction = jnp.asarray(rng.standard_normal(params[name].shape))
+    # h = 3e-4 in the free (log / softplus^-1) parameters, measured: the truncation error (~h^2) is at most
+    # 2.8e-6 of the derivative (K2), the round-off of the 1500-step loss (~1e-14 absolute, / h) 2.6e-6 of the
+    # smallest one (alpha of subsystem 3, -4.1e-7; at h = 1e-5 that round-off reaches 8e-4 of it)
+    h, rng, errors = 3e-4, np.random.default_rng(1), {}
+    for name in params:
         f = lambda u: float(tune.mission_loss_jit(dict(params, **{name: u}), variants, ref, base, config, spec)[0])  # noqa: E731
-        fd = (f(params[name] + h * direction) - f(params[name] - h * direction)) / (2 * h)
-        ad = float(jnp.sum(grad[name] * direction))
-        assert abs(fd) > 1e-8, name
-        errors[name] = abs(ad - fd) / abs(fd)
-    assert max(errors.values()) < 1e-4, errors
+        shape = params[name].shape  # (subsystem, axis)
+        for k, rows in enumerate((slice(None), slice(1, 2), slice(2, 3))):
+            direction = np.zeros(shape)
+            direction[rows] = rng.standard_normal(shape)[rows]
+            direction = jnp.asarray(direction)
+            fd = (f(params[name] + h * direction) - f(params[name] - h * direction)) / (2 * h)
+            ad = float(jnp.sum(grad[name] * direction))
+            assert abs(fd) > 1e-8, (name, k)  # a real signal, not 0 = 0
+            errors[name, k] = abs(ad - fd) / abs(fd)
+    assert max(errors.values()) < 1e-4, errors  # the issue's tolerance, relative error < 1e-4
 
 
 def test_verdict_refuses_gains_worse_on_a_guarded_metric():
@@ -270,22 +323,36 @@ def test_verdict_refuses_gains_worse_on_a_guarded_metric():
     assert "| saturation_fraction (%) | 2 | 2 | +0.0 % | 4 | 4 | +0.0 % |" in rotors.to_markdown()
 
 
-def _mission_file(tmp_path):
-    f = tmp_path / "mission.json"
-    f.write_text(json.dumps({"plant_schedule": {"switch_times": [1.2, 2.2], "subsystems": [1, 2, 3]},
-                             "disturbance": {"pulse_start": 1.0, "pulse_width": 1.0},
-                             "config": {"t_final": 3.0, "dt": 2e-3, "metrics_start": 0.5}}))
+@pytest.fixture(scope="module")
+def mission_file(tmp_path_factory):
+    """The short mission as a ``--scenario`` file (it loads to ``short_mission()``, ``MISSION_CONFIG``)."""
+    f = tmp_path_factory.mktemp("mission") / "mission.json"
+    f.write_text(json.dumps(MISSION))
     return f
 
 
 TUNE_ARGS = ["--n-train", "8", "--n-val", "4", "--n-test", "8", "--batch-size", "4", "--eval-every", "2",
              "--lr", "0.1", "--quiet"]
+TUNE_STEPS = 4
 
 
-def test_cli_tune_on_the_mission_writes_the_verdict(tmp_path, capsys):
-    out = tmp_path / "run"
-    assert cli_main(["tune", "--scenario", str(_mission_file(tmp_path))] + TUNE_ARGS + ["--steps", "4", "--out", str(out)]) == 0
-    last = capsys.readouterr().out.strip().splitlines()[-1]
+@pytest.fixture(scope="module")
+def tuned(mission_file, tmp_path_factory):
+    """One ``quadswitch tune`` of the short mission (in this process: float64, the programs shared with the
+    library tests), run once for every test that reads its outputs: its ``--out`` and its stdout."""
+    jax.devices()  # the backend exists first, so the CLI keeps this process's devices (as after other tests)
+    out = tmp_path_factory.mktemp("tune") / "run"
+    stdout = _io.StringIO()
+    with contextlib.redirect_stdout(stdout):
+        code = cli_main(["tune", "--scenario", str(mission_file)] + TUNE_ARGS
+                        + ["--steps", str(TUNE_STEPS), "--out", str(out)])
+    assert code == 0
+    return out, stdout.getvalue()
+
+
+def test_cli_tune_on_the_mission_writes_the_verdict(tuned):
+    out, stdout = tuned
+    last = stdout.strip().splitlines()[-1]
     data = json.loads((out / "tuned_gains.json").read_text())
     summary = data["tune"]
     ev = json.loads((out / "evaluation.json").read_text())
@@ -315,10 +382,72 @@ def test_cli_tune_on_the_mission_writes_the_verdict(tmp_path, capsys):
     assert summary["chose_base_gains"] == (summary["best_step"] == 0)
 
 
-def test_tune_a_baseline_alike_and_its_gains_file(tmp_path):
+def _quantiles(columns: dict, name: str) -> dict:
+    """q50 and q99 of a sweep column over the live variants with a finite value (NumPy's linear
+    interpolation), None where there is none: written out here, not taken from the sweep's summary."""
+    x = np.asarray(columns[name], np.float64)[~np.asarray(columns["diverged"], bool)]
+    x = x[np.isfinite(x)]
+    return {q: (float(np.quantile(x, p)) if x.size else None) for q, p in (("q50", 0.5), ("q99", 0.99))}
+
+
+def test_tuned_gains_file_reproduces_the_verdict(tuned, mission_file):
+    """``evaluation.json`` against an independent re-sweep: the tuned gains reloaded from ``tuned_gains.json``
+    through ``io.load_scenario(scenario, gains)`` (the path of ``quadswitch simulate/sweep --gains``) and the
+    base gains, each swept with ``run_sweep`` over the verdict's variants (its n and seed, the tuner's
+    default spec, the mission's config); every quantile, bound and pass/fail of the verdict recomputed from
+    the columns with the rule of docs (q50 and q99 may rise by 5 % or the floor of 1e-3 deg; no more
+    divergences). The tiny tune's verdict must pass: every guard holds and the headline improves."""
+    out, _ = tuned
+    ev = json.loads((out / "evaluation.json").read_text())
+    base, config = io.load_scenario(mission_file)
+    tuned_scn, tuned_config = io.load_scenario(mission_file, out / "tuned_gains.json")
+    assert tuned_config == config == MISSION_CONFIG
+    for a, b in zip(jax.tree.leaves(base), jax.tree.leaves(short_mission()), strict=True):  # the library tests' mission
+        assert jax.typeof(a) == jax.typeof(b) and np.array_equal(a, b)
+    for name in tune.default_leaves("switched_adaptive"):  # the gains really moved (and were read)
+        assert not np.allclose(np.asarray(getattr(tuned_scn.gains, name)), np.asarray(getattr(base.gains, name))), name
+    spec = sw.validate_spec(sw.spec_from_dict(sw.DEFAULT_SPEC), base, config)
+    cols = {who: sw.run_sweep(spec, ev["n_variants"], ev["seed"], config, scn, progress=False).columns
+            for who, scn in (("base", base), ("tuned", tuned_scn))}
+    # the same computation as the verdict's (the sweep's executable, the same variants, NumPy's quantiles,
+    # the same float expressions for the changes and bounds; JSON writes floats exactly): equal to the last bit
+    close = lambda a, b: a == b  # noqa: E731
+    assert [r["metric"] for r in ev["metrics"]] == list(tune.reported_metrics("ideal"))
+    for row in ev["metrics"]:
+        q = {who: _quantiles(cols[who], row["metric"]) for who in cols}
+        for who in ("base", "tuned"):
+            for k in ("q50", "q99"):
+                assert close(row[f"{who}_{k}"], q[who][k]), (row["metric"], who, k, row[f"{who}_{k}"], q[who][k])
+        for k in ("q50", "q99"):
+            assert close(row[f"change_{k}"], q["tuned"][k] / q["base"][k] - 1.0), (row["metric"], k)
+    # the guards: the four attitude metrics at q50 and q99, and the failure rate
+    floor = math.radians(1e-3)  # docs: 1e-3 deg on the angles
+    assert [(g["metric"], g["quantile"]) for g in ev["guards"]] == [
+        (m, k) for m in ("max_e_att_rad", "rms_e_phi_rad", "rms_e_theta_rad", "rms_e_psi_rad") for k in ("q50", "q99")
+    ] + [("failure_rate", "rate")]
+    for g in ev["guards"][:-1]:
+        b, t = _quantiles(cols["base"], g["metric"])[g["quantile"]], _quantiles(cols["tuned"], g["metric"])[g["quantile"]]
+        allowed = b + max(0.05 * abs(b), floor)
+        assert close(g["base"], b) and close(g["tuned"], t) and close(g["allowed"], allowed), g
+        assert g["pass"] == (t <= allowed) and g["pass"], g
+    div = {who: int(np.sum(cols[who]["diverged"])) for who in cols}
+    rate = ev["guards"][-1]
+    assert rate["base"] == div["base"] / ev["n_variants"] and rate["tuned"] == div["tuned"] / ev["n_variants"]
+    assert rate["pass"] == (div["tuned"] <= div["base"]) and rate["pass"]
+    # the headline: median RMS e_z, tuned against base, improved
+    z = {who: _quantiles(cols[who], "rms_e_z_m")["q50"] for who in cols}
+    assert ev["headline"]["metric"] == "rms_e_z_m" and close(ev["headline"]["change"], z["tuned"] / z["base"] - 1.0)
+    assert z["tuned"] < z["base"] and ev["headline"]["change"] < 0
+    assert ev["passed"]
+
+
+def test_tune_a_baseline_alike_and_its_gains_file(mission_file, tmp_path):
+    """``--controller pd``: the baseline group tuned and written alone. Pools of 4 (one shape for the
+    training and the validation programs of this controller)."""
     out = tmp_path / "pd"
-    assert cli_main(["tune", "--controller", "pd", "--scenario", str(_mission_file(tmp_path))] + TUNE_ARGS
-                    + ["--steps", "2", "--n-test", "0", "--no-plots", "--no-step-check", "--out", str(out)]) == 0
+    assert cli_main(["tune", "--controller", "pd", "--scenario", str(mission_file)] + TUNE_ARGS
+                    + ["--n-train", "4", "--steps", "2", "--n-test", "0", "--no-plots", "--no-step-check",
+                       "--out", str(out)]) == 0
     data = json.loads((out / "tuned_gains.json").read_text())
     assert data["controller"] == "pd" and set(data["baseline"]) >= {"kp", "kd", "ki"} and "gains" not in data
     assert data["tune"]["leaves"] == ["kp", "kd"] and data["tune"]["verdict"] is None
@@ -329,19 +458,27 @@ def test_tune_a_baseline_alike_and_its_gains_file(tmp_path):
         io.check_gains_file_controller(out / "tuned_gains.json", "switched_adaptive")
 
 
-def test_resume_continues_exactly(tmp_path):
+def test_resume_continues_exactly(tuned, tmp_path):
+    """Stopped after 3 of 4 steps and resumed: the same steps, losses and chosen parameters as the
+    uninterrupted run, which is the ``tuned`` fixture's (same settings, mission and pools; its held-out
+    verdict and step re-check come after the training and do not touch it)."""
     base = short_mission()
-    settings = tune.TuneSettings(n_train=8, n_val=4, n_test=0, batch_size=4, steps=4, eval_every=2, learning_rate=0.1)
+    settings = tune.TuneSettings(n_train=8, n_val=4, n_test=0, batch_size=4, steps=TUNE_STEPS, eval_every=2,
+                                 learning_rate=0.1)  # the fixture's TUNE_ARGS, without its held-out sweep
     kw = dict(progress=False, step_check=False)
-    direct = tune.tune(base, MISSION_CONFIG, settings, out_dir=tmp_path / "a", **kw)
+    out, _ = tuned
+    direct = json.loads((out / "history.json").read_text())["history"]
+    assert json.loads((out / "tuned_gains.json").read_text())["tune"]["steps_done"] == TUNE_STEPS
     part = tune.tune(base, MISSION_CONFIG, settings, out_dir=tmp_path / "b", stop_after=3, **kw)
     assert part.steps_done == 3 and part.verdict is None
     resumed = tune.tune(base, MISSION_CONFIG, settings, out_dir=tmp_path / "b", resume=True, **kw)
     assert resumed.steps_done == 4
-    for name in direct.params:
-        np.testing.assert_allclose(np.asarray(resumed.params[name]), np.asarray(direct.params[name]), rtol=1e-12)
-    losses = lambda res: [r["train_loss"] for r in res.history if "train_loss" in r]  # noqa: E731
-    assert losses(resumed) == pytest.approx(losses(direct), rel=1e-12)
+    with np.load(out / "checkpoint.npz") as ckpt:  # the uninterrupted run's chosen (best) free parameters
+        best = [ckpt[f"best/{i}"] for i in range(len(resumed.params))]
+    for mine, theirs in zip(jax.tree.leaves(resumed.params), best, strict=True):
+        np.testing.assert_allclose(np.asarray(mine), theirs, rtol=1e-12)
+    losses = lambda hist: [r["train_loss"] for r in hist if "train_loss" in r]  # noqa: E731
+    assert len(losses(direct)) == TUNE_STEPS and losses(resumed.history) == pytest.approx(losses(direct), rel=1e-12)
     with pytest.raises(ValueError, match="another tuning run"):
         tune.tune(base, MISSION_CONFIG, dataclasses.replace(settings, learning_rate=0.2), out_dir=tmp_path / "b",
                   resume=True, **kw)
@@ -350,15 +487,25 @@ def test_resume_continues_exactly(tmp_path):
         tune.tune(other, MISSION_CONFIG, settings, out_dir=tmp_path / "b", resume=True, **kw)
     with pytest.raises(ValueError, match="no checkpoint"):
         tune.tune(base, MISSION_CONFIG, settings, out_dir=tmp_path / "none", resume=True, **kw)
-    # a spec with tuple-valued fields (choice values, vector bounds) resumes: its identity reads back equal
+    # a spec with tuple-valued fields (choice values, vector bounds) resumes: its identity reads back equal.
+    # Its boundary-layer choice also makes one variant in four diverge under the base gains (varpi = 0.01 at
+    # dt = 2 ms, see test_gradient_finite_with_a_diverging_variant_in_the_batch): such a pool still gets a
+    # reference (the pool's median) and tunes (formerly in test_validation_guards_and_a_diverged_base_variant)
     spec = sw.spec_from_dict({"params": {"vehicle.mass": {"dist": "choice", "values": [1.4, 1.5]},
                                          "vehicle.inertia": {"dist": "uniform", "low": [0.9, 0.9, 0.9], "high": 1.1,
-                                                             "relative": True}}})
-    tune.tune(base, MISSION_CONFIG, settings, spec=spec, out_dir=tmp_path / "c", stop_after=2, **kw)
-    assert tune.tune(base, MISSION_CONFIG, settings, spec=spec, out_dir=tmp_path / "c", resume=True, **kw).steps_done == 4
+                                                             "relative": True},
+                                         "gains.boundary_layer": {"dist": "choice", "values": [0.1, 0.1, 0.1, 0.01]}}})
+    # pools of 4 (one sampling shape), one step and one resumed; seed 3: each pool draws varpi = 0.01 once
+    short = dataclasses.replace(settings, n_train=4, steps=2, seed=3)
+    for n, seed in ((short.n_train, short.seed), (short.n_val, short.seed + 1)):  # the training and validation pools
+        pool = tune.sample_pool(sw.validate_spec(spec, base, MISSION_CONFIG, probe=0), base, seed, n)
+        assert tune.variant_metrics(pool, base, tune.mission_config(MISSION_CONFIG))[1].any(), seed
+    tune.tune(base, MISSION_CONFIG, short, spec=spec, out_dir=tmp_path / "c", stop_after=1, **kw)
+    result = tune.tune(base, MISSION_CONFIG, short, spec=spec, out_dir=tmp_path / "c", resume=True, **kw)
+    assert result.steps_done == 2 and np.isfinite(result.val_loss_after) and np.isfinite(result.val_loss_before)
     (tmp_path / "c" / "checkpoint.npz").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="cannot resume from"):
-        tune.tune(base, MISSION_CONFIG, settings, spec=spec, out_dir=tmp_path / "c", resume=True, **kw)
+        tune.tune(base, MISSION_CONFIG, short, spec=spec, out_dir=tmp_path / "c", resume=True, **kw)
 
 
 @pytest.mark.parametrize("change, match", [
@@ -379,21 +526,15 @@ def test_a_spec_that_samples_a_tuned_leaf_is_refused():
         tune.tune(short_mission(), MISSION_CONFIG, tune.TuneSettings(n_train=8, batch_size=4), spec=spec, progress=False)
 
 
-def fixed_pair(base):
-    """Two fixed payload variants of ``base`` (every mass and inertia -15 % and +15 %), drawn without a
-    PRNG so that float32 and float64 runs see the same vehicles."""
-    return dataclasses.replace(base, vehicle=scaled_vehicles(base.vehicle, [0.85, 1.15]))
-
-
 # the float32 side, in a fresh process (x64 off), from this module's own helpers
 _FLOAT32_GRAD = r"""
 import json
 import jax, jax.numpy as jnp, numpy as np
 from quadswitch_jax import tune
-from tests.test_tune import GRAD_CONFIG, GRAD_LEAVES, SPEC, fixed_pair, switching_base
+from tests.test_tune import GRAD_CONFIG, GRAD_LEAVES, SPEC, pair, switching_base
 base = switching_base()
 params = tune.to_unconstrained(base.gains, GRAD_LEAVES)
-(loss, _), g = tune.value_and_grad_jit(params, fixed_pair(base), base, GRAD_CONFIG, SPEC)
+(loss, _), g = tune.value_and_grad_jit(params, pair(base, [0.1, 0.1]), base, GRAD_CONFIG, SPEC)
 assert base.vehicle.mass.dtype == jnp.float32 and jax.tree.leaves(g)[0].dtype == jnp.float32
 print(json.dumps({"loss": float(loss), "grad": {k: np.asarray(v, np.float64).tolist() for k, v in g.items()}}))
 """
@@ -401,13 +542,14 @@ print(json.dumps({"loss": float(loss), "grad": {k: np.asarray(v, np.float64).tol
 
 def test_float32_gradient_through_the_rollout_matches_float64():
     # float32 takes fastmath's polynomial sin/cos and its custom derivative; float64 takes jnp.sin/cos.
-    # A subprocess, since the suite runs in float64 (conftest).
+    # A subprocess, since the suite runs in float64 (conftest). The variants are the gradient tests' pair (no
+    # PRNG: both processes see the same bodies), so the float64 side reuses their compiled program.
     root = Path(__file__).resolve().parent.parent  # where ``tests`` imports from
     proc = subprocess.run([sys.executable, "-c", _FLOAT32_GRAD], capture_output=True, text=True, timeout=600, cwd=root)
     assert proc.returncode == 0, proc.stderr[-3000:]
     f32 = json.loads(proc.stdout.strip().splitlines()[-1])
     base = switching_base()
-    loss, _, g = grad_of(base, fixed_pair(base), tune.to_unconstrained(base.gains, GRAD_LEAVES))
+    loss, _, g = grad_of(base, pair(base, [0.1, 0.1]), tune.to_unconstrained(base.gains, GRAD_LEAVES))
     np.testing.assert_allclose(f32["loss"], loss, rtol=1e-5)  # measured 1.4e-7
     for name, g64 in g.items():
         g64 = np.asarray(g64)
@@ -415,14 +557,14 @@ def test_float32_gradient_through_the_rollout_matches_float64():
         assert err < 1e-5, (name, err)  # measured 2e-7 to 8e-7; a sign slip in d cos gives 2e-4
 
 
-def test_pareto_front_points_are_loadable_and_non_dominated(tmp_path, capsys):
+def test_pareto_front_points_are_loadable_and_non_dominated(mission_file, tmp_path, capsys):
     assert tune.thrust_weights(3) == pytest.approx((0.0, 0.01, 1.0))
     pts = [{"rms_e_z_m_q50": 1.0, "max_thrust_N_q50": 5.0}, {"rms_e_z_m_q50": 2.0, "max_thrust_N_q50": 1.0},
            {"rms_e_z_m_q50": 2.0, "max_thrust_N_q50": 6.0}]
     assert tune.non_dominated(pts) == [0, 1]  # the third is beaten on both by the first
     out = tmp_path / "front"
-    args = ["tune", "--scenario", str(_mission_file(tmp_path))] + TUNE_ARGS + ["--steps", "2", "--no-plots", "--pareto", "2",
-                                                                              "--no-step-check", "--out", str(out)]
+    args = ["tune", "--scenario", str(mission_file)] + TUNE_ARGS + ["--steps", "2", "--no-plots", "--pareto", "2",
+                                                                   "--no-step-check", "--out", str(out)]
     assert cli_main(args) == 0
     rows = json.loads((out / "pareto.json").read_text())
     assert [r["thrust_weight"] for r in rows] == [0.0, 0.01] and any(r["on_front"] for r in rows)
@@ -434,9 +576,9 @@ def test_pareto_front_points_are_loadable_and_non_dominated(tmp_path, capsys):
     assert "--pareto needs at least 2 points" in capsys.readouterr().err and not (tmp_path / "x").exists()
 
 
-def test_validation_guards_and_a_diverged_base_variant():
-    """The validation rule is the verdict's (tolerance + floor on q50/q99, no more divergences), and a
-    pool whose base gains diverge in a variant still gets a reference (the pool's median) and tunes."""
+def test_validation_guards_are_the_verdicts_rule():
+    """The validation rule is the verdict's (tolerance + floor on q50/q99, no more divergences). (A pool
+    whose base gains diverge in a variant, tuned: in test_resume_continues_exactly.)"""
     rng = np.random.default_rng(0)
     ref = np.abs(rng.normal(1.0, 0.1, (16, len(tune.OBJECTIVE_METRICS))))
     none = np.zeros(16, bool)
@@ -446,10 +588,3 @@ def test_validation_guards_and_a_diverged_base_variant():
     worse[:, i] *= 1.2
     assert tune.validation_guards(worse, none, ref, none, tune.DEFAULT_GUARDS, 0.05) == ["rms_e_psi_rad"]
     assert tune.validation_guards(ref, none | (np.arange(16) == 3), ref, none, (), 0.05) == ["failure_rate"]
-    # varpi = 0.01 at dt = 2 ms diverges in the first steps (see above): one such variant in the pool
-    base = short_mission()
-    spec = sw.spec_from_dict({"params": {"gains.boundary_layer": {"dist": "choice", "values": [0.1, 0.1, 0.1, 0.01]}}})
-    settings = tune.TuneSettings(leaves=("k1", "k2", "d"), n_train=8, n_val=4, n_test=0, batch_size=4, steps=2,
-                                 eval_every=2, learning_rate=0.05)
-    result = tune.tune(base, MISSION_CONFIG, settings, spec=spec, progress=False, step_check=False)
-    assert result.steps_done == 2 and np.isfinite(result.val_loss_after)
