@@ -24,6 +24,7 @@ mission with reference and disturbance profiles, docs/missions.md; the same as t
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -104,13 +105,20 @@ def paper_initial() -> PlantState:
     )
 
 
+def strongly_typed(tree):
+    """``tree`` with every weakly typed leaf (a Python number put through ``jnp.asarray``) made strongly typed, same
+    dtype and value. A compiled program's signature holds each argument's weak type, so a preset whose scalars are
+    weak and the same values read from a file, sampled or tuned (always strong) would compile twice."""
+    return jax.tree.map(lambda x: jnp.asarray(x, dtype=x.dtype) if getattr(x, "weak_type", False) else x, tree)
+
+
 def paper_scenario(boundary_layer: float = 0.1) -> Scenario:
     """The Section 5 scenario with this project's choices for the open values (module docstring).
 
-    Leaves take the default float dtype (float32, or float64 under ``jax_enable_x64``).
+    Leaves take the default float dtype (float32, or float64 under ``jax_enable_x64``), strongly typed.
     """
     schedule = make_schedule(PAPER_SWITCH_TIMES, PAPER_SUBSYSTEMS)
-    return Scenario(
+    return strongly_typed(Scenario(
         vehicle=paper_vehicle(),
         gains=paper_gains(boundary_layer),
         adaptive_init=paper_adaptive_init(),
@@ -119,7 +127,7 @@ def paper_scenario(boundary_layer: float = 0.1) -> Scenario:
         initial=paper_initial(),
         plant_schedule=schedule,
         controller_schedule=schedule,
-    )
+    ))
 
 
 def paper_config(**overrides) -> SimConfig:
@@ -204,9 +212,9 @@ def vertical_operation_scenario(gust_std: float = 0.05, gust_seed: int = 0, grou
         gust_time_scale=jnp.asarray([2.0]), gust_seed=jnp.asarray([gust_seed], jnp.int32),
         gust_frequency=jnp.asarray(VERTICAL_OPERATION_GUST_GRID))
     initial = PlantState(position=jnp.zeros(3), euler=jnp.zeros(3), velocity=jnp.zeros(3), euler_rates=jnp.zeros(3))
-    return Scenario(vehicle=paper_vehicle(), gains=paper_gains(), adaptive_init=paper_adaptive_init(),
-                    disturbance=disturbance, reference=reference, initial=initial,
-                    plant_schedule=plant, controller_schedule=controller)
+    return strongly_typed(Scenario(vehicle=paper_vehicle(), gains=paper_gains(), adaptive_init=paper_adaptive_init(),
+                                   disturbance=disturbance, reference=reference, initial=initial,
+                                   plant_schedule=plant, controller_schedule=controller))
 
 
 def vertical_operation_config(**overrides) -> SimConfig:
