@@ -18,6 +18,10 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+# The backend exists before any test: an in-process CLI run of sweep or tune (tests.test_cli_io.cli_in_process)
+# sets its default --host-devices (every usable core) before JAX starts, which would otherwise split this
+# worker's CPU into several devices for every test after it.
+jax.devices()
 
 import quadswitch_jax as qs  # noqa: E402
 

@@ -23,7 +23,8 @@ def _cli(*args, cwd=None):
 
 def cli_in_process(*args) -> tuple[int, str]:
     """(exit status, stderr) of the CLI run in this process: for the error paths, which stop before any
-    work (no JAX config is changed by them), without the cost of a new interpreter and JAX import."""
+    work, without the cost of a new interpreter and JAX import. The backend already exists (conftest), so the
+    CLI's --host-devices cannot split this process's CPU."""
     from quadswitch_jax.cli import main
 
     err = io_module.StringIO()

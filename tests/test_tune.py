@@ -340,7 +340,6 @@ TUNE_STEPS = 4
 def tuned(mission_file, tmp_path_factory):
     """One ``quadswitch tune`` of the short mission (in this process: float64, the programs shared with the
     library tests), run once for every test that reads its outputs: its ``--out`` and its stdout."""
-    jax.devices()  # the backend exists first, so the CLI keeps this process's devices (as after other tests)
     out = tmp_path_factory.mktemp("tune") / "run"
     stdout = _io.StringIO()
     with contextlib.redirect_stdout(stdout):
