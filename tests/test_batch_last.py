@@ -209,12 +209,16 @@ def test_the_scan_carry_is_a_struct_of_arrays_over_the_variants():
     assert shapes.count((B,)) >= 12 + 4 + 4 + 4 + 18
 
 
-def _carry_shapes(scns, config, base, layout):
-    jaxpr = jax.make_jaxpr(lambda s: qs.rollout_batch(s, config, base, layout=layout))(scns)
-    scans = [e for e in jaxpr.jaxpr.eqns if e.primitive.name == "scan"]
+def _scan_carry(closed):
+    """The carry shapes of the first scan of a traced rollout_batch."""
+    scans = [e for e in closed.jaxpr.eqns if e.primitive.name == "scan"]
     assert scans
     p = scans[0].params
     return [tuple(a.shape) for a in p["jaxpr"].in_avals[p["num_consts"]:][:p["num_carry"]]]
+
+
+def _carry_shapes(scns, config, base, layout):
+    return _scan_carry(jax.make_jaxpr(lambda s: qs.rollout_batch(s, config, base, layout=layout))(scns))
 
 
 def test_auto_layout_is_batch_last_from_the_threshold_on_and_vmap_below():
@@ -237,32 +241,95 @@ def _variants(base, n, rng):
         inertia=jnp.asarray(np.asarray(v.inertia) * rng.uniform(0.9, 1.1, (n, 3, 3)), v.inertia.dtype)))
 
 
-def _relative_to_scale(a, b):
-    """max |a - b| / max(scale, 1): the scale of each component is its largest |value| over the variants (and the
-    saved times), floored at 1 so that a component that ends near zero by cancellation (z'' = T cos / m - g at
-    hover) is held to the tolerance in its own units."""
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    if not a.size:
-        return 0.0
-    scale = np.max(np.abs(a), axis=(0, 1) if a.ndim > 2 else 0, keepdims=True)
-    return float(np.max(np.abs(a - b) / np.maximum(scale, 1.0)))
+def _events_inside(base, switches=(0.5, 1.0, 1.5, 2.0), modes=(1, 2, 3, 2, 1), pulse=(1.2, 0.5)):
+    """``base`` with the paper's schedule 1 -> 2 -> 3 -> 2 -> 1 switching at 0.5, 1, 1.5 and 2 s (plant and
+    controller) and the yaw pulse (its height) on [1.2, 1.7), so that a 2.5 s run crosses every switch of the
+    paper schedule and the pulse."""
+    sched = qs.make_schedule(list(switches), list(modes))
+    dtype = jnp.asarray(base.disturbance.pulse_start).dtype
+    d = dataclasses.replace(base.disturbance, pulse_start=jnp.asarray(pulse[0], dtype), pulse_width=jnp.asarray(pulse[1], dtype))
+    return dataclasses.replace(base, plant_schedule=sched, controller_schedule=sched, disturbance=d)
 
 
-@pytest.mark.parametrize("dtype,tol", [(jnp.float64, 1e-12), (jnp.float32, 1e-5)])
-def test_rollout_batch_equals_vmapped_rollout_on_the_paper_scenario(dtype, tol):
-    """rollout_batch (batch-last) against jax.vmap(rollout) (the previous implementation), 10 s of the paper
-    scenario with 16 payload variants: every leaf within tol of its own scale, every flag and count equal."""
-    base = qs.as_dtype(qs.paper_scenario(), dtype)
-    scns = _variants(base, 16, np.random.default_rng(1))
-    config = qs.paper_config(t_final=10.0, save_every=500)
-    ref = jax.jit(lambda s: jax.vmap(lambda x: rollout(x, config), in_axes=(batch_in_axes(s, base),))(s))(scns)
-    got = jax.jit(lambda s: qs.rollout_batch(s, config, base, layout="batch_last"))(scns)
-    for a, b in zip(jax.tree.leaves(ref), jax.tree.leaves(got)):
-        assert np.shape(a) == np.shape(b) and np.asarray(a).dtype == np.asarray(b).dtype
-        if np.issubdtype(np.asarray(a).dtype, np.floating):
-            assert _relative_to_scale(a, b) <= tol
+EVENTS_CONFIG = qs.paper_config(t_final=2.5, metrics_start=0.5, save_every=100)
+
+
+def _errors_to_own_scale(ref, got):
+    """Leaf name -> max over its components of max |ref - got| / (the component's own scale), every integer
+    and boolean leaf compared exactly. A component's scale is its largest |value| in ``ref`` over the variants
+    (and the saved times, for a trajectory leaf); a ``final`` leaf, the state at t_final, is scaled by the
+    same component's range over the saved trajectory (which holds t_final): a quantity that has settled to
+    ~0 by the end (the yaw torque, z'' at hover) is measured in its own units over the run, not in units of
+    its cancelled remainder. A component whose scale is exactly 0 must be exactly 0 (inf otherwise)."""
+    named = {jax.tree_util.keystr(p): (np.asarray(a), np.asarray(b))
+             for (p, a), b in zip(jax.tree_util.tree_flatten_with_path(ref)[0], jax.tree.leaves(got))}
+    assert len(named) == len(jax.tree.leaves(got)) and jax.tree.structure(ref) == jax.tree.structure(got)
+    out = {}
+    for name, (a, b) in named.items():
+        assert np.shape(a) == np.shape(b) and a.dtype == b.dtype, name
+        if not np.issubdtype(a.dtype, np.floating):
+            np.testing.assert_array_equal(b, a, err_msg=name)
+            continue
+        if not a.size:
+            continue
+        a, b = a.astype(np.float64), b.astype(np.float64)
+        if name.startswith(".trajectory."):
+            scale = np.max(np.abs(a), axis=(0, 1))
+        elif name.startswith(".final."):
+            scale = np.max(np.abs(named[".trajectory.state." + name[len(".final."):]][0].astype(np.float64)), axis=(0, 1))
         else:
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+            scale = np.max(np.abs(a), axis=0)
+        diff = np.max(np.abs(a - b), axis=0)
+        ratio = np.where(scale > 0, diff / np.where(scale > 0, scale, 1.0), np.where(diff == 0, 0.0, np.inf))
+        out[name] = float(np.max(ratio))
+    return out
+
+
+def _assert_within(errors, tol, looser=None):
+    """Every leaf's error (``_errors_to_own_scale``) within ``tol``, those named in ``looser`` (leaf suffix ->
+    tolerance) within theirs."""
+    looser = looser or {}
+    limit = {k: next((v for s, v in looser.items() if k.endswith(s)), tol) for k in errors}
+    bad = {k: f"{e:.3g} > {limit[k]:.3g}" for k, e in errors.items() if not e <= limit[k]}
+    assert not bad, bad
+
+
+def _vmapped(config, base):
+    return jax.jit(lambda s: jax.vmap(lambda x: rollout(x, config), in_axes=(batch_in_axes(s, base),))(s))
+
+
+def test_rollout_batch_equals_vmapped_rollout_on_the_paper_scenario():
+    """rollout_batch (batch-last) against jax.vmap(rollout) (the previous implementation) in float64, 16 payload
+    variants (mass and inertia), every switch of the paper schedule and the yaw pulse inside 2.5 s: every
+    component within 1e-12 of its own scale (measured <= 2.8e-14, z'' = T cos / m - g: rounding of g), every
+    flag and count equal."""
+    base = qs.as_dtype(_events_inside(qs.paper_scenario()), jnp.float64)
+    scns = _variants(base, 16, np.random.default_rng(1))
+    ref = _vmapped(EVENTS_CONFIG, base)(scns)
+    got = jax.jit(lambda s: qs.rollout_batch(s, EVENTS_CONFIG, base, layout="batch_last"))(scns)
+    assert set(np.unique(np.asarray(ref.trajectory.plant_mode))) == {0, 1, 2}  # every phase flown
+    _assert_within(_errors_to_own_scale(ref, got), 1e-12)
+
+
+def test_the_readmes_1000_variants_through_auto_are_batch_last_and_equal_vmap_in_float32():
+    """The README's batch (1000 masses x U(0.8, 1.2), key 0; float32 as the README runs), its call
+    (jit(rollout_batch) with layout "auto": batch-last, one (1000,) lane per carried element), against
+    jax.vmap(rollout) in float32, every switch and the pulse inside 2.5 s. Relative to each component's own
+    scale: states, adaptive gains, errors and metrics within 1e-5 (measured <= 1.1e-6 here and over 10 s of
+    the paper schedule); q'' (accel_meas) and tau (control), algebraic in the state through the law's gains,
+    within 1e-4 (measured 1.2e-5 here, 3.6e-5 for the yaw torque over 10 s of the paper schedule, where
+    jax.vmap's own float32 yaw torque departs from float64's by 3.2e-5 of scale)."""
+    scenario = qs.as_dtype(_events_inside(qs.paper_scenario()), jnp.float32)
+    masses = scenario.vehicle.mass * jax.random.uniform(jax.random.key(0), (1000, 3), minval=0.8, maxval=1.2,
+                                                        dtype=jnp.float32)
+    batch = dataclasses.replace(scenario, vehicle=dataclasses.replace(scenario.vehicle, mass=masses))
+    traced = jax.jit(qs.rollout_batch, static_argnames="config").trace(batch, EVENTS_CONFIG, scenario)
+    shapes = _scan_carry(traced.jaxpr)
+    assert (1000, 3) not in shapes and shapes.count((1000,)) >= 12 + 4 + 4 + 4 + 18  # batch-last
+    got = traced.lower().compile()(batch, scenario)
+    ref = _vmapped(EVENTS_CONFIG, scenario)(batch)
+    assert np.asarray(got.trajectory.error).dtype == np.float32
+    _assert_within(_errors_to_own_scale(ref, got), 1e-5, {".accel_meas": 1e-4, ".control": 1e-4})
 
 
 @pytest.mark.parametrize("options", [
@@ -271,18 +338,17 @@ def test_rollout_batch_equals_vmapped_rollout_on_the_paper_scenario(dtype, tol):
     dict(timing="continuous", controller="single_mode_adaptive", actuation="limits"),
 ])
 def test_rollout_batch_equals_vmapped_rollout_with_options(options):
-    base = qs.paper_scenario()
+    """The same in float64 with the model options, every switch and the pulse inside 2.5 s: every component within
+    1e-9 of its own scale (measured <= 2.4e-11, the PID's integral state: noisy sensors amplify the last bits)."""
+    base = _events_inside(qs.paper_scenario())
     if options.get("sensors") == "noisy":
         base = dataclasses.replace(base, sensor=realistic_sensors())
     scns = _variants(base, 5, np.random.default_rng(2))
-    config = dataclasses.replace(qs.paper_config(t_final=2.0, save_every=100), **options)
-    ref = jax.jit(lambda s: jax.vmap(lambda x: rollout(x, config), in_axes=(batch_in_axes(s, base),))(s))(scns)
+    config = dataclasses.replace(EVENTS_CONFIG, **options)
+    ref = _vmapped(config, base)(scns)
     got = jax.jit(lambda s: qs.rollout_batch(s, config, base, layout="batch_last"))(scns)
-    for a, b in zip(jax.tree.leaves(ref), jax.tree.leaves(got)):
-        if np.issubdtype(np.asarray(a).dtype, np.floating):
-            assert _relative_to_scale(a, b) <= 1e-9  # measured <= 1.5e-11 (noisy sensors amplify the last bits)
-        else:
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert set(np.unique(np.asarray(ref.trajectory.plant_mode))) == {0, 1, 2}
+    _assert_within(_errors_to_own_scale(ref, got), 1e-9)
 
 
 def test_rollout_batch_refuses_a_batch_without_a_batched_leaf():

@@ -1,4 +1,4 @@
-"""Output integrity and determinism: rows bit-identical across chunk sizes and device counts, resume
+"""Output integrity and determinism: rows bit-identical across chunk sizes and device counts (CLI), resume
 refusing foreign, truncated or corrupted chunks, one writer per directory, non-empty --out refused
 unless --overwrite, no manifest from a failed start, Ctrl-C and kill -9 followed by --resume."""
 
@@ -26,6 +26,7 @@ SWEEP_ARGS = ["sweep", "--n", str(N), "--seed", str(SEED), "--t-final", "1", "--
               str(WIDTH), "--no-plots", "--no-progress"]
 
 
+
 def _equal_rows(a, b):
     for part in ("columns", "arrays"):
         x, y = getattr(a, part), getattr(b, part)
@@ -39,16 +40,16 @@ def reference():
     return sw.run_sweep(SPEC, N, SEED, CONFIG, chunk_size=WIDTH, block_width=WIDTH, progress=False)
 
 
-@pytest.mark.parametrize("width", [WIDTH, None])
-def test_rows_are_bit_identical_for_every_chunk_size(width, reference):
-    ref = reference if width == WIDTH else None
+def test_rows_are_bit_identical_for_every_chunk_size(reference):
+    """Chunk sizes 1, 37, 64, 640 and the default at block width 16: each rounded up to a multiple of the
+    width, the chunks joined in order into the same rows. (Every chunk size runs the same blocks: a row's
+    independence of its lane, block-mates, shard and device at the default width 256, and the rounding at that
+    width, are tests/test_shards.py's.)"""
     for chunk, expect in ((1, 16), (37, 48), (64, 64), (640, 640), (None, 16)):
-        res = sw.run_sweep(SPEC, N, SEED, CONFIG, chunk_size=chunk, block_width=width, progress=False)
-        w = res.summary["block_width"]
-        assert w == (width or sw.BLOCK_WIDTH["cpu"]) and res.summary["chunk_size_requested"] == chunk
-        assert res.summary["chunk_size"] == (expect if width else -(-(chunk or 1) // w) * w)  # a multiple of the width
-        ref = res if ref is None else ref
-        _equal_rows(res, ref)
+        res = sw.run_sweep(SPEC, N, SEED, CONFIG, chunk_size=chunk, block_width=WIDTH, progress=False)
+        assert res.summary["block_width"] == WIDTH and res.summary["chunk_size_requested"] == chunk
+        assert res.summary["chunk_size"] == expect and res.summary["n_chunks"] == -(-N // expect)
+        _equal_rows(res, reference)
 
 
 def test_resume_refuses_foreign_truncated_and_corrupted_chunks(tmp_path, reference):
@@ -209,31 +210,35 @@ def _cli(*args):
 
 
 def test_cli_one_writer_and_kill_9_then_resume_on_two_host_devices(tmp_path):
-    """float32 CLI: two sweeps started into one --out (one refused); a sweep (chunks of 32: two blocks)
-    killed with SIGKILL after its first chunk, resumed with --host-devices 2: the same rows as the
-    uninterrupted one-device sweep with chunks of 37 (rounded to 48), metrics.csv byte for byte."""
-    args = [*SWEEP_ARGS[:5], "--t-final", "10", "--block-width", str(WIDTH), "--no-plots", "--no-progress",
-            "--host-devices", "1"]  # one device (the default is every core); the resume below asks for two
+    """float32 CLI, 100 variants: two sweeps started into one --out on one device (one refused); a sweep (chunks
+    of 32: two blocks) killed with SIGKILL after its first chunk, resumed with --host-devices 2 (each remaining
+    chunk of 32: one block on device 0, one on device 1): the same rows as the uninterrupted one-device sweep
+    with chunks of 37 (rounded to 48), metrics.csv byte for byte."""
+    args = ["sweep", "--n", "100", "--seed", str(SEED), "--t-final", "10", "--block-width", str(WIDTH), "--no-plots",
+            "--no-progress", "--host-devices", "1"]  # one device (the default is every core); the resume below asks for two
     one, killed = tmp_path / "one", tmp_path / "killed"
     pair = [_cli(*args, "--chunk-size", "37", "--out", str(one)) for _ in range(2)]
     outs = [p.communicate(timeout=300) for p in pair]
     assert sorted(p.returncode for p in pair) == [0, 2], outs
     loser = outs[[p.returncode for p in pair].index(2)][1]
     assert "is being written by pid" in loser or "is not empty" in loser, loser
-    assert json.loads((one / "summary.json").read_text())["chunk_size"] == 48
+    assert "float32, 1 device(s)" in outs[[p.returncode for p in pair].index(0)][1]
+    s = json.loads((one / "summary.json").read_text())
+    assert s["chunk_size"] == 48 and len(s["devices"]) == 1 and s["provenance"]["dtype"] == "float32"
     proc = _cli(*args, "--chunk-size", "32", "--out", str(killed))
     while proc.poll() is None and not (killed / "chunks" / "chunk_000000.npz").exists():
         time.sleep(0.01)
     proc.send_signal(signal.SIGKILL)
     proc.communicate(timeout=60)
     kept = sorted(p.name for p in (killed / "chunks").glob("chunk_*.npz"))
-    assert proc.returncode == -signal.SIGKILL and 1 <= len(kept) < 3, kept  # killed mid-sweep
+    assert proc.returncode == -signal.SIGKILL and 1 <= len(kept) < 3, kept  # killed mid-sweep: a chunk of 32 (or two) left
     assert (killed / outdir.LOCK_NAME).exists()  # left behind by the killed writer
     proc = _cli(*args, "--chunk-size", "32", "--out", str(killed), "--resume", "--host-devices", "2")
     _, err = proc.communicate(timeout=300)
-    assert proc.returncode == 0 and "took over the stale lock" in err and "2 device(s)" in err, err
+    assert proc.returncode == 0 and "took over the stale lock" in err and "float32, 2 device(s)" in err, err
     s = json.loads((killed / "summary.json").read_text())
     assert s["variants_resumed"] == 32 * len(kept) and s["chunk_size"] == 32 and len(s["devices"]) == 2
+    assert s["variants_run"] >= 32  # at least one chunk of two blocks ran: one of them on device 1
     assert (killed / "metrics.csv").read_bytes() == (one / "metrics.csv").read_bytes()
     a, b = sw.load_metrics(one), sw.load_metrics(killed)
     assert list(a) == list(b)

@@ -1,9 +1,16 @@
-"""Sweeps beyond one process: shards, their merge, and a 2-process ``jax.distributed`` sweep on 127.0.0.1.
+"""Sweeps beyond one process: shards, their merge, a 2-process ``jax.distributed`` sweep on 127.0.0.1, and
+rows at the default block width moved to other lanes, block-mates, shards and devices.
 
 The reference is always the same sweep run whole in one process: merged shards must give its rows
-bit for bit (a variant's row depends only on its index, the seed and the block width).
+bit for bit (a variant's row depends only on its index, the seed and the block width). The command-line
+runs are float64 (``--x64``) and run in this process where the process boundary is not what is tested,
+so that they use the compiled block executable of the in-process sweep of the same configuration; the
+``jax.distributed`` runs (two processes, one of them on two forced host devices) start new interpreters
+and read that executable from the persistent compilation cache.
 """
 
+import contextlib
+import io
 import json
 import os
 import socket
@@ -12,16 +19,19 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
 import quadswitch_jax as qs
 from quadswitch_jax import sweep as sw
+from quadswitch_jax.sweep import runner
 
 ROOT = Path(__file__).resolve().parent.parent
 N, SEED, WIDTH = 10, 4, 4
 CONFIG = qs.paper_config(t_final=0.5, metrics_start=0.1)
 SPEC = sw.spec_from_dict(sw.DEFAULT_SPEC)
+
 
 
 def _same_rows(a, b):
@@ -164,6 +174,57 @@ def test_bad_shards_are_refused_before_anything_runs(tmp_path, shard, message):
     assert not (tmp_path / "x").exists()
 
 
+# Rows at the default block width (256 on CPU): a variant moved to another lane, among other block-mates, into
+# another shard or onto another device keeps its row bit for bit. 1200 variants run whole on one device are
+# blocks 0-255, ..., 1024-1199 (the last padded with copies of 1199); the shards, the permuted block and the
+# distributed run (one process on two devices) below put variants in other lanes, among other block-mates and
+# on device 1. The command line's runs share this sweep's compiled executable.
+WIDE_N = 1200
+DEFAULT_WIDTH = sw.BLOCK_WIDTH["cpu"]
+
+
+def _rows_match(got, ref, index):
+    """Every column and per-switch array in ``got`` (a dict, or a ``SweepResult``) equals rows ``index`` of the
+    ``SweepResult`` ``ref``, bit for bit."""
+    got = {**got.columns, **got.arrays} if isinstance(got, sw.SweepResult) else got
+    want = {**ref.columns, **ref.arrays}
+    assert sorted(got) == sorted(want)
+    for k in want:
+        np.testing.assert_array_equal(got[k], want[k][index], err_msg=k)
+
+
+@pytest.fixture(scope="module")
+def wide():
+    """The 1200-variant sweep whole on one device at the platform's default width and chunk (one block a chunk)."""
+    res = sw.run_sweep(SPEC, WIDE_N, SEED, CONFIG, progress=False)
+    assert (res.summary["block_width"], res.summary["block_width_source"]) == (DEFAULT_WIDTH, "platform default")
+    assert DEFAULT_WIDTH == 256 and res.summary["chunk_size"] == 256 and res.summary["chunk_size_requested"] is None
+    return res
+
+
+def test_rows_at_the_default_width_do_not_depend_on_lane_block_mates_or_shard(wide):
+    """Three shards of 400 (variant 400 moves from lane 144 of block 1 to lane 0, variant 800 from lane 32 of
+    block 3 to lane 0, all among other block-mates, the last block of each shard padded), with chunk sizes 1,
+    37 and 640 rounded up to multiples of 256; and a block of 256 variants in random order from all 1200 through
+    the sweep's own compiled executable: every row bit-identical to the whole sweep's."""
+    for i, chunk in zip(range(3), (1, 37, 640)):
+        res = sw.run_sweep(SPEC, WIDE_N, SEED, CONFIG, progress=False, shard=(i, 3), chunk_size=chunk)
+        assert res.summary["block_width"] == DEFAULT_WIDTH and res.summary["chunk_size_requested"] == chunk
+        assert res.summary["chunk_size"] == -(-chunk // DEFAULT_WIDTH) * DEFAULT_WIDTH
+        lo, hi = sw.shard_range(WIDE_N, i, 3)
+        assert (lo, hi) == (400 * i, 400 * (i + 1))
+        _rows_match(res, wide, slice(lo, hi))
+    base = qs.paper_scenario()
+    compiled = len(runner._EXECUTABLES)
+    exe = runner._executable(sw.resolve_spec(SPEC, base), runner.sweep_config(CONFIG), base, DEFAULT_WIDTH,
+                             jax.devices()[0])
+    assert len(runner._EXECUTABLES) == compiled  # the sweep's own executable, not a new one
+    index = np.random.default_rng(0).permutation(WIDE_N)[:DEFAULT_WIDTH].astype(np.int32)
+    assert np.mean(index % DEFAULT_WIDTH != np.arange(DEFAULT_WIDTH)) > 0.9  # nearly every variant in another lane
+    rows = jax.tree.map(np.asarray, exe(base, jax.random.key(SEED), index))
+    _rows_match({**rows["columns"], **rows["arrays"]}, wide, index)
+
+
 def _env():
     env = dict(os.environ)
     env.pop("JAX_ENABLE_X64", None)
@@ -171,45 +232,65 @@ def _env():
     return env
 
 
-SWEEP = [sys.executable, "-m", "quadswitch_jax", "sweep", "--n", str(N), "--seed", str(SEED), "--t-final", "0.5",
-         "--transient", "0.1", "--host-devices", "1", "--no-progress", "--block-width", str(WIDTH), "--worst", "1"]
+# the command line: float64 (--x64), the default block width, the configuration of `wide`
+SWEEP_ARGS = ["sweep", "--n", str(WIDE_N), "--seed", str(SEED), "--t-final", "0.5", "--transient", "0.1",
+              "--no-progress", "--worst", "1", "--x64"]
+SWEEP = [sys.executable, "-m", "quadswitch_jax", *SWEEP_ARGS]
+
+
+def _cli_here(*args) -> tuple[int, str, str]:
+    """(exit status, stdout, stderr) of the CLI run in this process (float64 here, as ``--x64`` asks): for the
+    runs whose process boundary is not what is tested."""
+    from quadswitch_jax.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(list(args))
+        except SystemExit as exc:  # argparse's own errors
+            code = exc.code
+    return code, out.getvalue(), err.getvalue()
 
 
 @pytest.fixture(scope="module")
-def cli_whole(tmp_path_factory):
-    """The sweep run whole by the command line (float32, one process): the reference of the CLI tests."""
+def cli_whole(tmp_path_factory, wide):
+    """The sweep run whole by the command line (one process, one device, float64, chunks of 64 rounded up to
+    256): the reference of the CLI tests. Its rows are those of ``run_sweep`` (the same executable) bit for bit."""
     out = tmp_path_factory.mktemp("cli") / "whole"
-    p = subprocess.run(SWEEP + ["--out", str(out)], capture_output=True, text=True, env=_env(), timeout=300)
-    assert p.returncode == 0, p.stderr[-2000:]
+    code, stdout, err = _cli_here(*SWEEP_ARGS, "--host-devices", "1", "--chunk-size", "64", "--out", str(out))
+    assert code == 0, err[-2000:]
+    assert "--chunk-size 64 rounded up to a multiple of block width 256" in stdout
+    s = json.loads((out / "summary.json").read_text())
+    assert (s["chunk_size_requested"], s["chunk_size"], s["block_width"], len(s["devices"])) == (64, 256, 256, 1)
+    z = sw.load_metrics(out)
+    np.testing.assert_array_equal(z.pop("variant"), np.arange(WIDE_N))
+    _rows_match(z, wide, slice(None))
     return out
 
 
 def test_cli_shards_and_merge_write_what_one_run_writes(tmp_path, cli_whole):
-    env = _env()
     for i in range(2):
-        p = subprocess.run(SWEEP + ["--shard", f"{i}/2", "--out", str(tmp_path / f"s{i}"), "--no-plots"],
-                           capture_output=True, text=True, env=env, timeout=300)
-        assert p.returncode == 0, p.stderr[-2000:]
-    merge = [sys.executable, "-m", "quadswitch_jax", "merge", str(tmp_path / "s1"), str(tmp_path / "s0"),
-             "--out", str(tmp_path / "merged"), "--worst", "1"]
-    p = subprocess.run(merge, capture_output=True, text=True, env=env, timeout=300)
-    assert p.returncode == 0, p.stderr[-2000:]
-    assert "merged 2 shards: 10 variants" in p.stdout
+        code, _, err = _cli_here(*SWEEP_ARGS, "--host-devices", "1", "--shard", f"{i}/2", "--out", str(tmp_path / f"s{i}"),
+                                 "--no-plots")
+        assert code == 0, err[-2000:]
+    merge = ["merge", str(tmp_path / "s1"), str(tmp_path / "s0"), "--out", str(tmp_path / "merged"), "--worst", "1"]
+    code, out, err = _cli_here(*merge)
+    assert code == 0, err[-2000:]
+    assert f"merged 2 shards: {WIDE_N} variants" in out
     assert (tmp_path / "merged" / "metrics.csv").read_bytes() == (cli_whole / "metrics.csv").read_bytes()
     a, b = (json.loads((d / "summary.json").read_text()) for d in (tmp_path / "merged", cli_whole))
     assert a["metrics"] == b["metrics"] and a["worst_variants"] == b["worst_variants"]
     assert (tmp_path / "merged" / f"worst_1_variant{a['worst_variants'][0]}_errors.png").exists()
     # a shard's own table keeps the sweep's variant indices
     first = (tmp_path / "s1" / "metrics.csv").read_text().splitlines()[1].split(",")[0]
-    assert int(first) == sw.shard_range(N, 1, 2)[0]
-    p = subprocess.run(merge, capture_output=True, text=True, env=env, timeout=300)  # --out now holds a merge
-    assert p.returncode == 2 and "is not empty" in p.stderr
+    assert int(first) == sw.shard_range(WIDE_N, 1, 2)[0]
+    code, _, err = _cli_here(*merge)  # --out now holds a merge
+    assert code == 2 and "is not empty" in err
     into_shard = merge[:-4] + ["--out", str(tmp_path / "s0"), "--overwrite"]
-    p = subprocess.run(into_shard, capture_output=True, text=True, env=env, timeout=300)
-    assert p.returncode == 2 and "holds a sweep or a shard of its own" in p.stderr
-    p = subprocess.run(SWEEP + ["--shard", "2/2", "--out", str(tmp_path / "no")], capture_output=True, text=True, env=env,
-                       timeout=120)
-    assert p.returncode == 2 and "--shard" in p.stderr and "0 <= I < M" in p.stderr and not (tmp_path / "no").exists()
+    code, _, err = _cli_here(*into_shard)
+    assert code == 2 and "holds a sweep or a shard of its own" in err
+    code, _, err = _cli_here(*SWEEP_ARGS, "--shard", "2/2", "--out", str(tmp_path / "no"))
+    assert code == 2 and "--shard" in err and "0 <= I < M" in err and not (tmp_path / "no").exists()
 
 
 def _free_port() -> int:
@@ -218,13 +299,14 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _distributed(out, resume=False, timeout=240):
-    """Two processes of one sweep on 127.0.0.1 (gloo, one CPU device each, short timeouts)."""
+def _distributed(out, resume=False, timeout=300):
+    """Two processes of one sweep on 127.0.0.1 (gloo, short timeouts, no figures): process 0 on two forced host
+    devices, process 1 on one."""
     port, env = _free_port(), _env()
     cmd = SWEEP + ["--out", str(out), "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2",
-                   "--init-timeout", "60", "--heartbeat-timeout", "10"] + (["--resume"] if resume else [])
-    procs = [subprocess.Popen(cmd + ["--process-id", str(i)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                              env=env) for i in range(2)]
+                   "--init-timeout", "60", "--heartbeat-timeout", "10", "--no-plots"] + (["--resume"] if resume else [])
+    procs = [subprocess.Popen(cmd + ["--process-id", str(i), "--host-devices", str(2 - i)], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, env=env) for i in range(2)]
     outs = [p.communicate(timeout=timeout) for p in procs]
     for p, (o, e) in zip(procs, outs):
         assert p.returncode == 0, e[-3000:]
@@ -232,6 +314,11 @@ def _distributed(out, resume=False, timeout=240):
 
 
 def test_two_process_distributed_sweep_equals_one_process(tmp_path, cli_whole):
+    """jax.distributed, 2 processes at the default width: process 0 on two forced host devices runs shard 0 as a
+    chunk of two blocks (variants 256-511 on its device 1) and 512-599; process 1 on one device runs shard 1 from
+    variant 600 (lane 0 of its first block; lane 88 of block 2 in the one-process sweep) in chunks of 256;
+    merged by process 0: the rows and metrics.csv of the one-process sweep bit for bit. Then a process killed
+    before its last chunk: the job rerun with --resume recomputes that chunk only."""
     out = tmp_path / "dist"
     outs = _distributed(out)
     assert "merged 2 shards" in outs[0][0] and "merged" not in outs[1][0]  # process 0 merges
@@ -241,23 +328,27 @@ def test_two_process_distributed_sweep_equals_one_process(tmp_path, cli_whole):
         np.testing.assert_array_equal(z[k], one[k], err_msg=k)
     assert (out / "metrics.csv").read_bytes() == (cli_whole / "metrics.csv").read_bytes()
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["n_shards"] == 2 and summary["n_variants"] == N
-    # a process killed before its last chunk: the job rerun with --resume recomputes that chunk only
+    assert summary["n_shards"] == 2 and summary["n_variants"] == WIDE_N
+    shards = [json.loads((sw.shard_dir(out, i, 2) / "summary.json").read_text()) for i in range(2)]
+    for s, (devices, chunk, chunks, start) in zip(shards, ((2, 512, 2, 0), (1, 256, 3, 600))):
+        assert (len(s["devices"]), s["chunk_size"], s["n_chunks"], s["shard"]["start"]) == (devices, chunk, chunks, start), s
+        assert s["block_width"] == DEFAULT_WIDTH
+    assert not set(shards[0]["devices"]) & set(shards[1]["devices"])  # each process its own devices
     shard1 = sw.shard_dir(out, 1, 2)
-    (shard1 / "chunks" / "chunk_000001.npz").unlink()  # shard 1 holds variants 5-9: chunks of 4 and 1
+    (shard1 / "chunks" / "chunk_000002.npz").unlink()  # shard 1 holds variants 600-1199: chunks of 256, 256 and 88
     before = (out / "metrics.csv").read_bytes()
     _distributed(out, resume=True)
     assert (out / "metrics.csv").read_bytes() == before
     runs = [json.loads((sw.shard_dir(out, i, 2) / "summary.json").read_text()) for i in range(2)]
-    assert [(r["variants_run"], r["variants_resumed"]) for r in runs] == [(0, 5), (1, 4)]
+    assert [(r["variants_run"], r["variants_resumed"]) for r in runs] == [(0, 600), (88, 512)]
     merged = json.loads((out / "summary.json").read_text())
-    assert (merged["variants_run"], merged["variants_resumed"]) == (1, 9)
+    assert (merged["variants_run"], merged["variants_resumed"]) == (88, 1112)
 
 
 def test_a_distributed_sweep_without_its_peer_fails_in_seconds(tmp_path):
     port = _free_port()
     cmd = SWEEP + ["--out", str(tmp_path / "alone"), "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2",
-                   "--process-id", "0", "--init-timeout", "3", "--heartbeat-timeout", "3"]
+                   "--process-id", "0", "--init-timeout", "1", "--heartbeat-timeout", "1"]
     t0 = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True, env=_env(), timeout=120)
     assert p.returncode != 0 and time.perf_counter() - t0 < 60

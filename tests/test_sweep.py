@@ -1,12 +1,13 @@
-"""Monte Carlo sweeps: against the single rollout, chunking, sharding, seeds, divergence, spec errors, resume, CLI."""
+"""Monte Carlo sweeps: against the single rollout, chunking, seeds, divergence, spec errors, resume, CLI.
+
+Sharding over devices, shards and lanes at the default block width: tests/test_shards.py.
+"""
 
 import dataclasses
 import json
 import os
 import subprocess
 import sys
-import textwrap
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -18,8 +19,8 @@ import scipy.stats
 import quadswitch_jax as qs
 from quadswitch_jax import sweep as sw
 from tests.conftest import tree_allclose
+from tests.test_cli_io import cli_in_process
 
-ROOT = Path(__file__).resolve().parent.parent
 T_FINAL = 3.0
 
 FULL_SPEC = {
@@ -43,6 +44,7 @@ FULL_SPEC = {
 }
 
 
+
 def _config(**kw):
     return qs.paper_config(t_final=kw.pop("t_final", T_FINAL), metrics_start=kw.pop("metrics_start", 1.0), **kw)
 
@@ -54,21 +56,37 @@ def _switching_base():
 
 
 def test_saturation_fraction_counts_the_clipped_rotor_commands():
-    # rotors without lag apply the clipped command at once, so the saved rotor thrusts show every
-    # saturated step as a rotor exactly at 0 or at rotor_thrust_max (the paper's 2 m start asks for far
-    # more than 4 x 10 N at first); independent of the observer and of realism.actuation.saturated
+    """Against hand-derived cases, over 50 ms (one config, so both rotor runs share one block executable):
+    - the paper's start, 2 m below z_d: the law asks T >= D_z (K1 |e_z| - K2 |e_z'|) >= 2 (120 x 1.98 - 100 x 0.85)
+      = 305 N for the whole 50 ms (|e_z| shrinks by at most (4 x 10 N / 1.5 kg - g) t^2 / 2 <= 2 cm, |e_z'| grows
+      to at most 0.85 m/s), far above 4 x rotor_thrust_max = 40 N: every step saturated, fraction exactly 1;
+    - a settled hover (e_z at the PD offset -m g / (D_z K1), on z_d's slope, attitude 0, adaptive gains at their
+      settled values so rho ~ 0.02): T = m g = 14.7 N, 3.7 N a rotor, inside (0, 10) N: fraction exactly 0;
+    - ideal actuation never saturates."""
     base = _switching_base()
     base = dataclasses.replace(base, actuator=dataclasses.replace(base.actuator, motor_time_constant=jnp.asarray(0.0)))
-    config = _config(actuation="rotors")
-    res = sw.run_sweep(sw.SweepSpec(), 2, 0, config, base, chunk_size=2, progress=False)
-    traj = qs.rollout_jit(base, dataclasses.replace(config, save_every=1)).trajectory
-    f = np.asarray(traj.state.rotor_thrust)[1:]  # after step k: the thrusts applied over it
-    at_limit = np.any((f == 0.0) | (f == float(base.actuator.rotor_thrust_max)), axis=1)
-    expected = at_limit.mean()
-    assert 0.0 < expected < 1.0
-    np.testing.assert_allclose(res.columns["saturation_fraction"], expected, rtol=1e-12)
-    ideal = sw.run_sweep(sw.SweepSpec(), 2, 0, _config(), _switching_base(), chunk_size=2, progress=False)
+    config = _config(actuation="rotors", t_final=0.05, metrics_start=0.0)
+    start = sw.run_sweep(sw.SweepSpec(), 2, 0, config, base, chunk_size=2, progress=False)
+    np.testing.assert_array_equal(start.columns["saturation_fraction"], 1.0)
+    offset = -1.5 * 9.81 / (2.0 * 120.0)
+    n = base.n_subsystems
+    hover = dataclasses.replace(
+        base,
+        initial=qs.PlantState(jnp.asarray([0.0, 0.0, 2.0 + offset]), jnp.zeros(3), jnp.asarray([0.0, 0.0, 0.1]), jnp.zeros(3)),
+        adaptive_init=dataclasses.replace(base.adaptive_init, theta_hat=jnp.full((n, 4), 1e-3), zeta=jnp.full(n, 6e-3),
+                                          gamma=jnp.full(n, 6e-3)))  # (9f): > eps, eps_bar = 5e-3
+    settled = sw.run_sweep(sw.SweepSpec(), 2, 0, config, hover, chunk_size=2, progress=False)
+    assert not settled.columns["diverged"].any()
+    np.testing.assert_array_equal(settled.columns["saturation_fraction"], 0.0)
+    ideal = sw.run_sweep(sw.SweepSpec(), 2, 0, _config(t_final=0.05, metrics_start=0.0), _switching_base(), chunk_size=2,
+                         progress=False)
     np.testing.assert_array_equal(ideal.columns["saturation_fraction"], 0.0)
+    # one rotor beyond its range is saturation: a 10 N m roll torque needs two rotors 50 N apart (arm 0.2 m), so one
+    # leaves [0, 10] N while the pitch pair holds m g / 4 = 3.7 N each; the hover wrench saturates none
+    from quadswitch_jax.realism.actuation import saturated
+
+    assert bool(saturated(jnp.asarray([14.7, 10.0, 0.0, 0.0]), base.actuator, "rotors"))
+    assert not bool(saturated(jnp.asarray([14.7, 0.0, 0.0, 0.0]), base.actuator, "rotors"))
 
 
 def test_identical_variants_reproduce_single_rollout():
@@ -196,24 +214,36 @@ def test_absurd_variant_is_flagged_diverged_and_leaves_others_unchanged():
     # an absurd payload: every inertia 1e-4 of nominal (yaw mode D_psi / Izz far beyond what dt = 1 ms resolves)
     absurd = sw.spec_from_dict({"params": {**masses, "vehicle.inertia": {"dist": "choice", "values": [1.0, 1e-4],
                                                                           "relative": True, "shared": True}}})
-    plain = sw.spec_from_dict({"params": masses})
     a = sw.run_sweep(absurd, 8, 1, config, base, chunk_size=8, progress=False)
-    b = sw.run_sweep(plain, 8, 1, config, base, chunk_size=8, progress=False)
     scale = a.columns["inertia_zz_1_kgm2"] / 3.38e-5
     bad = scale < 0.5
     assert 0 < bad.sum() < 8
     np.testing.assert_array_equal(a.columns["diverged"], bad)
-    assert np.all(np.isfinite(a.columns["diverged_time_s"][bad])) and not b.columns["diverged"].any()
-    np.testing.assert_array_equal(a.columns["mass_2_kg"], b.columns["mass_2_kg"])  # same draws by parameter name
-    for name in ("rms_e_z_m", "max_e_att_rad", "switch_peak_e_z_m", "max_thrust_N", "effort_T_N2s", "max_lateral_m"):
-        np.testing.assert_allclose(a.columns[name][~bad], b.columns[name][~bad], rtol=1e-12, err_msg=name)
+    assert np.all(np.isfinite(a.columns["diverged_time_s"][bad]))
+    # the good variants alone in a block (no diverging block-mate), through the sweep's own executable: their
+    # rows bit for bit, none diverged
+    from quadswitch_jax.sweep import runner
+
+    good, width = np.flatnonzero(~bad), a.summary["block_width"]
+    compiled = len(runner._EXECUTABLES)
+    exe = runner._executable(sw.resolve_spec(absurd, base), runner.sweep_config(config), base, width, jax.devices()[0])
+    assert len(runner._EXECUTABLES) == compiled  # the sweep's executable
+    alone = jax.tree.map(np.asarray, exe(base, jax.random.key(1), np.resize(good, width).astype(np.int32)))
+    alone = {k: v[:good.size] for k, v in alone["columns"].items()}
+    assert not alone["diverged"].any()
+    for name in a.columns:
+        np.testing.assert_array_equal(alone[name], a.columns[name][good], err_msg=name)
+    # the same draws by parameter name: a spec without the inertia choice draws the same masses
+    plain = sw.sample_variants(sw.resolve_spec(sw.spec_from_dict({"params": masses}), base), base, jax.random.key(1),
+                               np.arange(8))
+    np.testing.assert_array_equal(np.asarray(plain.vehicle.mass[:, 1]), a.columns["mass_2_kg"])
     s = a.summary
     assert s["n_diverged"] == bad.sum() and s["n_variants"] == 8
     assert s["failure_rate"] == bad.sum() / 8
     ci = scipy.stats.binomtest(int(bad.sum()), 8).proportion_ci(confidence_level=0.95, method="wilson")
     np.testing.assert_allclose(s["failure_rate_ci95"], [ci.low, ci.high], rtol=1e-12)
     # the statistics are those of the good variants alone
-    ref = sw.summarize({k: v[~bad] for k, v in b.columns.items()})
+    ref = sw.summarize(alone)
     assert s["metrics"]["max_e_z_m"] == ref["metrics"]["max_e_z_m"]
 
 
@@ -311,36 +341,6 @@ def test_wilson_interval_and_chunk_sizing():
     assert per >= itemsize * (32 * (_floats_in(base) + _floats_in(carry)) + 64 + 8 * k)
 
 
-SHARD_SCRIPT = textwrap.dedent("""
-    import os, sys
-    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
-    import jax
-    jax.config.update("jax_enable_x64", True)
-    import numpy as np
-    import quadswitch_jax as qs
-    from quadswitch_jax import sweep as sw
-    sys.path.insert(0, {root!r})
-    from tests.test_sweep import FULL_SPEC
-    assert len(jax.devices()) == 4, jax.devices()
-    spec, cfg = sw.spec_from_dict(FULL_SPEC), qs.paper_config(t_final=1.0, metrics_start=0.5)
-    four = sw.run_sweep(spec, 6, 5, cfg, block_width=2, progress=False)  # blocks of 2 on devices 0, 1, 2
-    one = sw.run_sweep(spec, 6, 5, cfg, block_width=2, chunk_size=2, progress=False, devices=jax.devices()[:1])
-    assert four.summary["devices"] != one.summary["devices"] and four.summary["chunk_size"] == 8
-    for k in one.columns:  # the same one-device block executable on every device: bit-identical
-        np.testing.assert_array_equal(four.columns[k], one.columns[k], err_msg=k)
-    for k in one.arrays:
-        np.testing.assert_array_equal(four.arrays[k], one.arrays[k], err_msg=k)
-    print("SHARDED_OK")
-""")
-
-
-def test_sharded_over_four_host_devices_equals_one_device():
-    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_ENABLE_X64")}
-    proc = subprocess.run([sys.executable, "-c", SHARD_SCRIPT.format(root=str(ROOT))], capture_output=True, text=True,
-                          env=env, cwd=str(ROOT), timeout=300)
-    assert proc.returncode == 0 and "SHARDED_OK" in proc.stdout, proc.stderr[-3000:]
-
-
 def test_cli_writes_metrics_summary_plots_and_refuses_bad_resume(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
     spec = tmp_path / "spec.json"
@@ -357,7 +357,8 @@ def test_cli_writes_metrics_summary_plots_and_refuses_bad_resume(tmp_path):
                 "provenance", "chunk_size"):
         assert key in s
     assert s["n_variants"] == 4 and s["provenance"]["seed"] == 3
-    devices = len(s["devices"])  # the CLI uses every usable core by default
+    devices = len(s["devices"])
+    assert devices == len(os.sched_getaffinity(0))  # the CLI uses every usable core by default
     assert (s["chunk_size_requested"], s["block_width"], s["chunk_size"]) == (2, 256, 256 * devices)  # one block per device
     assert "--chunk-size 2 rounded up to a multiple of block width 256" in proc.stdout
     assert s["provenance"]["spec"]["schedule"]["dwell_time"] > 6.7597 and s["provenance"]["dtype"] == "float32"
@@ -374,8 +375,10 @@ def test_cli_writes_metrics_summary_plots_and_refuses_bad_resume(tmp_path):
         assert img.shape[0] > 200 and img[..., :3].std() > 0.05  # a real, non-blank figure
     seed_at = cmd.index("--seed") + 1
     other_seed = cmd[:seed_at] + ["1"] + cmd[seed_at + 1:]
-    proc = subprocess.run(other_seed + ["--resume"], capture_output=True, text=True, env=env, timeout=300)
-    assert proc.returncode == 2 and "cannot resume" in proc.stderr and "seed" in proc.stderr
+    # refused before any work: in this process (float64 here, so the recorded dtype differs as well; the
+    # message lists each recorded field that differs, the seed among them)
+    code, err = cli_in_process(*other_seed[3:], "--resume")
+    assert code == 2 and "cannot resume" in err and "seed: recorded 3 vs asked 1" in err, err
 
 
 def test_transient_window_longer_than_run_is_refused():
