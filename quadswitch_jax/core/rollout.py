@@ -345,8 +345,9 @@ def rollout_batch(scenarios: Scenario, config: SimConfig, single: Scenario, obse
     ``"batch_last"`` evaluates the same single-variant code with the variants on the minor axis, each
     element of the state its own ``(B,)`` array (:func:`~quadswitch_jax.core.batch_last.vmap_batch_last`;
     ~2x faster on CPU at 1024-4096 variants, slower to compile); ``"auto"`` takes batch-last from
-    :data:`BATCH_LAST_MIN_VARIANTS` variants on. The two agree to rounding (float64 3e-14 of scale,
-    float32 2e-6; ``tests/test_batch_last.py``).
+    :data:`BATCH_LAST_MIN_VARIANTS` variants on. The two agree to rounding, each component against its own
+    scale (float64 3e-14; float32 1.1e-6 on states, gains, errors and metrics, 3.6e-5 on q'' and tau;
+    ``tests/test_batch_last.py``).
 
     Called with concrete values (outside a trace) it validates every variant first (``ValueError`` naming
     the parameter, the rule and the value); inside ``jit`` call ``validate(scenarios, config, batched=True)``
