@@ -18,21 +18,22 @@ PAGES = [README, *sorted((ROOT / "docs").glob("*.md"))]
 
 
 def test_readme_python_example_runs():
-    """The example as printed (1000 variants: batch-last through layout='auto'); a variant of the batch equals its
-    own single run (float64 here), and the gradient is real."""
+    """The example runs, with its batch shrunk to 8 variants (the README's own 1000-variant batch and call, which
+    take the batch-last path, are tests/test_batch_last.py's); a variant of the batch equals its own single run
+    (float64 here), and the gradient is real."""
     import dataclasses
 
     import quadswitch_jax as qs
-    from quadswitch_jax.core.rollout import BATCH_LAST_MIN_VARIANTS
 
     text = README.read_text()
     code = re.search(r"## Python API\n\n```python\n(.*?)```", text, re.S).group(1)
+    assert "(1000, 3)" in code
+    code = code.replace("(1000, 3)", "(8, 3)")  # a smaller batch keeps the test quick
     namespace = {}
     exec(compile(code, "README.md", "exec"), namespace)
-    assert namespace["masses"].shape[0] == 1000 >= BATCH_LAST_MIN_VARIANTS  # the size the README shows, batch-last
-    assert namespace["out"].metrics.max_abs_error.shape == (1000, 4)
+    assert namespace["out"].metrics.max_abs_error.shape == (8, 4)
     scenario, config, masses = namespace["scenario"], namespace["config"], namespace["masses"]
-    for i in (0, 999):
+    for i in (0, 7):
         one = qs.simulate(dataclasses.replace(scenario, vehicle=dataclasses.replace(scenario.vehicle, mass=masses[i])), config)
         np.testing.assert_allclose(np.asarray(namespace["out"].metrics.max_abs_error[i]), np.asarray(one.metrics.max_abs_error),
                                    rtol=1e-10)
