@@ -12,7 +12,6 @@ import pytest
 from tests.test_cli_io import cli_in_process
 
 
-
 def test_simulate_with_every_model_option(tmp_path):
     """Every model option at once, the lateral loop asked both by a scenario file and by --lateral."""
     lat = tmp_path / "lat.json"

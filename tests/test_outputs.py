@@ -26,7 +26,6 @@ SWEEP_ARGS = ["sweep", "--n", str(N), "--seed", str(SEED), "--t-final", "1", "--
               str(WIDTH), "--no-plots", "--no-progress"]
 
 
-
 def _equal_rows(a, b):
     for part in ("columns", "arrays"):
         x, y = getattr(a, part), getattr(b, part)

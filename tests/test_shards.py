@@ -33,7 +33,6 @@ CONFIG = qs.paper_config(t_final=0.5, metrics_start=0.1)
 SPEC = sw.spec_from_dict(sw.DEFAULT_SPEC)
 
 
-
 def _same_rows(a, b):
     assert list(a.columns) == list(b.columns) and list(a.arrays) == list(b.arrays)
     for k in a.columns:

@@ -44,7 +44,6 @@ FULL_SPEC = {
 }
 
 
-
 def _config(**kw):
     return qs.paper_config(t_final=kw.pop("t_final", T_FINAL), metrics_start=kw.pop("metrics_start", 1.0), **kw)
 
