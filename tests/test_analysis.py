@@ -175,8 +175,7 @@ def test_predicted_edge_agrees_with_simulation_from_a_settled_hover(paper, sigma
 @pytest.fixture(scope="module")
 def gains_beyond_the_edge(paper, tmp_path_factory):
     """A gains file with D_psi x 8 (predicted phase-1 edge 0.84 ms < dt = 1 ms: test_warning_for_a_known_divergence).
-    Only D: the other gains stay the paper's (its weakly typed scalars too, so the Jacobian compiled for that
-    test serves this one; a file's scalars are strongly typed, a new program)."""
+    Only D: the other gains stay the paper's."""
     path = tmp_path_factory.mktemp("gains") / "d_psi_x8.json"
     path.write_text(json.dumps({"gains": {"d": np.asarray(paper.gains.d.at[:, 3].multiply(8)).tolist()}}))
     return path

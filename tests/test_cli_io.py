@@ -21,19 +21,26 @@ def _cli(*args, cwd=None):
                           timeout=300)
 
 
-def cli_in_process(*args) -> tuple[int, str]:
-    """(exit status, stderr) of the CLI run in this process: for the error paths, which stop before any
-    work, without the cost of a new interpreter and JAX import. The backend already exists (conftest), so the
-    CLI's --host-devices cannot split this process's CPU."""
+def cli_run(*args) -> tuple[int, str, str]:
+    """(exit status, stdout, stderr) of the CLI run in this process (this process's precision: float64 in the
+    suite unless the run asks otherwise), without the cost of a new interpreter and JAX import: for every run
+    whose process boundary is not what is tested. The backend already exists (conftest), so the CLI's
+    --host-devices cannot split this process's CPU."""
     from quadswitch_jax.cli import main
 
-    err = io_module.StringIO()
-    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io_module.StringIO()):
+    out, err = io_module.StringIO(), io_module.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
         try:
             code = main(list(args))
         except SystemExit as exc:  # argparse's own errors
             code = exc.code
-    return code, err.getvalue()
+    return code, out.getvalue(), err.getvalue()
+
+
+def cli_in_process(*args) -> tuple[int, str]:
+    """(exit status, stderr) of :func:`cli_run`."""
+    code, _, err = cli_run(*args)
+    return code, err
 
 
 def test_simulate_cli_writes_figures_trajectory_and_summary(tmp_path):

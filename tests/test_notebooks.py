@@ -26,7 +26,7 @@ def _check_01(text):
 def _check_02(text):
     # paired payloads are asserted in the notebook itself; every ADT-respecting schedule satisfies (10)
     assert "all ADT-ok: True" in text
-    rows = [tuple(float(x) for x in m.groups()) for m in re.finditer(r"(?m)^\s+(\d+)%\s+(\d+)/(\d+)", text)]
+    rows = _floats(r"(?m)^\s+(\d+)%\s+(\d+)/(\d+)", text)
     assert [r[0] for r in rows] == [10, 20, 30] and all(r[1] == 0 for r in rows), rows  # +-10..30 %: none diverge
     # the notebook's section-4 claim: phase-1 gains in the heavier phases give the larger offset m g / (D_z K1_1)
     (switched,), = _floats(r"switched \(paper\): diverged 0/\d+, RMS e_z median ([\d.]+) cm", text)

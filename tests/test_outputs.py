@@ -237,7 +237,7 @@ def test_cli_one_writer_and_kill_9_then_resume_on_two_host_devices(tmp_path):
     assert proc.returncode == 0 and "took over the stale lock" in err and "float32, 2 device(s)" in err, err
     s = json.loads((killed / "summary.json").read_text())
     assert s["variants_resumed"] == 32 * len(kept) and s["chunk_size"] == 32 and len(s["devices"]) == 2
-    assert s["variants_run"] >= 32  # at least one chunk of two blocks ran: one of them on device 1
+    assert s["variants_run"] >= 32  # a chunk ran after the resume, its two blocks spread over the two devices
     assert (killed / "metrics.csv").read_bytes() == (one / "metrics.csv").read_bytes()
     a, b = sw.load_metrics(one), sw.load_metrics(killed)
     assert list(a) == list(b)

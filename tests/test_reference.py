@@ -196,7 +196,7 @@ def test_paper_scenario_matches_the_reference_across_every_switch_and_the_yaw_pu
                                          _paper_mode, record_every=every, pulse_of_step=trapezoid_pulse)
     i1 = i0 + 5
     y_jax = np.concatenate([p.position[i1], p.euler[i1], p.velocity[i1], p.euler_rates[i1]])
-    rtol = 5e-5  # RK2 within each held step vs DOP853 (the tolerance of the test above, for 750 steps)
+    rtol = dict(ZOH_TOLERANCES)["rk2"]  # RK2 within each held step vs DOP853 (the test above, 750 steps)
     np.testing.assert_allclose(y_jax, y, rtol=rtol, atol=1e-2 * rtol)
     np.testing.assert_allclose(ad.theta_hat[i1], th, rtol=rtol, atol=1e-4 * rtol)
     np.testing.assert_allclose(ad.zeta[i1], z, rtol=rtol)

@@ -11,7 +11,7 @@ from tests.conftest import tree_allclose
 
 
 # Section 5 (docs/model.md): masses, z-loop gains and the yaw pulse d_p = 2e-4 N m on [20, 25) s, in phase 3.
-MASS, K1, K2, D_Z, D_PSI, G = (1.5, 1.6, 1.7), (120.0, 150.0, 200.0), (100.0, 120.0, 140.0), 2.0, 1e-4, 9.81
+MASS, K1, D_Z, D_PSI, G = (1.5, 1.6, 1.7), (120.0, 150.0, 200.0), 2.0, 1e-4, 9.81
 PULSE = 2e-4
 PHASES = (0, 1, 2, 1, 0)  # 0-based subsystem before 8 s, on [8, 11), [11, 30), [30, 45), from 45 s
 

@@ -9,8 +9,6 @@ so that they use the compiled block executable of the in-process sweep of the sa
 and read that executable from the persistent compilation cache.
 """
 
-import contextlib
-import io
 import json
 import os
 import socket
@@ -26,6 +24,7 @@ import pytest
 import quadswitch_jax as qs
 from quadswitch_jax import sweep as sw
 from quadswitch_jax.sweep import runner
+from tests.test_cli_io import cli_run
 
 ROOT = Path(__file__).resolve().parent.parent
 N, SEED, WIDTH = 10, 4, 4
@@ -237,26 +236,12 @@ SWEEP_ARGS = ["sweep", "--n", str(WIDE_N), "--seed", str(SEED), "--t-final", "0.
 SWEEP = [sys.executable, "-m", "quadswitch_jax", *SWEEP_ARGS]
 
 
-def _cli_here(*args) -> tuple[int, str, str]:
-    """(exit status, stdout, stderr) of the CLI run in this process (float64 here, as ``--x64`` asks): for the
-    runs whose process boundary is not what is tested."""
-    from quadswitch_jax.cli import main
-
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = main(list(args))
-        except SystemExit as exc:  # argparse's own errors
-            code = exc.code
-    return code, out.getvalue(), err.getvalue()
-
-
 @pytest.fixture(scope="module")
 def cli_whole(tmp_path_factory, wide):
     """The sweep run whole by the command line (one process, one device, float64, chunks of 64 rounded up to
     256): the reference of the CLI tests. Its rows are those of ``run_sweep`` (the same executable) bit for bit."""
     out = tmp_path_factory.mktemp("cli") / "whole"
-    code, stdout, err = _cli_here(*SWEEP_ARGS, "--host-devices", "1", "--chunk-size", "64", "--out", str(out))
+    code, stdout, err = cli_run(*SWEEP_ARGS, "--host-devices", "1", "--chunk-size", "64", "--out", str(out))
     assert code == 0, err[-2000:]
     assert "--chunk-size 64 rounded up to a multiple of block width 256" in stdout
     s = json.loads((out / "summary.json").read_text())
@@ -269,11 +254,11 @@ def cli_whole(tmp_path_factory, wide):
 
 def test_cli_shards_and_merge_write_what_one_run_writes(tmp_path, cli_whole):
     for i in range(2):
-        code, _, err = _cli_here(*SWEEP_ARGS, "--host-devices", "1", "--shard", f"{i}/2", "--out", str(tmp_path / f"s{i}"),
+        code, _, err = cli_run(*SWEEP_ARGS, "--host-devices", "1", "--shard", f"{i}/2", "--out", str(tmp_path / f"s{i}"),
                                  "--no-plots")
         assert code == 0, err[-2000:]
     merge = ["merge", str(tmp_path / "s1"), str(tmp_path / "s0"), "--out", str(tmp_path / "merged"), "--worst", "1"]
-    code, out, err = _cli_here(*merge)
+    code, out, err = cli_run(*merge)
     assert code == 0, err[-2000:]
     assert f"merged 2 shards: {WIDE_N} variants" in out
     assert (tmp_path / "merged" / "metrics.csv").read_bytes() == (cli_whole / "metrics.csv").read_bytes()
@@ -283,12 +268,12 @@ def test_cli_shards_and_merge_write_what_one_run_writes(tmp_path, cli_whole):
     # a shard's own table keeps the sweep's variant indices
     first = (tmp_path / "s1" / "metrics.csv").read_text().splitlines()[1].split(",")[0]
     assert int(first) == sw.shard_range(WIDE_N, 1, 2)[0]
-    code, _, err = _cli_here(*merge)  # --out now holds a merge
+    code, _, err = cli_run(*merge)  # --out now holds a merge
     assert code == 2 and "is not empty" in err
     into_shard = merge[:-4] + ["--out", str(tmp_path / "s0"), "--overwrite"]
-    code, _, err = _cli_here(*into_shard)
+    code, _, err = cli_run(*into_shard)
     assert code == 2 and "holds a sweep or a shard of its own" in err
-    code, _, err = _cli_here(*SWEEP_ARGS, "--shard", "2/2", "--out", str(tmp_path / "no"))
+    code, _, err = cli_run(*SWEEP_ARGS, "--shard", "2/2", "--out", str(tmp_path / "no"))
     assert code == 2 and "--shard" in err and "0 <= I < M" in err and not (tmp_path / "no").exists()
 
 

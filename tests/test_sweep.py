@@ -20,6 +20,7 @@ import quadswitch_jax as qs
 from quadswitch_jax import sweep as sw
 from tests.conftest import tree_allclose
 from tests.test_cli_io import cli_in_process
+from tests.test_rollout import z_offset
 
 T_FINAL = 3.0
 
@@ -67,7 +68,7 @@ def test_saturation_fraction_counts_the_clipped_rotor_commands():
     config = _config(actuation="rotors", t_final=0.05, metrics_start=0.0)
     start = sw.run_sweep(sw.SweepSpec(), 2, 0, config, base, chunk_size=2, progress=False)
     np.testing.assert_array_equal(start.columns["saturation_fraction"], 1.0)
-    offset = -1.5 * 9.81 / (2.0 * 120.0)
+    offset = z_offset(0)  # phase 1's PD offset -m g / (D_z K1)
     n = base.n_subsystems
     hover = dataclasses.replace(
         base,

@@ -8,9 +8,7 @@ and the sweep's one block executable. One ``quadswitch tune`` run (the module fi
 shared by the tests that read its outputs.
 """
 
-import contextlib
 import dataclasses
-import io as _io
 import json
 import math
 import subprocess
@@ -209,13 +207,9 @@ def test_cvar_aggregate():
 # switches 1 -> 2 -> 3 (every subsystem's gains matter; with N0 = 2 two switches never constrain the ADT:
 # the schedule's ADT is infinite, so the tuner's MissionLoss on it is the default one, adt_limit = inf).
 # As a --scenario file, and the library's base is that file's overrides applied the same way, so the CLI's
-# and the library's runs share compiled programs. It also gives the paper's varpi = 0.1 and the PD's
-# Kp = 120, Kd = 100 (the defaults) explicitly: the defaults are weak-typed scalars / arrays, a loaded,
-# sampled or tuned value is not, and a leaf's weak type is part of a compiled program's signature (a spec
-# sampling varpi, or the PD's gains after one Adam step, each compiled the mission's programs again).
+# and the library's runs share compiled programs.
 MISSION = {"plant_schedule": {"switch_times": [1.2, 2.2], "subsystems": [1, 2, 3]},
            "disturbance": {"pulse_start": 1.0, "pulse_width": 1.0},
-           "gains": {"boundary_layer": 0.1}, "baseline": {"kp": [120.0] * 4, "kd": [100.0] * 4},
            "config": {"t_final": 3.0, "dt": 2e-3, "metrics_start": 0.5}}
 MISSION_CONFIG = qs.paper_config(t_final=3.0, dt=2e-3, metrics_start=0.5)
 
@@ -340,13 +334,13 @@ TUNE_STEPS = 4
 def tuned(mission_file, tmp_path_factory):
     """One ``quadswitch tune`` of the short mission (in this process: float64, the programs shared with the
     library tests), run once for every test that reads its outputs: its ``--out`` and its stdout."""
+    from tests.test_cli_io import cli_run  # here, not at the top: the float32 subprocess imports this module
+
     out = tmp_path_factory.mktemp("tune") / "run"
-    stdout = _io.StringIO()
-    with contextlib.redirect_stdout(stdout):
-        code = cli_main(["tune", "--scenario", str(mission_file)] + TUNE_ARGS
-                        + ["--steps", str(TUNE_STEPS), "--out", str(out)])
-    assert code == 0
-    return out, stdout.getvalue()
+    code, stdout, err = cli_run("tune", "--scenario", str(mission_file), *TUNE_ARGS, "--steps", str(TUNE_STEPS),
+                                "--out", str(out))
+    assert code == 0, err
+    return out, stdout
 
 
 def test_cli_tune_on_the_mission_writes_the_verdict(tuned):
@@ -410,15 +404,14 @@ def test_tuned_gains_file_reproduces_the_verdict(tuned, mission_file):
             for who, scn in (("base", base), ("tuned", tuned_scn))}
     # the same computation as the verdict's (the sweep's executable, the same variants, NumPy's quantiles,
     # the same float expressions for the changes and bounds; JSON writes floats exactly): equal to the last bit
-    close = lambda a, b: a == b  # noqa: E731
     assert [r["metric"] for r in ev["metrics"]] == list(tune.reported_metrics("ideal"))
     for row in ev["metrics"]:
         q = {who: _quantiles(cols[who], row["metric"]) for who in cols}
         for who in ("base", "tuned"):
             for k in ("q50", "q99"):
-                assert close(row[f"{who}_{k}"], q[who][k]), (row["metric"], who, k, row[f"{who}_{k}"], q[who][k])
+                assert row[f"{who}_{k}"] == q[who][k], (row["metric"], who, k, row[f"{who}_{k}"], q[who][k])
         for k in ("q50", "q99"):
-            assert close(row[f"change_{k}"], q["tuned"][k] / q["base"][k] - 1.0), (row["metric"], k)
+            assert row[f"change_{k}"] == q["tuned"][k] / q["base"][k] - 1.0, (row["metric"], k)
     # the guards: the four attitude metrics at q50 and q99, and the failure rate
     floor = math.radians(1e-3)  # docs: 1e-3 deg on the angles
     assert [(g["metric"], g["quantile"]) for g in ev["guards"]] == [
@@ -427,7 +420,7 @@ def test_tuned_gains_file_reproduces_the_verdict(tuned, mission_file):
     for g in ev["guards"][:-1]:
         b, t = _quantiles(cols["base"], g["metric"])[g["quantile"]], _quantiles(cols["tuned"], g["metric"])[g["quantile"]]
         allowed = b + max(0.05 * abs(b), floor)
-        assert close(g["base"], b) and close(g["tuned"], t) and close(g["allowed"], allowed), g
+        assert (g["base"], g["tuned"], g["allowed"]) == (b, t, allowed), g
         assert g["pass"] == (t <= allowed) and g["pass"], g
     div = {who: int(np.sum(cols[who]["diverged"])) for who in cols}
     rate = ev["guards"][-1]
@@ -435,7 +428,7 @@ def test_tuned_gains_file_reproduces_the_verdict(tuned, mission_file):
     assert rate["pass"] == (div["tuned"] <= div["base"]) and rate["pass"]
     # the headline: median RMS e_z, tuned against base, improved
     z = {who: _quantiles(cols[who], "rms_e_z_m")["q50"] for who in cols}
-    assert ev["headline"]["metric"] == "rms_e_z_m" and close(ev["headline"]["change"], z["tuned"] / z["base"] - 1.0)
+    assert ev["headline"]["metric"] == "rms_e_z_m" and ev["headline"]["change"] == z["tuned"] / z["base"] - 1.0
     assert z["tuned"] < z["base"] and ev["headline"]["change"] < 0
     assert ev["passed"]
 
