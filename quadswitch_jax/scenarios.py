@@ -232,6 +232,4 @@ def vertical_operation_preset() -> tuple[Scenario, SimConfig]:
     return vertical_operation_scenario(), vertical_operation_config()
 
 
-PRESETS = {"paper": paper_preset, "vertical_operation": vertical_operation_preset}
-"""Named scenarios: name -> a callable returning (Scenario, SimConfig) (the CLI's ``--scenario-preset``;
-each callable's docstring is a one-line description)."""
+from quadswitch_jax.registry import PRESETS  # noqa: E402  (name -> one of the callables above)

@@ -181,21 +181,26 @@ def gains_beyond_the_edge(paper, tmp_path_factory):
     return path
 
 
+WORK = {"simulate": "quadswitch_jax.cli.simulate._simulate_into", "sweep": "quadswitch_jax.cli.sweep._sweep_into",
+        "tune": "quadswitch_jax.cli.tune._tune_into"}
+"""Each command's first piece of work, entered after every check and the warning (stopped here by the test)."""
+
+
 @pytest.mark.parametrize("command", ["simulate", "sweep", "tune"])
-def test_each_command_warns_beyond_the_edge_before_its_work(command, gains_beyond_the_edge, tmp_path):
+def test_each_command_warns_beyond_the_edge_before_its_work(command, gains_beyond_the_edge, tmp_path, monkeypatch):
     """simulate, sweep and tune print the stability warning on stderr, after their checks and before any work,
-    for gains beyond the predicted edge, and print none for the paper's gains. Each is stopped at its output
-    directory (not empty: refused, exit 2, after the warning), so no rollout is compiled; 6 s visits phase 1
+    for gains beyond the predicted edge, and print none for the paper's gains. Each is stopped where its work
+    starts (the function that runs it raises a ValueError: exit 2), so no rollout is compiled; 6 s visits phase 1
     only, on the config test_warning_for_a_known_divergence compiles the Jacobian for."""
-    taken = tmp_path / "taken"
-    taken.mkdir()
-    (taken / "keep.txt").write_text("x")
+    def stop(*args, **kwargs):
+        raise ValueError("stopped where the work starts")
+
+    monkeypatch.setattr(WORK[command], stop)
     extra = {"simulate": (), "sweep": ("--n", "4"), "tune": ()}[command]
-    base = (command, "--t-final", "6", *extra, "--no-plots", "--out", str(taken))
-    for gains, warned in ((("--gains", str(gains_beyond_the_edge)), True), ((), False)):
-        code, stderr = cli_in_process(*base, *gains)
+    for k, (gains, warned) in enumerate(((("--gains", str(gains_beyond_the_edge)), True), ((), False))):
+        code, stderr = cli_in_process(command, "--t-final", "6", *extra, "--no-plots", "--out", str(tmp_path / f"{k}"), *gains)
         lines = stderr.splitlines()
-        assert code == 2 and lines[-1].startswith(f"quadswitch {command}: error: output directory "), stderr
+        assert code == 2 and lines[-1] == f"quadswitch {command}: error: stopped where the work starts", stderr
         warning = [i for i, line in enumerate(lines) if "stability edge" in line]
         if warned:
             assert len(warning) == 1, stderr

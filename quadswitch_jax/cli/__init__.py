@@ -1,8 +1,13 @@
 """Console script ``quadswitch``: thin argparse over library calls, one module per sub-command.
 
-Each sub-command module has ``add_parser(subparsers)`` and ``<name>_main(args, argv) -> dict``;
-:data:`COMMANDS` lists them, :func:`main` parses and runs one through
+Each sub-command module has ``HELP`` (its line in ``quadswitch --help``), ``add_parser(subparsers)`` and
+``<name>_main(args, argv) -> dict``; :data:`COMMANDS` lists them, :func:`main` parses and runs one through
 :func:`~quadswitch_jax.cli.common.run_command` (a ``ValueError`` becomes exit status 2 and one line).
+
+Only the named sub-command's options are built (the others are listed by their ``HELP``), and the modules
+import JAX only when a command runs: ``quadswitch --help`` and the ``simulate``, ``sweep`` and ``merge``
+options, their help and their argument errors cost no JAX start-up (``tune`` and ``analyze`` read their
+defaults from modules that import it).
 """
 
 from __future__ import annotations
@@ -11,23 +16,29 @@ import argparse
 import importlib
 import sys
 
-from quadswitch_jax.cli.common import run_command
+from quadswitch_jax.cli.common import add_cache_argument, configure_compile_cache, run_command
 
 COMMANDS = {"simulate": "quadswitch_jax.cli.simulate", "sweep": "quadswitch_jax.cli.sweep",
             "tune": "quadswitch_jax.cli.tune", "analyze": "quadswitch_jax.cli.analyze", "merge": "quadswitch_jax.cli.merge"}
 """Sub-command name -> its module (imported when the parser is built; JAX itself only when a command runs)."""
 
 
-def _parser() -> argparse.ArgumentParser:
+def _parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``quadswitch`` parser with every sub-command listed and ``command``'s options (None: none)."""
     ap = argparse.ArgumentParser(prog="quadswitch", description="Switched adaptive control of a payload-switching quadrotor.")
     sub = ap.add_subparsers(dest="command", required=True)
-    for module in COMMANDS.values():
-        importlib.import_module(module).add_parser(sub)
+    for name, module in COMMANDS.items():
+        m = importlib.import_module(module)
+        if name == command:
+            add_cache_argument(m.add_parser(sub))
+        else:
+            sub.add_parser(name, help=m.HELP)
     return ap
 
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    args = _parser().parse_args(argv)
+    args = _parser(argv[0] if argv and argv[0] in COMMANDS else None).parse_args(argv)
     module = importlib.import_module(COMMANDS[args.command])
+    configure_compile_cache(args.compile_cache)
     return run_command(getattr(module, f"{args.command}_main"), args, argv, f"quadswitch {args.command}")

@@ -7,11 +7,15 @@ from __future__ import annotations
 import argparse
 
 
+HELP = "sampled-data stability, modes and the largest stable dt per phase"
+"""The one-line help ``quadswitch --help`` lists."""
+
+
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``analyze`` on the ``quadswitch`` sub-parsers."""
     from quadswitch_jax.analysis import command
 
-    ap = subparsers.add_parser("analyze", help="sampled-data stability, modes and the largest stable dt per phase",
+    ap = subparsers.add_parser("analyze", help=HELP,
                                description=__doc__.splitlines()[0])
     return command.add_arguments(ap)
 

@@ -24,6 +24,65 @@ def run_command(command, args, argv, prog: str) -> int:
 
 
 
+# ---------------------------------------------------------------- the persistent compilation cache
+
+CACHE_ENV = "QUADSWITCH_COMPILE_CACHE"
+"""Environment variable: a directory for the CLI's compiled programs, or ``off``."""
+
+
+def compile_cache_dir(option: str | None, environ=None):
+    """Where the CLI keeps compiled XLA programs between runs, or None for no persistent cache.
+
+    ``--compile-cache`` (a directory or ``off``), else ``$QUADSWITCH_COMPILE_CACHE``, else JAX's own
+    ``$JAX_COMPILATION_CACHE_DIR`` when set (returned as None: JAX already reads it), else
+    ``$XDG_CACHE_HOME/quadswitch_jax`` (``~/.cache/quadswitch_jax``). A program is keyed by its HLO, the
+    JAX/XLA versions, the backend and the compile options, so a stale entry is never used: the results are
+    those of a fresh compile, bit for bit (``tests/test_registry.py``). JAX does not bound its size (a
+    limit needs the ``filelock`` package): delete the directory to empty it."""
+    import os
+    from pathlib import Path
+
+    env = os.environ if environ is None else environ
+    choice = option if option is not None else env.get(CACHE_ENV)
+    if choice is None:
+        if env.get("JAX_COMPILATION_CACHE_DIR"):
+            return None
+        root = env.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+        return Path(root) / "quadswitch_jax"
+    if choice.strip().lower() in ("off", "0", "none", "no", "false", ""):
+        return False
+    return Path(choice).expanduser()
+
+
+def configure_compile_cache(option: str | None) -> None:
+    """Point JAX's persistent compilation cache at :func:`compile_cache_dir`, caching every program (also
+    the sub-second ones: a command compiles dozens, the stability warning's included). Before JAX is
+    imported (the CLI) this sets JAX's environment variables, so the command's own checks still run
+    without JAX; in a process that already imported JAX it updates ``jax.config``."""
+    import os
+    import sys
+
+    where = compile_cache_dir(option)
+    if where is None:
+        return
+    settings = ({"jax_enable_compilation_cache": False} if where is False else
+                {"jax_compilation_cache_dir": str(where), "jax_persistent_cache_min_compile_time_secs": 0.0,
+                 "jax_persistent_cache_min_entry_size_bytes": 0})
+    if "jax" in sys.modules:
+        import jax
+
+        for name, value in settings.items():
+            jax.config.update(name, value)
+    else:
+        os.environ.update({name.upper(): str(value) for name, value in settings.items()})
+
+
+def add_cache_argument(ap) -> None:
+    ap.add_argument("--compile-cache", default=None, metavar="DIR|off",
+                    help=f"keep compiled programs here between runs, or off (default ${CACHE_ENV}, else "
+                         "$JAX_COMPILATION_CACHE_DIR if set, else ~/.cache/quadswitch_jax)")
+
+
 def per_coordinate(values, valid: bool = True) -> dict:
     import numpy as np
 

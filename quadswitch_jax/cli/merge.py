@@ -14,9 +14,13 @@ from pathlib import Path
 from quadswitch_jax.cli.common import nonnegative_int, output_dir
 
 
+HELP = "join the shards of one sweep (sweep --shard I/M) into its outputs"
+"""The one-line help ``quadswitch --help`` lists."""
+
+
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``merge`` on the ``quadswitch`` sub-parsers."""
-    ap = subparsers.add_parser("merge", help="join the shards of one sweep (sweep --shard I/M) into its outputs")
+    ap = subparsers.add_parser("merge", help=HELP)
     ap.add_argument("dirs", nargs="+", type=Path,
                     help="shard directories, or directories holding them (e.g. a distributed sweep's --out/shards)")
     ap.add_argument("--out", type=output_dir, required=True, help="directory for the merged outputs")

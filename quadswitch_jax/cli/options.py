@@ -6,19 +6,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
-from quadswitch_jax.controllers import CONTROLLERS
-from quadswitch_jax.core.integrators import INTEGRATORS
-from quadswitch_jax.plants import PLANTS
-from quadswitch_jax.realism.actuation import ACTUATIONS
+from quadswitch_jax.registry import ACTUATIONS, CONTROLLERS, INTEGRATORS, PLANTS, PRESETS, SENSORS
 
 
 def add_model_arguments(ap: argparse.ArgumentParser, *, several_controllers: bool = False) -> argparse.ArgumentParser:
     g = ap.add_argument_group("model options (default: the paper's setting)")
-    from quadswitch_jax.scenarios import PRESETS
-
     g.add_argument("--scenario-preset", default=None, choices=tuple(PRESETS),
-                   help="the base scenario and config: " + "; ".join(f"{k}: {(v.__doc__ or '').strip().splitlines()[0]}"
-                                                                    for k, v in PRESETS.items())
+                   help="the base scenario and config: " + "; ".join(f"{k}: {PRESETS.describe(k)}" for k in PRESETS)
                         + " (default paper; --scenario overrides on top of it)")
     if several_controllers:
         g.add_argument("--controller", default=None,
@@ -26,16 +20,17 @@ def add_model_arguments(ap: argparse.ArgumentParser, *, several_controllers: boo
                             " (default switched_adaptive)")
     else:
         g.add_argument("--controller", default=None, choices=tuple(CONTROLLERS), help="controller (default switched_adaptive)")
-    g.add_argument("--plant", default=None, choices=tuple(PLANTS), help="plant model: paper (A1) or rigid_body (Newton-Euler)")
+    g.add_argument("--plant", default=None, choices=tuple(PLANTS),
+                   help="plant model: " + "; ".join(f"{k}: {PLANTS.describe(k)}" for k in PLANTS))
     g.add_argument("--actuation", default=None, choices=ACTUATIONS,
                    help="ideal, limits (clip T and torques) or rotors (mixer, per-rotor saturation, motor lag)")
-    g.add_argument("--sensors", default=None, choices=("ideal", "noisy", "realistic"),
+    g.add_argument("--sensors", default=None, choices=SENSORS + ("realistic",),
                    help="ideal; noisy (the scenario's sensor noise/bias); realistic (the preset of scenarios.realistic_sensors)")
     g.add_argument("--accel-delay", type=int, default=None, help="extra delay of the measured q'' in control steps")
     g.add_argument("--lateral", action=argparse.BooleanOptionalAction, default=None,
                    help="close (--lateral) or open (--no-lateral) the outer x, y station-keeping loop")
     g.add_argument("--integrator", default=None, choices=tuple(INTEGRATORS),
-                   help="plant integrator: rk2 (Heun, the default), rk4 or euler")
+                   help="plant integrator: " + "; ".join(f"{k}: {INTEGRATORS.describe(k)}" for k in INTEGRATORS))
     g.add_argument("--control-rate", type=float, default=None,
                    help="controller rate in Hz (zero-order hold); the plant is integrated at --dt (or the default step)")
     return ap

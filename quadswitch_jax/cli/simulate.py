@@ -21,11 +21,15 @@ SIMULATE_OUTPUTS = ("summary.json", "trajectory.npz", "*.png", ".*.tmp*")
 """What ``simulate`` writes into ``--out`` (what ``--overwrite`` removes first)."""
 
 
+HELP = "run the paper scenario (or an overridden one); figures + summary.json"
+"""The one-line help ``quadswitch --help`` lists."""
+
+
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``simulate`` on the ``quadswitch`` sub-parsers."""
     from quadswitch_jax.cli.options import add_model_arguments
 
-    sim = subparsers.add_parser("simulate", help="run the paper scenario (or an overridden one); figures + summary.json")
+    sim = subparsers.add_parser("simulate", help=HELP)
     sim.add_argument("--out", type=output_dir, default=None, help="output directory (default runs/<timestamp>/)")
     sim.add_argument("--t-final", type=float, default=None, help="horizon in s (default 60)")
     sim.add_argument("--dt", type=float, default=None, help="control/integration step in s (default 1e-3)")
@@ -41,6 +45,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def simulate_main(args, argv) -> dict:
+    out = args.out or Path("runs") / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    outdir.check_vacant(out, overwrite=args.overwrite, resumable=False)  # first: before JAX starts or anything compiles
     import jax
 
     if args.x64:
@@ -73,7 +79,6 @@ def simulate_main(args, argv) -> dict:
         notes.append(stability_note)
     sched_adt = qs.schedule_average_dwell_time(qs.finite_switch_times(scenario.plant_schedule, config.t_final), chatter)
 
-    out = args.out or Path("runs") / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     with outdir.claim(out, SIMULATE_OUTPUTS, overwrite=args.overwrite, resumable=False):  # after every check: refused inputs write nothing
         return _simulate_into(out, args, argv, scenario, config, chatter, notes, sched_adt)
 

@@ -129,14 +129,31 @@ def initialize_distributed(options: dict, timeout_s: int = 300, heartbeat_s: int
     jax.distributed.initialize(**{k: v for k, v in options.items() if v is not None}, **timeouts)
 
 
+HELP = "Monte Carlo robustness sweep over payloads, disturbances, schedules"
+"""The one-line help ``quadswitch --help`` lists."""
+
+
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``sweep`` on the ``quadswitch`` sub-parsers."""
-    return add_arguments(subparsers.add_parser("sweep", help="Monte Carlo robustness sweep over payloads, disturbances, schedules"))
+    return add_arguments(subparsers.add_parser("sweep", help=HELP))
 
 
 def sweep_main(args, argv) -> dict:
     """Run the sweep; with several ``--controller`` names, one sweep each (same variants, same seed)
     into ``--out/<name>/`` and a comparison table (``comparison.md``, ``comparison.json``) and figure."""
+    from quadswitch_jax import outdir
+    from quadswitch_jax.cli.options import controller_names
+
+    names = controller_names(args.controller)
+    distributed = distributed_options(args)
+    if (distributed is not None or args.shard is not None) and len(names) > 1:
+        raise ValueError("--shard and distributed sweeps run one --controller at a time (one job per controller)")
+    if distributed is not None and args.out is None:
+        raise ValueError("a distributed sweep needs --out (a directory every process can reach)")
+    out = args.out or Path("runs") / _dt.datetime.now().strftime("sweep-%Y%m%d-%H%M%S")
+    if distributed is None:  # before JAX starts or anything compiles (a distributed sweep checks its shard's)
+        outdir.check_vacant(out, overwrite=args.overwrite, resume=args.resume,
+                            marker="sweep_manifest.json" if len(names) == 1 else None)
     import jax
 
     if args.x64:
@@ -144,18 +161,9 @@ def sweep_main(args, argv) -> dict:
     from quadswitch_jax.cli.common import configure_host_devices
 
     configure_host_devices(args.host_devices)  # before any computation creates the backend
-    from quadswitch_jax.cli.options import controller_names
-
-    names = controller_names(args.controller)
-    distributed = distributed_options(args)
-    if (distributed is not None or args.shard is not None) and len(names) > 1:
-        raise ValueError("--shard and distributed sweeps run one --controller at a time (one job per controller)")
     if distributed is not None:
-        if args.out is None:
-            raise ValueError("a distributed sweep needs --out (a directory every process can reach)")
         initialize_distributed(distributed, args.init_timeout, args.heartbeat_timeout)
         return _distributed_sweep(args, argv, names[0], args.out)
-    out = args.out or Path("runs") / _dt.datetime.now().strftime("sweep-%Y%m%d-%H%M%S")
     if len(names) == 1:
         return _one_sweep(args, argv, names[0], out)
     prepared = [_prepare(args, name) for name in names]  # every controller's options checked before any runs

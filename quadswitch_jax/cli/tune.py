@@ -57,12 +57,16 @@ def _description() -> str:
         "the improvement printed last is the sweep's median RMS e_z.")
 
 
+HELP = "tune gains by gradient descent on the mission, judged by a held-out sweep"
+"""The one-line help ``quadswitch --help`` lists."""
+
+
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``tune`` on the ``quadswitch`` sub-parsers."""
     from quadswitch_jax.cli.options import add_model_arguments
     from quadswitch_jax.tune import TuneSettings
 
-    ap = subparsers.add_parser("tune", help="tune gains by gradient descent on the mission, judged by a held-out sweep",
+    ap = subparsers.add_parser("tune", help=HELP,
                                description=_description())
     defaults = TuneSettings()
     for field, flag, kind, text in _SETTINGS:
@@ -103,6 +107,10 @@ def _settings(args):
 
 
 def tune_main(args, argv) -> dict:
+    from quadswitch_jax import outdir
+
+    out = args.out or Path("runs") / _dt.datetime.now().strftime("tune-%Y%m%d-%H%M%S")
+    outdir.check_vacant(out, overwrite=args.overwrite, resume=args.resume, marker=CHECKPOINT)  # before JAX starts
     import jax
 
     if args.x64:
@@ -146,10 +154,7 @@ def tune_main(args, argv) -> dict:
     from quadswitch_jax.cli.common import warn_if_near_stability_edge
 
     warn_if_near_stability_edge(base, config)  # the starting gains
-    out = args.out or Path("runs") / _dt.datetime.now().strftime("tune-%Y%m%d-%H%M%S")
-    from quadswitch_jax import outdir
-
-    with outdir.claim(out, TUNE_OUTPUTS, overwrite=args.overwrite, resume=args.resume, marker="checkpoint.npz"):
+    with outdir.claim(out, TUNE_OUTPUTS, overwrite=args.overwrite, resume=args.resume, marker=CHECKPOINT):
         if args.resume:
             _check_checkpoint(out)
         try:
@@ -157,6 +162,9 @@ def tune_main(args, argv) -> dict:
         except KeyboardInterrupt:
             raise outdir.Interrupted(_interrupted(args, out)) from None
 
+
+CHECKPOINT = "checkpoint.npz"
+"""The file ``--resume`` continues from (``quadswitch_jax.tune.loop.CHECKPOINT_NAME``)."""
 
 TUNE_OUTPUTS = ("tuned_gains.json", "history.json", "checkpoint.npz", "checkpoint.json", "checkpoint.tmp.npz",
                 "evaluation.json", "evaluation.md", "*.png", "pareto.json", "point_*", ".*.tmp*")

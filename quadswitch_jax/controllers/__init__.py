@@ -16,7 +16,7 @@ of them by name (``SimConfig.controller``):
 
 The registry :data:`CONTROLLERS` maps each name to its :class:`~quadswitch_jax.controllers.base.Controller`
 record; option lists (CLI choices, validation) come from it. Adding a controller: write its ``(init, step)``
-pair and record in a module here and add it to the registry.
+pair and record in a module here and add one line to :data:`quadswitch_jax.registry.CONTROLLERS`.
 """
 
 from quadswitch_jax.controllers.base import (
@@ -34,9 +34,7 @@ from quadswitch_jax.controllers.baselines import (
            inverse_dynamics,
 )
 from quadswitch_jax.controllers.switched import SINGLE_MODE_ADAPTIVE, SWITCHED_ADAPTIVE
-
-CONTROLLERS = {c.name: c for c in (SWITCHED_ADAPTIVE, SINGLE_MODE_ADAPTIVE, PD, PID)}
-"""name -> :class:`Controller`; the default (the paper's) first."""
+from quadswitch_jax.registry import CONTROLLERS  # name -> Controller; the default (the paper's) first
 
 __all__ = ["CONTROLLERS", "BaselineGains", "Controller", "ControlOutput", "Measurement", "PIDState", "TILT_FLOOR",
            "inverse_dynamics", "xi_norm"]

@@ -33,5 +33,4 @@ def rk4(deriv: Callable, y, dt):
     return jax.tree.map(lambda yi, a, b, c, d: yi + dt / 6.0 * (a + 2.0 * b + 2.0 * c + d), y, k1, k2, k3, k4)
 
 
-INTEGRATORS = {"rk2": rk2, "rk4": rk4, "euler": euler}
-"""``SimConfig.integrator`` name -> integrator; the default first."""
+from quadswitch_jax.registry import INTEGRATORS  # noqa: E402, F401  (name -> integrator; the default first)

@@ -12,6 +12,6 @@ gives q'' = (z'', phi'', theta'', psi''), what the controller measures (Remark 4
 
 from quadswitch_jax.plants.paper import actuated_acceleration, plant_rhs
 from quadswitch_jax.plants.rigid_body import rigid_body_acceleration, rigid_body_rhs
+from quadswitch_jax.registry import PLANTS
 
-PLANTS = {"paper": (plant_rhs, actuated_acceleration), "rigid_body": (rigid_body_rhs, rigid_body_acceleration)}
-"""``SimConfig.plant`` name -> (rhs, actuated_acceleration); the default first."""
+__all__ = ["PLANTS", "actuated_acceleration", "plant_rhs", "rigid_body_acceleration", "rigid_body_rhs"]

@@ -104,3 +104,7 @@ def actuated_acceleration(state: PlantState, tau, body: RigidBody, d) -> jax.Arr
     """q'' = (z'', phi'', theta'', psi'') of the plant, as an accelerometer/gyro pair would measure it."""
     z_dd = vertical_acceleration(state.euler, tau, body, d)
     return jnp.concatenate([z_dd[None], attitude_acceleration(state.euler_rates, tau, body, d)])
+
+
+PLANT = (plant_rhs, actuated_acceleration)
+"""(rhs, actuated_acceleration): the ``paper`` entry of :data:`quadswitch_jax.registry.PLANTS`."""

@@ -138,3 +138,7 @@ def rigid_body_acceleration(state: PlantState, tau, body: RigidBody, d) -> jax.A
     """q'' = (z'', phi'', theta'', psi'') of the rigid-body plant (cf. ``plant.actuated_acceleration``)."""
     z_dd = vertical_acceleration(state.euler, tau, body, d)
     return jnp.concatenate([z_dd[None], _attitude_acceleration(state, tau, body, d)])
+
+
+PLANT = (rigid_body_rhs, rigid_body_acceleration)
+"""(rhs, actuated_acceleration): the ``rigid_body`` entry of :data:`quadswitch_jax.registry.PLANTS`."""

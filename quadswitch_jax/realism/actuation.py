@@ -38,8 +38,7 @@ import numpy as np
 from quadswitch_jax.core.checks import check_positive, check_shape, pytree_dataclass, require
 from quadswitch_jax.core.fastmath import stack
 
-ACTUATIONS = ("ideal", "limits", "rotors")
-"""``SimConfig.actuation`` options (default first)."""
+from quadswitch_jax.registry import ACTUATIONS  # noqa: E402  (the option values, readable without JAX)
 
 
 @pytree_dataclass

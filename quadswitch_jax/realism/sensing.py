@@ -24,8 +24,7 @@ import numpy as np
 from quadswitch_jax.core.checks import check_shape, pytree_dataclass, require, zeros
 from quadswitch_jax.core.state import PlantState
 
-SENSORS = ("ideal", "noisy")
-"""``SimConfig.sensors`` options (default first)."""
+from quadswitch_jax.registry import SENSORS  # noqa: E402  (the option values, readable without JAX)
 
 
 @pytree_dataclass
