@@ -108,6 +108,7 @@ def test_identical_variants_reproduce_single_rollout():
         np.testing.assert_allclose(c["max_e_att_rad"][i], mx[1:].max(), rtol=1e-12)
         np.testing.assert_allclose([c[k][i] for k in efforts], effort, rtol=1e-12)
         np.testing.assert_allclose(c["max_thrust_N"][i], tau[:, 0].max(), rtol=1e-12)
+        np.testing.assert_allclose(c["max_thrust_settled_N"][i], tau[use, 0].max(), rtol=1e-12)  # the command: ideal
         np.testing.assert_allclose(c["max_lateral_m"][i], np.hypot(pos[:, 0], pos[:, 1]).max(), rtol=1e-12)
         assert not c["diverged"][i] and np.isnan(c["diverged_time_s"][i])
     assert np.all(c["n_switches"] == 2) and np.all(c["n_switches_scored"] == 2)

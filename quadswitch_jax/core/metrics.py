@@ -29,6 +29,8 @@ class Sample(NamedTuple):
         position: ``(3,)`` m.
         velocity: ``(3,)`` m/s.
         control: ``(4,)`` tau applied over [t_k, t_k+1).
+        command: ``(4,)`` tau_k the controller asks for, before the actuator model (equal to ``control``
+            with ideal actuation and zero-order hold).
         rho: rho_sigma of (8).
         r_norm: ||r_sigma||.
         plant_mode: 0-based payload phase.
@@ -45,6 +47,7 @@ class Sample(NamedTuple):
     position: jax.Array
     velocity: jax.Array
     control: jax.Array
+    command: jax.Array
     rho: jax.Array
     r_norm: jax.Array
     plant_mode: jax.Array

@@ -218,7 +218,7 @@ def step(carry, scenario: Scenario, derived: Derived, config: SimConfig, observe
     xi = out.xi_norm if config.sensors == "ideal" else xi_norm(e, e_dot)
     diverged_now = ~state.diverged & (~finite | (xi > config.divergence_bound))
     diverged = state.diverged | diverged_now
-    sample = Sample(state.step, t, e, e_dot, state.plant.position, state.plant.velocity, tau_start, out.rho,
+    sample = Sample(state.step, t, e, e_dot, state.plant.position, state.plant.velocity, tau_start, out.tau, out.rho,
                     out.r_norm, sigma_p, sigma_c, saturated(out.tau, scenario.actuator, config.actuation), ~diverged,
                     diverged_now)
     metrics = observer.update(metrics, sample, scenario, config)

@@ -4,7 +4,7 @@ reference e*, and :func:`finalize`, which turns one variant's carry into its out
 Per variant, no trajectory stored: RMS and max |e| after the transient (``SimConfig.metrics_start``,
 default 5 s), the largest |e| between each plant switch and the next, the time to re-settle after
 each switch (switches inside the transient window are not scored: their peak and settle time are
-NaN), control effort, peak thrust, largest lateral distance, divergence
+NaN), control effort, peak thrust (and the peak commanded thrust after the transient), largest lateral distance, divergence
 (``SimConfig.divergence_bound`` on ||xi||; the core freezes a diverged variant), and the fraction of
 the run's control steps whose command the actuator saturates (0 with ideal actuation). *Settled* means
 |e_i - e_i*| <= ``settle_band_i`` for every i, with e* = (-m g / (D_z K1_z), 0, 0, 0) the static
@@ -54,6 +54,7 @@ METRIC_COLUMNS = (
     ("settle_time_initial_s", "s", "settle time of the initial transient"),
     *((f"effort_{name}", unit, f"control effort of {name.rsplit('_', 1)[0]}") for name, unit in _EFFORTS),
     ("max_thrust_N", "N", "peak thrust"),
+    ("max_thrust_settled_N", "N", "peak commanded thrust after the transient window"),
     ("max_lateral_m", "m", "max lateral"),
     ("saturation_fraction", "fraction", "fraction of control steps whose command the actuator saturates (whole run)"),
     ("diverged", "flag", "diverged"),
@@ -89,6 +90,7 @@ class SweepMetrics(NamedTuple):
         segment_out_now: ``(K+1,)`` bool, the segment's latest sample was outside the band.
         max_lateral: ``()`` m, max horizontal distance from ``lateral.position_ref`` ((0, 0) by default).
         saturated_steps: ``()`` int32, live steps whose command the actuator saturates (``Sample.saturated``).
+        max_command_thrust: ``()`` N, largest commanded thrust T (``Sample.command``) after the transient window.
     """
 
     standard: Metrics
@@ -97,6 +99,7 @@ class SweepMetrics(NamedTuple):
     segment_out_now: jax.Array
     max_lateral: jax.Array
     saturated_steps: jax.Array
+    max_command_thrust: jax.Array
 
     @property
     def sum_sq_error(self):
@@ -137,6 +140,7 @@ def _init(scenario, config) -> SweepMetrics:
         segment_out_now=jnp.zeros((k + 1,), bool),
         max_lateral=jnp.zeros((), dtype),
         saturated_steps=jnp.zeros((), jnp.int32),
+        max_command_thrust=jnp.zeros((), dtype),
     )
 
 
@@ -174,6 +178,7 @@ def make_observer(settle_band: tuple = DEFAULT_SETTLE_BAND) -> Observer:
             segment_out_now=jnp.where(here, out, c.segment_out_now),
             max_lateral=jnp.where(live, jnp.maximum(c.max_lateral, lateral), c.max_lateral),
             saturated_steps=c.saturated_steps + (live & s.saturated).astype(jnp.int32),
+            max_command_thrust=jnp.where(use, jnp.maximum(c.max_command_thrust, s.command[0]), c.max_command_thrust),
         )
 
     return Observer(_init, update)
@@ -222,6 +227,7 @@ def finalize(m: SweepMetrics, scenario: Scenario, config: SimConfig, spec: Sweep
     for i, (name, _) in enumerate(_EFFORTS):
         fixed[f"effort_{name}"] = effort[i]
     fixed["max_thrust_N"] = m.max_thrust
+    fixed["max_thrust_settled_N"] = jnp.where(m.n_samples > 0, m.max_command_thrust, jnp.nan)
     fixed["max_lateral_m"] = m.max_lateral
     live_steps = jnp.where(m.diverged, m.diverged_step, config.n_steps)  # the flagged step is not live
     fixed["saturation_fraction"] = m.saturated_steps.astype(dtype) / jnp.maximum(live_steps, 1).astype(dtype)
