@@ -3,14 +3,15 @@
 Per variant the rollout runs the whole mission (the scenario's own horizon, schedule, disturbances
 and transient window ``SimConfig.metrics_start``), streamed: its carry is the core's standard
 :class:`~quadswitch_jax.core.metrics.Metrics` (the same running sums and maxima the sweep's observer
-folds) plus the integral of a growth hinge on ||xi||. From it :func:`mission_metrics` gives the sweep's
+folds) plus the integral of a growth hinge on ||xi|| and of a rotor headroom hinge. From it :func:`mission_metrics` gives the sweep's
 own columns (:data:`OBJECTIVE_METRICS`: ``rms_e_z_m``, ..., ``max_e_att_rad``, ``max_thrust_N``), so the
 objective's terms *are* the sweep's metrics for the same variants and window (tested).
 
 Each term is divided by the same metric of the same variant under the base gains (computed once per
 pool), so the weights are dimensionless and a value of 1 means "as good as the base gains":
 
-    cost_b = sum_i w_i m_bi / m0_bi + w_g int max(||xi|| - xi_thr, 0)^2 dt / T + c_div [diverged_b]
+    cost_b = sum_i w_i m_bi / m0_bi + w_g int max(||xi|| - xi_thr, 0)^2 dt / T
+             + w_h int_{t >= t_h} sum_j h(f_j / f_max)^2 dt / (T - t_h) + c_div [diverged_b]
     loss   = aggregate_b(cost_b) + w_guard sum_{i in guarded} max(mean_b(m_bi / m0_bi) - (1 - margin), 0)^2
              + ADT penalty
 
@@ -19,6 +20,14 @@ largest attitude error) comes within ``guard_margin`` of getting worse than the 
 check is the held-out verdict (:mod:`quadswitch_jax.tune.verdict`). Maxima enter as maxima (their
 gradient flows to the sample that attains them). The growth hinge gives fragile gains a gradient
 before they diverge; the divergence constant has none and keeps the value honest.
+
+The headroom hinge keeps the command inside what the vehicle's rotors can make, whatever the actuation
+option (an ideal actuator in the model is still a vehicle with four rotors): f = A^{-1} tau_cmd are the
+rotor thrusts the commanded wrench needs (:func:`~quadswitch_jax.realism.actuation.unmix`, the
+scenario's ``actuator``), and h(u) = max(u - (1 - a), 0) + max(a - u, 0) is their distance to the band
+[a, 1 - a] x f_max (a = ``headroom_fraction``; squared, so its gradient is continuous). It starts at
+t_h = ``headroom_start`` so that the paper scenario's 2 m step at t = 0, which every gain answers
+with a thrust spike, does not decide the gains (docs/tuning.md).
 """
 
 from __future__ import annotations
@@ -82,6 +91,9 @@ class MissionWeights:
         growth_threshold: xi_thr of the growth hinge (||xi|| of (8), mixed units).
         growth_weight: w_g.
         divergence_cost: c_div per diverged variant.
+        headroom_weight: w_h of the rotor headroom hinge (0: off).
+        headroom_fraction: a, the margin kept below f_max and above 0, as a fraction of f_max (in [0, 0.5)).
+        headroom_start: t_h, s: the hinge ignores t < t_h (the take-off step).
     """
 
     metrics: tuple = (1.0, 1.0, 1.0, 1.0, 0.0, 1.0, 0.0, 0.0)
@@ -91,6 +103,9 @@ class MissionWeights:
     growth_threshold: float = 5.0
     growth_weight: float = 10.0
     divergence_cost: float = 100.0
+    headroom_weight: float = 100.0
+    headroom_fraction: float = 0.1
+    headroom_start: float = 2.0
 
     def __post_init__(self):
         object.__setattr__(self, "metrics", tuple(float(w) for w in self.metrics))  # hashable: a jit static argument
@@ -103,7 +118,10 @@ class MissionWeights:
         unknown = [g for g in self.guarded if g not in OBJECTIVE_METRICS]
         if unknown:
             raise ValueError(f"MissionWeights.guarded names unknown metrics {unknown}; known: {list(OBJECTIVE_METRICS)}")
-        for name in ("guard_weight", "guard_margin", "growth_threshold", "growth_weight", "divergence_cost"):
+        if not (0 <= self.headroom_fraction < 0.5):
+            raise ValueError(f"MissionWeights.headroom_fraction must lie in [0, 0.5); got {self.headroom_fraction!r}")
+        for name in ("guard_weight", "guard_margin", "growth_threshold", "growth_weight", "divergence_cost",
+                     "headroom_weight", "headroom_start"):
             if not (getattr(self, name) >= 0):
                 raise ValueError(f"MissionWeights.{name} must be >= 0; got {getattr(self, name)!r}")
 
@@ -113,30 +131,47 @@ class MissionWeights:
         return (f"per variant, each metric over its value with the base gains: {terms}; plus a hinge of weight "
                 f"{self.guard_weight:g} on {', '.join(self.guarded)} rising above {1 - self.guard_margin:g} x base; "
                 f"a growth hinge ({self.growth_weight:g} x max(||xi|| - {self.growth_threshold:g}, 0)^2) and "
-                f"{self.divergence_cost:g} per diverged variant")
+                f"{self.divergence_cost:g} per diverged variant"
+                + (f"; a rotor headroom hinge ({self.headroom_weight:g} x the mean squared distance of the rotor commands "
+                   f"to [{self.headroom_fraction:g}, {1 - self.headroom_fraction:g}] x rotor_thrust_max after "
+                   f"t = {self.headroom_start:g} s)" if self.headroom_weight else ""))
 
 
 class MissionCarry(NamedTuple):
-    """Observer carry of :func:`mission_observer`: the standard metrics and the growth integral."""
+    """Observer carry of :func:`mission_observer`: the standard metrics, the growth and headroom integrals."""
 
     standard: Metrics
     growth: jax.Array
+    headroom: jax.Array
 
 
 def _init(scenario, config) -> MissionCarry:
     m = init_metrics(scenario, config)
-    return MissionCarry(m, jnp.zeros((), m.max_thrust.dtype))
+    zero = jnp.zeros((), m.max_thrust.dtype)
+    return MissionCarry(m, zero, zero)
 
 
-def mission_observer(growth_threshold: float) -> Observer:
-    """The objective's observer: the standard metrics (exactly as the sweep folds them) and
-    int max(||xi|| - growth_threshold, 0)^2 dt over the live samples."""
+def headroom_excess(command, actuator, fraction) -> jax.Array:
+    """``(4,)`` h(f_j / f_max): each rotor command's distance (as a fraction of f_max) to the band
+    [fraction, 1 - fraction] x f_max, for the rotor thrusts ``unmix(command)`` the wrench needs."""
+    from quadswitch_jax.realism.actuation import unmix
+
+    u = unmix(command, actuator) / actuator.rotor_thrust_max
+    return jnp.maximum(u - (1.0 - fraction), 0.0) + jnp.maximum(fraction - u, 0.0)
+
+
+def mission_observer(growth_threshold: float, headroom_fraction: float = 0.1, headroom_start: float = 2.0) -> Observer:
+    """The objective's observer: the standard metrics (exactly as the sweep folds them),
+    int max(||xi|| - growth_threshold, 0)^2 dt over the live samples, and the headroom integral
+    int_{t >= headroom_start} sum_j h_j^2 dt (:func:`headroom_excess`)."""
 
     def update(c: MissionCarry, s: Sample, scenario, config) -> MissionCarry:
         xi = safe_norm(jnp.concatenate([s.error, s.error_rate]))
         excess = jnp.maximum(xi - growth_threshold, 0.0)
         growth = c.growth + jnp.where(s.live, config.dt * excess * excess, 0.0)
-        return MissionCarry(update_metrics(c.standard, s, scenario, config), growth)
+        h = headroom_excess(s.command, scenario.actuator, headroom_fraction)
+        headroom = c.headroom + jnp.where(s.live & (s.t >= headroom_start), config.dt * jnp.sum(h * h), 0.0)
+        return MissionCarry(update_metrics(c.standard, s, scenario, config), growth, headroom)
 
     return Observer(_init, update)
 
@@ -144,17 +179,29 @@ def mission_observer(growth_threshold: float) -> Observer:
 _OBSERVERS: dict = {}
 
 
-def cached_observer(growth_threshold: float) -> Observer:
-    """One observer object per threshold (a jit-static argument: equal thresholds never recompile)."""
-    if growth_threshold not in _OBSERVERS:
-        _OBSERVERS[growth_threshold] = mission_observer(growth_threshold)
-    return _OBSERVERS[growth_threshold]
+def cached_observer(weights: MissionWeights) -> Observer:
+    """One observer object per (growth threshold, headroom band, headroom start) (a jit-static argument:
+    equal weights never recompile)."""
+    key = (weights.growth_threshold, weights.headroom_fraction, weights.headroom_start)
+    if key not in _OBSERVERS:
+        _OBSERVERS[key] = mission_observer(*key)
+    return _OBSERVERS[key]
 
 
-def mission_metrics(m: Metrics, config) -> jax.Array:
-    """``(..., len(OBJECTIVE_METRICS))`` the sweep's columns of :data:`OBJECTIVE_METRICS` from the standard metrics."""
+def mission_metrics(m: Metrics, config, floors=None) -> jax.Array:
+    """``(..., len(OBJECTIVE_METRICS))`` the sweep's columns of :data:`OBJECTIVE_METRICS` from the standard metrics.
+
+    ``floors`` (the objective's :data:`METRIC_FLOORS`): each RMS no lower than its floor, with a gradient that
+    is zero below it instead of sqrt's 1 / (2 sqrt(x)), which overflows as an RMS goes to 0 (in float32 an
+    attitude RMS of 1e-10 rad has a sum of squares that underflows, and its derivative is inf)."""
     n = jnp.maximum(jnp.asarray(m.n_samples), 1)[..., None].astype(m.sum_sq_error.dtype)
-    rms = jnp.sqrt(m.sum_sq_error / n)
+    mean_sq = m.sum_sq_error / n
+    if floors is None:
+        rms = jnp.sqrt(mean_sq)
+    else:
+        floor = jnp.asarray(floors[:4], mean_sq.dtype)
+        above = mean_sq > floor * floor
+        rms = jnp.where(above, jnp.sqrt(jnp.where(above, mean_sq, 1.0)), floor)  # no inf * 0 in reverse mode
     max_att = jnp.max(m.max_abs_error[..., 1:], axis=-1)
     effort_t = m.sum_sq_control[..., 0] * config.dt
     return jnp.concatenate([rms, m.max_abs_error[..., :1], max_att[..., None], m.max_thrust[..., None],
@@ -164,10 +211,13 @@ def mission_metrics(m: Metrics, config) -> jax.Array:
 def mission_cost(carry: MissionCarry, reference, config, weights: MissionWeights):
     """(cost per variant ``(B,)``, ratios ``(B, M)``) of a batch: ``reference`` ``(B, M)`` holds each
     variant's metrics under the base gains."""
-    metrics = mission_metrics(carry.standard, config)
+    metrics = mission_metrics(carry.standard, config, METRIC_FLOORS)
     ratios = metrics / jnp.maximum(reference, jnp.asarray(METRIC_FLOORS, metrics.dtype))
     w = jnp.asarray(weights.metrics, metrics.dtype)
     cost = jnp.sum(w * ratios, axis=-1) + weights.growth_weight * carry.growth / config.t_final
+    if weights.headroom_weight:
+        window = max(config.t_final - weights.headroom_start, config.dt)
+        cost = cost + weights.headroom_weight * carry.headroom / window
     cost = cost + weights.divergence_cost * carry.standard.diverged.astype(cost.dtype)
     return cost, ratios
 
@@ -195,6 +245,9 @@ class MissionLoss:
         adt_limit: the ADT penalty acts once vartheta* of (10) exceeds this (s; inf: no penalty, as for
             a controller that does not switch).
         adt_weight: its weight.
+        noise_std: ``(16,)`` std of the sensor noise (the 12 of ``SensorParams.state_noise_std``, then the 4
+            of ``accel_noise_std``) of the noise headroom term (:func:`noise_headroom`; None: off).
+        noise_sigmas: k of that term: f_hover +- k sigma_f must stay inside the band.
     """
 
     weights: MissionWeights = MissionWeights()
@@ -203,6 +256,8 @@ class MissionLoss:
     cvar_fraction: float = 0.2
     adt_limit: float = math.inf
     adt_weight: float = 10.0
+    noise_std: tuple | None = None
+    noise_sigmas: float = 2.0
 
 
 class MissionAux(NamedTuple):
@@ -210,15 +265,72 @@ class MissionAux(NamedTuple):
     metrics: jax.Array  # (B, M) the sweep's columns of OBJECTIVE_METRICS
     diverged: jax.Array  # (B,) bool
     adt_threshold: jax.Array  # () s (inf for the baselines)
+    headroom: jax.Array  # (B,) the headroom integral (s; 0: every rotor command inside the band after t_h)
+    noise_headroom: jax.Array  # (B,) :func:`noise_headroom` (0 when off)
+
+
+def hover_rotor_noise(scenario, config, noise_std) -> tuple[jax.Array, jax.Array]:
+    """(f_hover, sigma_f), each ``(N, 4)`` N: the rotor commands at the hover trim of each payload phase and
+    the std of their response to white measurement noise, linearised.
+
+    At the trim (e = e* = (e_z*, 0, 0, 0), e' = 0, q'' = 0, the adaptive states at (9f)) the rotor commands
+    f = unmix(tau) respond to noise n on the measured q, q' and q'' (stds ``noise_std``: the 12 of
+    ``SensorParams.state_noise_std`` then the 4 of ``accel_noise_std``) through the law's feedthrough
+    J = df/dn (``jax.jacfwd``); sigma_f = sqrt(sum_i J_i^2 std_i^2).
+    """
+    from quadswitch_jax.controllers import CONTROLLERS
+    from quadswitch_jax.controllers.base import Measurement
+    from quadswitch_jax.core.rollout import derive
+    from quadswitch_jax.realism.actuation import unmix
+
+    controller = CONTROLLERS[config.controller]
+    derived = derive(scenario, config.dt)
+    state = controller.init(scenario)
+    std = jnp.asarray(noise_std, jnp.asarray(scenario.vehicle.mass).dtype)
+    # the measured q = (z, phi, theta, psi) and q' = (z', Euler rates) are entries 2..5 and 8..11 of the 12
+    std_n = jnp.concatenate([std[2:6], std[8:12], std[12:16]])
+    zero4 = jnp.zeros(4, std.dtype)
+    hover, spread = [], []
+    for sigma in range(jnp.shape(scenario.vehicle.mass)[-1]):
+        sigma_c = sigma if controller.switched else 0
+        e_star = zero4.at[0].set(controller.static_error(scenario, sigma, sigma_c))
+
+        def rotors(n, sigma_c=sigma_c, e_star=e_star):  # level hover: the laws read the height only through e
+            seen = Measurement(e_star + n[:4], n[4:8], e_star + n[:4], n[4:8], zero4, n[8:12])
+            out, _ = controller.step(state, seen, scenario, derived, jnp.asarray(sigma_c, jnp.int32), config.dt)
+            return unmix(out.tau, scenario.actuator)
+
+        zero = jnp.zeros(12, std.dtype)
+        hover.append(rotors(zero))
+        spread.append(jnp.sqrt(jnp.sum((jax.jacfwd(rotors)(zero) * std_n) ** 2, axis=-1)))
+    return jnp.stack(hover), jnp.stack(spread)
+
+
+def noise_headroom(scenario, config, noise_std, sigmas: float, fraction: float) -> jax.Array:
+    """``()`` the noise headroom hinge of one variant: the sum over payload phases and rotors of
+    [max(u + k s - (1 - a), 0) + max(a - u + k s, 0)]^2 with u = f_hover / f_max, s = sigma_f / f_max
+    (:func:`hover_rotor_noise`), k = ``sigmas``, a = ``fraction``. Gains that amplify sensor noise into
+    commands beyond the rotors' range pay for it although the mission rollout has ideal sensors."""
+    hover, spread = hover_rotor_noise(scenario, config, noise_std)
+    f_max = scenario.actuator.rotor_thrust_max
+    u, s = hover / f_max, sigmas * spread / f_max
+    h = jnp.maximum(u + s - (1.0 - fraction), 0.0) + jnp.maximum(fraction - u + s, 0.0)
+    return jnp.sum(h * h)
 
 
 def mission_loss(params: dict, variants, reference, base, config, spec: MissionLoss = MissionLoss()):
     """Loss of the free parameters on a batch of variants (leading axis; ``reference`` ``(B, M)`` their
     metrics under the base gains) and :class:`MissionAux`. Pure: jit and grad it."""
     scn, tuned = with_tuned(params, variants, base, spec.group)
-    observer = cached_observer(spec.weights.growth_threshold)
+    observer = cached_observer(spec.weights)
     out = rollout_batch(scn, config, base, observer)
     costs, ratios = mission_cost(out.metrics, reference, config, spec.weights)
+    noise = jnp.zeros_like(costs)
+    if spec.noise_std is not None and spec.weights.headroom_weight:
+        batched = jax.tree.map(lambda x, b: 0 if jnp.ndim(x) == jnp.ndim(b) + 1 else None, scn, base)  # tuned: shared
+        noise = jax.vmap(lambda v: noise_headroom(v, config, spec.noise_std, spec.noise_sigmas,
+                                                  spec.weights.headroom_fraction), in_axes=(batched,))(scn)
+        costs = costs + spec.weights.headroom_weight * noise
     live = ~out.metrics.standard.diverged
     loss = aggregate(costs, spec.risk, spec.cvar_fraction) + guard_penalty(ratios, live, spec.weights)
     if spec.group == "gains":
@@ -227,7 +339,7 @@ def mission_loss(params: dict, variants, reference, base, config, spec: MissionL
     else:
         threshold = jnp.full((), jnp.inf, costs.dtype)
     metrics = mission_metrics(out.metrics.standard, config)
-    return loss, MissionAux(costs, metrics, out.metrics.standard.diverged, threshold)
+    return loss, MissionAux(costs, metrics, out.metrics.standard.diverged, threshold, out.metrics.headroom, noise)
 
 
 mission_loss_jit = jax.jit(mission_loss, static_argnames=("config", "spec"))
@@ -245,6 +357,6 @@ def variant_metrics(variants, base, config, growth_threshold: float = 5.0):
 
 @functools.partial(jax.jit, static_argnames=("config", "growth_threshold"))
 def _forward(variants, base, config, growth_threshold):
-    observer = cached_observer(growth_threshold)
+    observer = cached_observer(MissionWeights(growth_threshold=growth_threshold))
     out = rollout_batch(variants, config, base, observer)
     return mission_metrics(out.metrics.standard, config), out.metrics.standard.diverged
