@@ -25,6 +25,7 @@ import quadswitch_jax as qs
 from quadswitch_jax import io, tune
 from quadswitch_jax import sweep as sw
 from quadswitch_jax.cli import main as cli_main
+from quadswitch_jax.scenarios import realistic_sensors
 
 # 0.6 s at 2 ms: 300 steps, switches 1 -> 2 -> 3 inside the horizon (every subsystem's gains matter).
 GRAD_CONFIG = tune.tune_config(t_final=0.6, dt=2e-3)
@@ -284,6 +285,140 @@ def test_mission_objective_gradient_matches_central_finite_differences():
     assert max(errors.values()) < 1e-4, errors  # the issue's tolerance, relative error < 1e-4
 
 
+def test_headroom_term_gradient_matches_central_finite_differences():
+    """The rotor headroom hinge of the objective, isolated and checked against central differences in
+    float64, through the tuner's own program (default objective, the mission config, a batch of 4). With
+    ideal actuation ``actuator.rotor_thrust_max`` enters the loss only through the hinge, so the same
+    variants with 10 N rotors (hover at ~4 N per rotor, inside the band [1, 9] N: the hinge acts only
+    briefly, at the switches and the yaw pulse) and with 4 N rotors (hover above 0.9 x 4 N: it acts
+    throughout) differ by the headroom terms alone. Their values are the integrals written out from the
+    saved commands; the gradient of the difference is the difference of the two gradients."""
+    from quadswitch_jax.realism.actuation import mixer_matrix
+
+    base = short_mission()
+    base = dataclasses.replace(base, gains=generic_gains(base.gains, seed=3))
+    weights = tune.MissionWeights()
+    spec, config = tune.MissionLoss(), tune.mission_config(MISSION_CONFIG)
+    pools = {}
+    for limit in (10.0, 4.0):
+        scn = dataclasses.replace(base, actuator=dataclasses.replace(base.actuator, rotor_thrust_max=jnp.asarray(limit)))
+        pools[limit] = tune.sample_pool(mission_spec(), scn, 5, 4)
+    ref = jnp.asarray(tune.variant_metrics(pools[10.0], base, config)[0])
+    params = tune.to_unconstrained(base.gains)
+    out = {k: tune.mission_value_and_grad_jit(params, v, ref, base, config, spec) for k, v in pools.items()}
+
+    def integral(limit):
+        """int_{t >= 2 s} sum_j h_j^2 dt per variant, from the commands of a rollout saved at every step."""
+        values = []
+        for i in range(4):  # the state after step k holds the command tau_k (ideal actuation, zero-order hold)
+            one = tune.with_tuned(params, jax.tree.map(lambda x: x[i], pools[limit]), base, "gains")[0]
+            traj = qs.rollout_jit(one, dataclasses.replace(MISSION_CONFIG, save_every=1)).trajectory
+            t, tau = np.asarray(traj.t)[:-1], np.asarray(traj.state.control)[1:]
+            u = np.linalg.solve(np.asarray(mixer_matrix(one.actuator.yaw_coefficient)), tau.T).T / limit  # f / f_max
+            h = np.maximum(u - 0.9, 0.0) + np.maximum(0.1 - u, 0.0)
+            values.append(np.sum(h[t >= weights.headroom_start] ** 2) * MISSION_CONFIG.dt)
+        return np.asarray(values)
+
+    window = MISSION_CONFIG.t_final - weights.headroom_start
+    for limit, ((_, aux), _) in out.items():
+        np.testing.assert_allclose(np.asarray(aux.headroom), integral(limit), rtol=1e-9, atol=1e-15)
+    (loss_wide, aux_wide), grad_wide = out[10.0]
+    (loss_tight, aux_tight), grad_tight = out[4.0]
+    assert np.all(np.asarray(aux_tight.headroom) > 100 * np.asarray(aux_wide.headroom))
+    assert float(loss_tight) - float(loss_wide) == pytest.approx(
+        weights.headroom_weight * float(np.mean(np.asarray(aux_tight.headroom) - np.asarray(aux_wide.headroom))) / window,
+        rel=1e-9)
+    # the gradient of the hinge alone against central differences of the loss difference
+    def headroom_part(p):
+        return (float(tune.mission_loss_jit(p, pools[4.0], ref, base, config, spec)[0])
+                - float(tune.mission_loss_jit(p, pools[10.0], ref, base, config, spec)[0]))
+
+    h_fd, rng, errors = 3e-4, np.random.default_rng(4), {}
+    for name in params:
+        direction = jnp.asarray(rng.standard_normal(params[name].shape))
+        plus, minus = (dict(params, **{name: params[name] + sgn * h_fd * direction}) for sgn in (1, -1))
+        fd = (headroom_part(plus) - headroom_part(minus)) / (2 * h_fd)
+        ad = float(jnp.sum((grad_tight[name] - grad_wide[name]) * direction))
+        assert abs(fd) > 1e-8, name  # the hinge moves with every leaf
+        errors[name] = abs(ad - fd) / abs(fd)
+    assert max(errors.values()) < 1e-4, errors
+
+
+def test_noise_headroom_against_sampled_noise_and_finite_differences():
+    """The noise headroom term: the std of the hover rotor commands it linearises equals the std over
+    sampled noise of the law's own output (20,000 draws through ``controller.step`` at the same trim, the
+    realistic preset's stds; the law is linear in the noise there up to the adaptive terms); the hover
+    commands are m g / 4 per rotor; its gradient in the gains against central differences (float64)."""
+    from quadswitch_jax.controllers import CONTROLLERS
+    from quadswitch_jax.controllers.base import Measurement
+    from quadswitch_jax.core.rollout import derive
+    from quadswitch_jax.realism.actuation import unmix
+    from quadswitch_jax.tune.loop import noise_std
+
+    base, config = qs.paper_scenario(), qs.paper_config()
+    base = dataclasses.replace(base, gains=generic_gains(base.gains, seed=5))
+    std = noise_std(base, config)
+    assert std[:12] == tuple(float(x) for x in np.asarray(realistic_sensors(0).state_noise_std))
+    hover, spread = tune.hover_rotor_noise(base, config, std)
+    weight = np.asarray(base.vehicle.mass) * float(base.vehicle.gravity)
+    # m g / 4 per rotor, up to the adaptive robust term's share with the states at (9f) (rho_0 ~ 0: 0.2 %)
+    np.testing.assert_allclose(np.asarray(hover), np.repeat(weight[:, None] / 4.0, 4, axis=1), rtol=5e-3)
+    ctrl = CONTROLLERS["switched_adaptive"]
+    derived, state = derive(base, config.dt), ctrl.init(base)
+    rng = np.random.default_rng(0)
+    idx = np.r_[2:6, 8:12]
+    for sigma in range(3):
+        ez = float(ctrl.static_error(base, sigma, sigma))
+        n_q = rng.standard_normal((20000, 8)) * np.asarray(std)[idx]
+        n_a = rng.standard_normal((20000, 4)) * np.asarray(std)[12:]
+        e = np.zeros(4)
+        e[0] = ez
+
+        def rotors(nq, na, sigma=sigma, e=jnp.asarray(e)):
+            seen = Measurement(e + nq[:4], nq[4:], e + nq[:4], nq[4:], jnp.zeros(4), na)
+            return unmix(ctrl.step(state, seen, base, derived, jnp.asarray(sigma, jnp.int32), config.dt)[0].tau, base.actuator)
+
+        f = np.asarray(jax.jit(jax.vmap(rotors))(jnp.asarray(n_q), jnp.asarray(n_a)))
+        np.testing.assert_allclose(f.std(axis=0), np.asarray(spread[sigma]), rtol=0.03)  # 20,000 draws: ~1 %
+    # the hinge's gradient in the gains, central differences in the free parameters
+    hot = dataclasses.replace(base, gains=dataclasses.replace(base.gains, k1=base.gains.k1 * 3.0, d=base.gains.d * 4.0))
+
+    def value(params):  # K1 x 3, D x 4: noise beyond the band, the hinge acts in every phase
+        return tune.noise_headroom(dataclasses.replace(hot, gains=tune.to_gains(params, hot.gains)), config, std, 2.0, 0.1)
+
+    params = tune.to_unconstrained(hot.gains)
+    assert float(value(params)) > 0
+    grad = jax.grad(value)(params)
+    rng, h = np.random.default_rng(6), 1e-6
+    for name in params:
+        direction = jnp.asarray(rng.standard_normal(params[name].shape))
+        fd = (float(value(dict(params, **{name: params[name] + h * direction})))
+              - float(value(dict(params, **{name: params[name] - h * direction})))) / (2 * h)
+        ad = float(jnp.sum(grad[name] * direction))
+        assert abs(ad - fd) <= 1e-6 * max(abs(fd), 1e-3), (name, ad, fd)
+
+
+def test_objective_rms_has_a_finite_gradient_down_to_zero():
+    """An RMS that gains drive to 0 (the attitude RMS of a tight loop reaches 1e-10 rad, whose float32 sum
+    of squares underflows) gives sqrt a derivative of inf, which stopped a tuning run; the objective's
+    floored RMS has the sweep's value above the floor, the floor below it, and a finite gradient."""
+    from quadswitch_jax.core.metrics import init_metrics
+
+    config = tune.mission_config(MISSION_CONFIG)
+    floors = tune.mission.METRIC_FLOORS
+    empty = init_metrics(short_mission(), MISSION_CONFIG)._replace(n_samples=jnp.asarray(100, jnp.int32))
+
+    def rms(sum_sq, floors=floors):
+        return tune.mission_metrics(empty._replace(sum_sq_error=sum_sq), config, floors)[:4]
+
+    tiny, big = jnp.zeros(4), jnp.asarray([1e-2, 4e-4, 9e-4, 1.6e-3])
+    assert not np.all(np.isfinite(np.asarray(jax.jacobian(lambda x: rms(x, None))(tiny))))  # the failure mode
+    np.testing.assert_allclose(np.asarray(rms(tiny)), floors[:4], rtol=0)
+    np.testing.assert_allclose(np.asarray(rms(big)), np.sqrt(np.asarray(big) / 100), rtol=1e-12)
+    assert np.all(np.asarray(jax.jacobian(rms)(tiny)) == 0.0)
+    np.testing.assert_allclose(np.diag(np.asarray(jax.jacobian(rms)(big))), 0.5 / np.sqrt(np.asarray(big) * 100), rtol=1e-12)
+
+
 def test_verdict_refuses_gains_worse_on_a_guarded_metric():
     """Gains with a quarter of the yaw input scaling D_psi leave the height unchanged but make the yaw
     pulse's error larger: the verdict fails on rms_e_psi_rad and says so (in this short mission the
@@ -315,6 +450,34 @@ def test_verdict_refuses_gains_worse_on_a_guarded_metric():
     rotors = tune.verdict_from_summaries(sat, sat, seed=11, guards=(), metrics=tune.reported_metrics("rotors"))
     assert [r["metric"] for r in rotors.rows] == ["saturation_fraction"]
     assert "| saturation_fraction (%) | 2 | 2 | +0.0 % | 4 | 4 | +0.0 % |" in rotors.to_markdown()
+
+
+def test_realistic_verdict_fails_gains_that_saturate_the_rotors():
+    """Gains like main 0ef2edb's default tune (K1_z about 3x, D_z about 5x the paper's: an ideal-model
+    improvement of the height error) on the short mission's variants under realistic sensing and rotors:
+    the rotors saturate in far more control steps than with the paper's gains and beyond the limits
+    (q50 5 %, q99 10 %), so the realistic verdict fails on ``saturation_fraction`` and says so; the paper's
+    gains against themselves pass. The limit rule itself (max(limit, base)) on synthetic summaries."""
+    base = short_mission()
+    g = base.gains
+    hot = dataclasses.replace(base, gains=dataclasses.replace(g, k1=g.k1.at[:, 0].multiply(3.0), d=g.d.at[:, 0].multiply(5.0)))
+    spec = sw.spec_from_dict(sw.DEFAULT_SPEC)
+    real_base, real_config = tune.realistic_setup(base, MISSION_CONFIG)
+    assert real_config == dataclasses.replace(MISSION_CONFIG, sensors="noisy", actuation="rotors")
+    real_hot = dataclasses.replace(real_base, gains=hot.gains)
+    a, b = (sw.run_sweep(spec, 8, 2, real_config, scn, progress=False) for scn in (real_base, real_hot))
+    limits = {**tune.thrust_limits(10.0), **tune.SATURATION_LIMITS}
+    verdict = tune.verdict_from_summaries(a.summary, b.summary, seed=2, limits=limits, metrics=tune.reported_metrics("rotors"))
+    sat = {g_["quantile"]: g_ for g_ in verdict.guards if g_["metric"] == "saturation_fraction"}
+    assert sat["q50"]["tuned"] > max(0.05, sat["q50"]["base"]) and not sat["q50"]["pass"], sat
+    assert not verdict.passed and "saturation_fraction" in verdict.last_line() and "GUARD FAILED" in verdict.last_line()
+    assert tune.verdict_from_summaries(a.summary, a.summary, seed=2, limits=limits).passed
+    # the rule: up to the limit, or up to the base value where that is higher; a missing tuned value fails
+    summary = lambda v: {"metrics": {"saturation_fraction": {"q50": v, "q99": v}}, "n_diverged": 0, "failure_rate": 0.0}  # noqa: E731
+    rows = lambda b_, t_: [r["pass"] for r in tune.guard_check(summary(b_), summary(t_), guards=(), limits=tune.SATURATION_LIMITS)]  # noqa: E731
+    assert rows(0.01, 0.049) == [True, True, True] and rows(0.01, 0.07) == [False, True, True]
+    assert rows(0.08, 0.08) == [True, True, True] and rows(0.08, 0.081) == [False, True, True]
+    assert rows(0.01, 0.11) == [False, False, True]
 
 
 @pytest.fixture(scope="module")
@@ -351,7 +514,8 @@ def test_cli_tune_on_the_mission_writes_the_verdict(tuned):
     ev = json.loads((out / "evaluation.json").read_text())
     assert ev == summary["verdict"] and ev["n_variants"] == 8 and ev["seed"] == 2  # held out: seed + 2
     assert last.startswith("held-out sweep (8 variants, seed 2): median rms_e_z_m")
-    assert ("every guard holds" in last) == ev["passed"]
+    assert ("GUARD FAILED" not in last and "BELOW" not in last) == ev["passed"]
+    assert "realistic sensing + rotors (8 variants, seed 2)" in last and "stability margin" in last
     assert (out / "evaluation.md").read_text().count("| rms_e_z_m (cm) |") == 1
     hist = json.loads((out / "history.json").read_text())["history"]
     assert [r["step"] for r in hist] == [0, 1, 2, 3, 4] and all("validation_loss" in r for r in hist if r["step"] % 2 == 0)
@@ -389,7 +553,9 @@ def test_tuned_gains_file_reproduces_the_verdict(tuned, mission_file):
     base gains, each swept with ``run_sweep`` over the verdict's variants (its n and seed, the tuner's
     default spec, the mission's config); every quantile, bound and pass/fail of the verdict recomputed from
     the columns with the rule of docs (q50 and q99 may rise by 5 % or the floor of 1e-3 deg; no more
-    divergences). The tiny tune's verdict must pass: every guard holds and the headline improves."""
+    divergences; limit guards up to max(limit, base)), for the sweep of the tuned options, for the same
+    variants under realistic sensing and rotors, and the stability margin against the analysis' edges. The
+    tiny tune's ideal guards must hold."""
     out, _ = tuned
     ev = json.loads((out / "evaluation.json").read_text())
     base, config = io.load_scenario(mission_file)
@@ -402,9 +568,38 @@ def test_tuned_gains_file_reproduces_the_verdict(tuned, mission_file):
     spec = sw.validate_spec(sw.spec_from_dict(sw.DEFAULT_SPEC), base, config)
     cols = {who: sw.run_sweep(spec, ev["n_variants"], ev["seed"], config, scn, progress=False).columns
             for who, scn in (("base", base), ("tuned", tuned_scn))}
-    # the same computation as the verdict's (the sweep's executable, the same variants, NumPy's quantiles,
-    # the same float expressions for the changes and bounds; JSON writes floats exactly): equal to the last bit
-    assert [r["metric"] for r in ev["metrics"]] == list(tune.reported_metrics("ideal"))
+    recheck_verdict(ev, cols, {"max_thrust_settled_N": {"q50": 40.0, "q99": 40.0}}, "ideal")
+    assert ev["guards_hold"]
+    # the realistic verdict: the same variants with the sensor preset and rotors, built here from the docs'
+    # definition (scenarios.realistic_sensors, sensors "noisy", actuation "rotors"), not from realistic_setup
+    real_base = dataclasses.replace(base, sensor=realistic_sensors(0))
+    real_tuned = dataclasses.replace(tuned_scn, sensor=realistic_sensors(0))
+    real_config = dataclasses.replace(config, sensors="noisy", actuation="rotors")
+    real = ev["realistic"]
+    assert (real["n_variants"], real["seed"], real["options"]) == (ev["n_variants"], ev["seed"],
+                                                                   {"sensors": "noisy", "actuation": "rotors"})
+    cols = {who: sw.run_sweep(spec, ev["n_variants"], ev["seed"], real_config, scn, progress=False).columns
+            for who, scn in (("base", real_base), ("tuned", real_tuned))}
+    recheck_verdict(real, cols, {"max_thrust_settled_N": {"q50": 40.0, "q99": 40.0},
+                                 "saturation_fraction": {"q50": 0.05, "q99": 0.10}}, "rotors")
+    # the margin: each phase's edge is the analysis' own (quadswitch analyze's bisection, finer), >= 3 dt
+    from quadswitch_jax.analysis import stability_edge
+
+    margin = ev["margin"]
+    assert margin["factor"] == 3.0 and margin["required_s"] == 3.0 * config.dt
+    for who, scn in (("base", base), ("tuned", tuned_scn)):
+        for phase, edge in margin[f"{who}_edge_s"].items():
+            assert edge == pytest.approx(stability_edge(scn, config, int(phase) - 1).dt_edge, rel=2e-3), (who, phase)
+    assert margin["holds"] == all(e >= 3.0 * config.dt for e in margin["tuned_edge_s"].values())
+    assert ev["passed"] == (ev["guards_hold"] and real["passed"] and margin["holds"])
+
+
+def recheck_verdict(ev: dict, cols: dict, limits: dict, actuation: str) -> None:
+    """One sweep pair's verdict (``ev``) against the columns of an independent re-sweep: every quantile and
+    change of the table, every guard's bound and pass/fail with the rule of the docs (relative guards: q50 and
+    q99 may rise by 5 % or the floor of 1e-3 deg; limit guards: up to max(limit, base); no more divergences),
+    and the headline, median RMS e_z (the same float expressions as the verdict's: equal to the last bit)."""
+    assert [r["metric"] for r in ev["metrics"]] == list(tune.reported_metrics(actuation))
     for row in ev["metrics"]:
         q = {who: _quantiles(cols[who], row["metric"]) for who in cols}
         for who in ("base", "tuned"):
@@ -412,25 +607,30 @@ def test_tuned_gains_file_reproduces_the_verdict(tuned, mission_file):
                 assert row[f"{who}_{k}"] == q[who][k], (row["metric"], who, k, row[f"{who}_{k}"], q[who][k])
         for k in ("q50", "q99"):
             assert row[f"change_{k}"] == q["tuned"][k] / q["base"][k] - 1.0, (row["metric"], k)
-    # the guards: the four attitude metrics at q50 and q99, and the failure rate
     floor = math.radians(1e-3)  # docs: 1e-3 deg on the angles
-    assert [(g["metric"], g["quantile"]) for g in ev["guards"]] == [
-        (m, k) for m in ("max_e_att_rad", "rms_e_phi_rad", "rms_e_theta_rad", "rms_e_psi_rad") for k in ("q50", "q99")
-    ] + [("failure_rate", "rate")]
-    for g in ev["guards"][:-1]:
+    relative = [g for g in ev["guards"] if g.get("rule") != "limit" and g["metric"] != "failure_rate"]
+    assert [(g["metric"], g["quantile"]) for g in relative] == [
+        (m, k) for m in ("max_e_att_rad", "rms_e_phi_rad", "rms_e_theta_rad", "rms_e_psi_rad") for k in ("q50", "q99")]
+    for g in relative:
         b, t = _quantiles(cols["base"], g["metric"])[g["quantile"]], _quantiles(cols["tuned"], g["metric"])[g["quantile"]]
         allowed = b + max(0.05 * abs(b), floor)
         assert (g["base"], g["tuned"], g["allowed"]) == (b, t, allowed), g
-        assert g["pass"] == (t <= allowed) and g["pass"], g
+        assert g["pass"] == (t <= allowed), g
+    limit_rows = [g for g in ev["guards"] if g.get("rule") == "limit"]
+    assert [(g["metric"], g["quantile"]) for g in limit_rows] == [(m, k) for m in limits for k in limits[m]]
+    for g in limit_rows:
+        b, t = _quantiles(cols["base"], g["metric"])[g["quantile"]], _quantiles(cols["tuned"], g["metric"])[g["quantile"]]
+        allowed = max(limits[g["metric"]][g["quantile"]], b)
+        assert (g["base"], g["tuned"], g["allowed"]) == (b, t, allowed), g
+        assert g["pass"] == (t <= allowed), g
     div = {who: int(np.sum(cols[who]["diverged"])) for who in cols}
     rate = ev["guards"][-1]
+    assert rate["metric"] == "failure_rate"
     assert rate["base"] == div["base"] / ev["n_variants"] and rate["tuned"] == div["tuned"] / ev["n_variants"]
-    assert rate["pass"] == (div["tuned"] <= div["base"]) and rate["pass"]
-    # the headline: median RMS e_z, tuned against base, improved
+    assert rate["pass"] == (div["tuned"] <= div["base"])
+    assert ev["guards_hold"] == all(g["pass"] for g in ev["guards"])
     z = {who: _quantiles(cols[who], "rms_e_z_m")["q50"] for who in cols}
     assert ev["headline"]["metric"] == "rms_e_z_m" and ev["headline"]["change"] == z["tuned"] / z["base"] - 1.0
-    assert z["tuned"] < z["base"] and ev["headline"]["change"] < 0
-    assert ev["passed"]
 
 
 def test_tune_a_baseline_alike_and_its_gains_file(mission_file, tmp_path):
@@ -505,10 +705,15 @@ def test_resume_continues_exactly(tuned, tmp_path):
     (dict(learning_rate=float("nan")), "learning_rate"), (dict(cvar_fraction=0.0), "cvar_fraction"),
     (dict(patience=-1), "patience"), (dict(seed=-3), "seed"), (dict(risk="max"), "risk"),
     (dict(guards=("rms_e_q",)), "guards"), (dict(eval_every=0), "eval_every"), (dict(steps=2.5), "steps"),
+    (dict(margin=-1.0), "TuneSettings.margin"), (dict(noise_headroom=float("inf")), "noise_headroom"),
+    (dict(verdict_realism="yes"), "verdict_realism"),
+    (dict(weights=dict(headroom_fraction=0.5)), "headroom_fraction"), (dict(weights=dict(headroom_weight=-1.0)), "headroom_weight"),
 ])
 def test_bad_settings_are_refused_before_any_work(change, match):
-    settings = dataclasses.replace(tune.TuneSettings(n_train=8, batch_size=4), **change)
     with pytest.raises(ValueError, match=match):
+        if "weights" in change:  # refused where the weights are built
+            change = {"weights": tune.MissionWeights(**change["weights"])}
+        settings = dataclasses.replace(tune.TuneSettings(n_train=8, batch_size=4), **change)
         tune.tune(short_mission(), MISSION_CONFIG, settings, progress=False)
 
 

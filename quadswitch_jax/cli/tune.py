@@ -22,6 +22,13 @@ from pathlib import Path
 
 from quadswitch_jax.cli.common import output_dir, seed_int
 
+def on_off(text: str) -> bool:
+    """``on`` / ``off`` as a bool (argparse type)."""
+    if text not in ("on", "off"):
+        raise argparse.ArgumentTypeError(f"must be on or off; got {text!r}")
+    return text == "on"
+
+
 # (TuneSettings field, option, type, help); the defaults are TuneSettings' own (one place)
 _SETTINGS = (
     ("n_train", "--n-train", int, "training pool of variants of the spec (seed --seed)"),
@@ -37,7 +44,20 @@ _SETTINGS = (
     ("cvar_fraction", "--cvar-fraction", float, "worst fraction averaged by --risk cvar"),
     ("guard_tolerance", "--guard-tolerance", float, "relative rise allowed of each guarded metric's q50 and q99"),
     ("adt_margin", "--adt-margin", float, "the ADT penalty acts once vartheta* > this x the schedule's ADT"),
+    ("margin", "--margin", float, "the chosen gains' largest stable control period must be >= this x dt in every "
+                                  "payload phase (quadswitch analyze's edge; 0: not checked)"),
+    ("noise_headroom", "--noise-headroom", float, "k of the noise headroom term: each phase's hover rotor commands "
+                                                  "+- k x their std under sensor noise must stay in the headroom band (0: off)"),
+    ("verdict_realism", "--verdict-realism", on_off, "on: the verdict also runs the held-out variants under realistic "
+                                                     "sensing and rotors, with saturation limits (on|off)"),
     ("seed", "--seed", seed_int, "seed of the pools and mini-batches, in [0, 2**32)"),
+)
+
+# (MissionWeights field, option, help); the defaults are MissionWeights' own
+_WEIGHTS = (
+    ("headroom_weight", "--headroom-weight", "weight of the rotor headroom hinge in the objective (0: off)"),
+    ("headroom_fraction", "--headroom-fraction", "the headroom kept below rotor_thrust_max and above 0, as a fraction of it"),
+    ("headroom_start", "--headroom-start", "the headroom hinge ignores t < this (s; the take-off step)"),
 )
 
 
@@ -70,7 +90,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                                description=_description())
     defaults = TuneSettings()
     for field, flag, kind, text in _SETTINGS:
-        ap.add_argument(flag, dest=field, type=kind, default=None, help=f"{text} (default {getattr(defaults, field)})")
+        default = getattr(defaults, field)
+        shown = ("on" if default else "off") if isinstance(default, bool) else default
+        ap.add_argument(flag, dest=field, type=kind, default=None, help=f"{text} (default {shown})")
+    for field, flag, text in _WEIGHTS:
+        ap.add_argument(flag, dest=field, type=float, default=None, help=f"{text} (default {getattr(defaults.weights, field):g})")
     ap.add_argument("--leaves", nargs="+", default=None,
                     help="gain leaves to tune (default: k1 k2 d alpha for the adaptive laws, also q, boundary_layer; "
                          "kp kd for pd, kp kd ki for pid)")
@@ -101,6 +125,9 @@ def _settings(args):
     given = {field: getattr(args, field) for field, *_ in _SETTINGS if getattr(args, field) is not None}
     if args.leaves:
         given["leaves"] = tuple(args.leaves)
+    weights = {field: getattr(args, field) for field, *_ in _WEIGHTS if getattr(args, field) is not None}
+    if weights:
+        given["weights"] = dataclasses.replace(TuneSettings().weights, **weights)
     settings = dataclasses.replace(TuneSettings(), **given)
     settings.validate()
     return settings
@@ -243,7 +270,9 @@ def _tune_into(args, argv, base, config, settings, spec, out: Path) -> dict:
               f"(max |e(dt) - e(dt/2)| = {c.max_error_difference:.3g})")
     print(f"wrote {out}/tuned_gains.json, history.json" + ("" if v is None else ", evaluation.json, evaluation.md"))
     if v is not None:
-        print(v.to_markdown().split("\n\n", 2)[2].split("\n\nGuards")[0])
+        print("\n".join(v.metrics_table()))
+        if v.realistic is not None:
+            print("the same variants under realistic sensing and rotors:\n" + "\n".join(v.realistic.metrics_table()))
         print(v.last_line())
     else:
         print("no held-out verdict (--n-test 0 or a stopped run): the gains are unjudged on the mission")

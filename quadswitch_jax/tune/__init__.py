@@ -78,8 +78,11 @@ from quadswitch_jax.tune.mission import (
     mission_loss,
     mission_loss_jit,
     mission_metrics,
+    headroom_excess,
+    hover_rotor_noise,
     mission_observer,
     mission_value_and_grad_jit,
+    noise_headroom,
     variant_metrics,
 )
 from quadswitch_jax.tune.pareto import non_dominated, pareto_front, thrust_weights
@@ -96,9 +99,13 @@ from quadswitch_jax.tune.reparam import (
 from quadswitch_jax.tune.verdict import (
     DEFAULT_GUARDS,
     GUARD_FLOORS,
+    SATURATION_LIMITS,
     Verdict,
     guard_check,
+    margin_report,
+    realistic_setup,
     reported_metrics,
+    thrust_limits,
     verdict_from_summaries,
     write_verdict,
 )

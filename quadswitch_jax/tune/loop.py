@@ -49,10 +49,15 @@ from quadswitch_jax.tune.reparam import (
     to_unconstrained,
     with_tuned,
 )
+from quadswitch_jax.analysis.margin import margin_holds, phase_edges
 from quadswitch_jax.tune.verdict import (
     DEFAULT_GUARDS,
+    SATURATION_LIMITS,
     Verdict,
+    margin_report,
+    realistic_setup,
     reported_metrics,
+    thrust_limits,
     verdict_from_summaries,
     write_verdict,
 )
@@ -85,6 +90,15 @@ class TuneSettings:
         weights: the mission objective's weights (:class:`~quadswitch_jax.tune.mission.MissionWeights`).
         guards: metrics (sweep columns) that must not get worse, on validation and in the verdict.
         guard_tolerance: their q50 and q99 may rise by at most this (relative) or their absolute floor.
+        margin: the chosen gains' largest stable control period must be at least this many times dt in every
+            payload phase the schedule visits (the analysis' edge, checked for each candidate that would be
+            chosen and reported in the verdict; 0: not checked).
+        noise_headroom: k of the noise headroom term (:func:`~quadswitch_jax.tune.mission.noise_headroom`):
+            at each phase's hover the rotor commands +- k times their std under the sensor noise (the
+            scenario's with noisy sensors, else the realistic preset the verdict uses) must stay inside the
+            headroom band; 0: off.
+        verdict_realism: the verdict also runs the held-out variants under realistic sensing and rotor
+            actuation (:func:`~quadswitch_jax.tune.verdict.realistic_setup`), with the saturation limits.
         seed: base seed of the pools and mini-batches.
     """
 
@@ -108,6 +122,9 @@ class TuneSettings:
     weights: MissionWeights = MissionWeights()
     guards: tuple = DEFAULT_GUARDS
     guard_tolerance: float = 0.05
+    margin: float = 3.0
+    noise_headroom: float = 2.0
+    verdict_realism: bool = True
     seed: int = 0
 
     def validate(self) -> None:
@@ -130,10 +147,14 @@ class TuneSettings:
                                ("adt_margin", 0 < self.adt_margin <= 1, "in (0, 1]"), ("adt_weight", self.adt_weight >= 0, ">= 0"),
                                ("chatter_bound", self.chatter_bound >= 1, ">= 1"),
                                ("cvar_fraction", 0 < self.cvar_fraction <= 1, "in (0, 1]"),
-                               ("guard_tolerance", self.guard_tolerance >= 0, ">= 0")):
+                               ("guard_tolerance", self.guard_tolerance >= 0, ">= 0"),
+                               ("margin", self.margin >= 0, ">= 0"),
+                               ("noise_headroom", self.noise_headroom >= 0, ">= 0")):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and ok):
                 raise ValueError(f"TuneSettings.{name} must be a finite number {rule}; got {value!r}")
+        if not isinstance(self.verdict_realism, bool):
+            raise ValueError(f"TuneSettings.verdict_realism must be True or False; got {self.verdict_realism!r}")
         if self.risk not in ("mean", "cvar"):
             raise ValueError(f"TuneSettings.risk must be 'mean' or 'cvar'; got {self.risk!r}")
         unknown = [g for g in self.guards if g not in OBJECTIVE_METRICS]
@@ -177,6 +198,16 @@ def sample_pool(spec, base: Scenario, seed: int, n: int) -> Scenario:
     from quadswitch_jax.sweep.sampling import sample_variants
 
     return sample_variants(spec, base, jax.random.key(seed), jnp.arange(n))
+
+
+def noise_std(base: Scenario, config: SimConfig) -> tuple:
+    """The 16 noise stds of the noise headroom term: the scenario's own sensors where the config has noisy
+    sensors, else the realistic preset (:func:`~quadswitch_jax.scenarios.realistic_sensors`, the verdict's)."""
+    from quadswitch_jax.scenarios import realistic_sensors
+
+    sensor = base.sensor if config.sensors == "noisy" else realistic_sensors(0)
+    return tuple(float(x) for x in np.concatenate([np.asarray(sensor.state_noise_std, np.float64).reshape(-1),
+                                                   np.asarray(sensor.accel_noise_std, np.float64).reshape(-1)]))
 
 
 def _take(tree, idx):
@@ -352,6 +383,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     """
     from quadswitch_jax.sweep import (
         DEFAULT_SPEC,
+        check_variants,
         run_sweep,
         spec_from_dict,
         spec_to_dict,
@@ -375,11 +407,24 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
         raise ValueError(f"the spec samples {sampled}, which the tuner sets (tuned, or alpha following varrho/2 when "
                          "K1, K2 or Q are tuned); leave them out of the spec or of the tuned leaves")
     check_pools(spec, base, config, s)  # every variant of every pool, before any work
+    # the realistic verdict's (scenario, config); None: off, or tuned under realistic sensing and rotors already
+    realistic = realistic_setup(base, config) if s.verdict_realism and s.n_test > 0 else None
+    if realistic is not None:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", PhysicalPlausibilityWarning)
+                validate_scenario(realistic[0])
+            validate_options(*realistic)
+            check_variants(spec, realistic[0], realistic[1], s.n_test, s.seed + SEED_OFFSETS["test"],
+                           what="variants of the realistic verdict (sensors realistic, actuation rotors)")
+        except ValueError as err:
+            raise ValueError(f"{err} (TuneSettings.verdict_realism / --verdict-realism off skips that verdict)") from None
     train_cfg = mission_config(config)
     schedule_adt = _schedule_adt(base, spec, config, s.chatter_bound)
     switched = controller.switched and group == "gains"
     loss_spec = MissionLoss(s.weights, group, s.risk, s.cvar_fraction,
-                            s.adt_margin * schedule_adt if switched else math.inf, s.adt_weight)
+                            s.adt_margin * schedule_adt if switched else math.inf, s.adt_weight,
+                            noise_std(base, config) if s.noise_headroom > 0 else None, float(s.noise_headroom))
 
     train = sample_pool(spec, base, s.seed + SEED_OFFSETS["train"], s.n_train)
     val = sample_pool(spec, base, s.seed + SEED_OFFSETS["validation"], s.n_val)
@@ -391,8 +436,17 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     ref_train_j = jnp.asarray(ref_train, jnp.asarray(base.vehicle.mass).dtype)
     ref_val_j = jnp.asarray(ref_val, ref_train_j.dtype)
 
+    base_group = getattr(base, group)
+
+    def with_gains(p) -> Scenario:
+        return dataclasses.replace(base, **{group: to_gains(p, base_group)})
+
+    def margin_ok(p) -> bool:
+        """The stability margin of a candidate the selection would choose (TuneSettings.margin)."""
+        return not s.margin or margin_holds(with_gains(p), config, s.margin)[0]
+
     optimizer = make_optimizer(s)
-    params = to_unconstrained(getattr(base, group), leaves)
+    params = to_unconstrained(base_group, leaves)
     opt_state = optimizer.init(params)
 
     def evaluate(p):
@@ -450,6 +504,8 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
         text = f"train {float(loss):.4g} |g| {gnorm:.3g}"
         if (k + 1) % s.eval_every == 0 or k + 1 == s.steps:
             val_loss, adt_now, failed, _ = evaluate(params)
+            if not failed and val_loss < best["val"] and not margin_ok(params):
+                failed = [*failed, "stability_margin"]
             rec.update(validation_loss=val_loss, adt_threshold_s=adt_now, guards_failed=failed)
             if not failed and val_loss < best["val"]:
                 best, bad_evals = {"params": params, "val": val_loss, "step": k + 1}, 0
@@ -469,7 +525,6 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     steps_done = history[-1]["step"]
     finished = stopped or steps_done >= s.steps
 
-    base_group = getattr(base, group)
     gains = to_gains(best["params"], base_group)
     val_after, adt_after, _, _ = evaluate(best["params"])
     adt_ok = bool(adt_after < schedule_adt or not math.isfinite(schedule_adt)) if switched else True
@@ -482,11 +537,24 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     if finished and s.n_test > 0:
         seed = s.seed + SEED_OFFSETS["test"]
         tuned_base = dataclasses.replace(base, **{group: gains})
-        runs = [run_sweep(spec, s.n_test, seed, config, scn, progress=progress, devices=devices) for scn in (base, tuned_base)]
         adt = {"base_s": adt_before, "tuned_s": adt_after, "schedule_s": schedule_adt, "respected": adt_ok} if switched else {}
-        verdict = verdict_from_summaries(runs[0].summary, runs[1].summary, seed=seed, guards=s.guards,
-                                         tolerance=s.guard_tolerance, adt=adt, metrics=reported_metrics(config.actuation))
-        columns = (runs[0].columns, runs[1].columns)
+
+        def judged(scenario, cfg, adt):
+            scenarios = (scenario, dataclasses.replace(scenario, **{group: gains}))
+            runs = [run_sweep(spec, s.n_test, seed, cfg, scn, progress=progress, devices=devices) for scn in scenarios]
+            limits = thrust_limits(float(np.max(np.asarray(base.actuator.rotor_thrust_max))))
+            if cfg.actuation == "rotors":
+                limits.update(SATURATION_LIMITS)
+            v = verdict_from_summaries(runs[0].summary, runs[1].summary, seed=seed, guards=s.guards,
+                                       tolerance=s.guard_tolerance, adt=adt, metrics=reported_metrics(cfg.actuation),
+                                       limits=limits, options={"sensors": cfg.sensors, "actuation": cfg.actuation})
+            return v, (runs[0].columns, runs[1].columns)
+
+        verdict, columns = judged(base, config, adt)
+        if realistic is not None:
+            verdict.realistic = judged(*realistic, {})[0]
+        if s.margin:
+            verdict.margin = margin_report(phase_edges(base, config), phase_edges(tuned_base, config), config.dt, s.margin)
         if out_dir is not None:
             write_verdict(verdict, *columns, Path(out_dir), plots=plots)
     return TuneResult(controller.name, group, leaves, gains, base_group, best["params"], history, val_before, val_after,

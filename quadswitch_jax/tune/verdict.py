@@ -6,7 +6,14 @@ user would give ``quadswitch sweep``), touched once, after selection. A guarded 
 median (q50) or 99 % quantile (q99) with the tuned gains exceeds the base gains' by more than
 ``tolerance`` (relative) and by more than its absolute floor (:data:`GUARD_FLOORS`: differences below
 float32 noise of tiny metrics, e.g. a roll RMS of 2e-5 rad, are not a regression); the failure rate
-fails when the tuned gains diverge in more variants than the base gains.
+fails when the tuned gains diverge in more variants than the base gains. A *limit* guard (the
+saturation fraction, the peak commanded thrust after the transient) fails when the tuned quantile exceeds
+an absolute limit and the base gains' own value, whichever is higher.
+
+Besides the sweep of the options the user tuned with, the verdict by default runs the same held-out
+variants under realistic sensing and rotor actuation (:func:`realistic_setup`), where the saturation
+limit guards apply, and reports the stability margin of both gains (the analysis' largest stable control
+period per payload phase, :mod:`quadswitch_jax.analysis.margin`). :attr:`Verdict.passed` needs all of them.
 """
 
 from __future__ import annotations
@@ -25,7 +32,7 @@ DEFAULT_GUARDS = mission.DEFAULT_GUARDED
 """Guarded metrics of the verdict (with the failure rate, always guarded): the objective's own."""
 
 REPORTED = ("rms_e_z_m", "max_e_z_m", "rms_e_phi_rad", "rms_e_theta_rad", "rms_e_psi_rad", "max_e_att_rad",
-            "max_thrust_N", "effort_T_N2s", "effort_tau_psi_N2m2s")
+            "max_thrust_N", "max_thrust_settled_N", "effort_T_N2s", "effort_tau_psi_N2m2s")
 """Metrics in the verdict's table (the guarded ones, height tracking, peak thrust and effort)."""
 
 
@@ -48,7 +55,33 @@ def _quantile(summary: dict, name: str, q: str):
     return None if value is None or not math.isfinite(value) else float(value)
 
 
-def guard_check(base_summary: dict, tuned_summary: dict, guards=DEFAULT_GUARDS, tolerance: float = 0.05) -> list[dict]:
+def realistic_setup(base, config):
+    """(scenario, config) of the realistic verdict, or None where ``config`` is realistic already (noisy
+    sensors and rotors): what ``--sensors realistic --actuation rotors`` gives, i.e. the sensor preset
+    :func:`~quadswitch_jax.scenarios.realistic_sensors` where the sensors were ideal (noisy sensors keep
+    their own parameters) and the scenario's own rotors, mixer and motor lag."""
+    if config.sensors == "noisy" and config.actuation == "rotors":
+        return None
+    if config.sensors == "ideal":
+        from quadswitch_jax.scenarios import realistic_sensors
+
+        seed = np.asarray(base.sensor.seed)
+        base = dataclasses.replace(base, sensor=realistic_sensors(int(seed) if seed.ndim == 0 else 0))
+    return base, dataclasses.replace(config, sensors="noisy", actuation="rotors")
+
+
+def thrust_limits(rotor_thrust_max: float) -> dict:
+    """The limit guard of the peak commanded thrust after the transient: four rotors' worth (q50 and q99)."""
+    return {"max_thrust_settled_N": {"q50": 4.0 * rotor_thrust_max, "q99": 4.0 * rotor_thrust_max}}
+
+
+SATURATION_LIMITS = {"saturation_fraction": {"q50": 0.05, "q99": 0.10}}
+"""The limit guard of the realistic verdict: at most 5 % of the control steps saturated for the median
+variant, 10 % for the 99 % quantile (or the base gains' own, where higher)."""
+
+
+def guard_check(base_summary: dict, tuned_summary: dict, guards=DEFAULT_GUARDS, tolerance: float = 0.05,
+                limits: dict | None = None) -> list[dict]:
     """One row per guard and quantile (and one for the failure rate): values, allowed bound, pass/fail.
 
     A guard fails when the tuned quantile exceeds :func:`~quadswitch_jax.tune.mission.guard_bound` of the
@@ -59,6 +92,7 @@ def guard_check(base_summary: dict, tuned_summary: dict, guards=DEFAULT_GUARDS, 
         base_summary, tuned_summary: ``summary.json`` contents of the two sweeps (same variants).
         guards: metric names (sweep columns).
         tolerance: allowed relative rise of q50 and q99 (besides the absolute floors of ``GUARD_FLOORS``).
+        limits: ``{metric: {quantile: limit}}`` limit guards: the tuned quantile may reach max(limit, base).
     """
     rows = []
     for name in guards:
@@ -67,6 +101,12 @@ def guard_check(base_summary: dict, tuned_summary: dict, guards=DEFAULT_GUARDS, 
             bound = None if b is None else mission.guard_bound(b, tolerance, name)
             ok = b is None or (t is not None and t <= bound)
             rows.append({"metric": name, "quantile": q, "base": b, "tuned": t, "allowed": bound, "pass": bool(ok)})
+    for name, by_q in (limits or {}).items():
+        for q, limit in by_q.items():
+            b, t = _quantile(base_summary, name, q), _quantile(tuned_summary, name, q)
+            bound = float(limit) if b is None else max(float(limit), b)
+            rows.append({"metric": name, "quantile": q, "base": b, "tuned": t, "allowed": bound,
+                         "pass": bool(t is not None and t <= bound), "rule": "limit"})
     nb, nt = base_summary["n_diverged"], tuned_summary["n_diverged"]
     rows.append({"metric": "failure_rate", "quantile": "rate", "base": base_summary["failure_rate"],
                  "tuned": tuned_summary["failure_rate"], "allowed": base_summary["failure_rate"], "pass": bool(nt <= nb)})
@@ -101,38 +141,67 @@ class Verdict:
     headline: dict  # the improvement the tuner reports: median RMS e_z
     tolerance: float
     adt: dict
+    options: dict = dataclasses.field(default_factory=dict)  # sensors and actuation of the sweeps
+    realistic: Verdict | None = None  # the same variants under realistic sensing and rotors
+    margin: dict | None = None  # the stability margin (:func:`margin_report`)
+
+    @property
+    def guards_hold(self) -> bool:
+        """This sweep's guards (not the realistic verdict's, not the margin)."""
+        return all(g["pass"] for g in self.guards)
 
     @property
     def passed(self) -> bool:
-        return all(g["pass"] for g in self.guards)
+        return (self.guards_hold and (self.realistic is None or self.realistic.passed)
+                and (self.margin is None or self.margin["holds"]))
 
     def to_dict(self) -> dict:
         return {"n_variants": self.n_variants, "seed": self.seed, "passed": self.passed, "tolerance": self.tolerance,
+                "options": self.options, "guards_hold": self.guards_hold,
                 "guard_floors": {k: v for k, v in GUARD_FLOORS.items() if any(g["metric"] == k for g in self.guards)},
-                "headline": self.headline, "adt": self.adt, "guards": self.guards, "metrics": self.rows}
+                "headline": self.headline, "adt": self.adt, "guards": self.guards, "metrics": self.rows,
+                "realistic": None if self.realistic is None else self.realistic.to_dict(), "margin": self.margin}
 
-    def last_line(self) -> str:
+    def _sweep_line(self, what: str) -> str:
         h = self.headline
-        text = (f"held-out sweep ({self.n_variants} variants, seed {self.seed}): median {h['metric']} "
+        text = (f"{what} ({self.n_variants} variants, seed {self.seed}): median {h['metric']} "
                 f"{h['base']:.4g} -> {h['tuned']:.4g} ({100 * h['change']:+.1f} %)" if h["change"] is not None
-                else f"held-out sweep ({self.n_variants} variants, seed {self.seed}): median {h['metric']} not available "
+                else f"{what} ({self.n_variants} variants, seed {self.seed}): median {h['metric']} not available "
                      "(no finite value: every variant of one of the sweeps diverged)")
-        if self.passed:
+        if self.guards_hold:
             return text + "; every guard holds"
         failed = sorted({g["metric"] for g in self.guards if not g["pass"]})
-        return text + f"; GUARD FAILED: {', '.join(failed)} worse than the base gains beyond the tolerance"
+        return text + f"; GUARD FAILED: {', '.join(failed)}"
 
-    def to_markdown(self) -> str:
-        lines = [f"# Held-out verdict: {self.n_variants} variants (seed {self.seed}), base vs tuned gains", "",
-                 self.last_line(), "",
-                 "| metric | base q50 | tuned q50 | change | base q99 | tuned q99 | change |", "|---|---|---|---|---|---|---|"]
+    def last_line(self) -> str:
+        """The line a user reads: each verdict and whether it holds."""
+        parts = [self._sweep_line("held-out sweep")]
+        if self.realistic is not None:
+            parts.append(self.realistic._sweep_line("realistic sensing + rotors"))
+        if self.margin is not None:
+            parts.append(margin_line(self.margin))
+        return " | ".join(parts)
+
+    def metrics_table(self) -> list[str]:
+        """The markdown lines of the base vs tuned table (q50, q99, relative change)."""
+        lines = ["| metric | base q50 | tuned q50 | change | base q99 | tuned q99 | change |", "|---|---|---|---|---|---|---|"]
         for r in self.rows:
             scale, unit = _unit(r["metric"])
             fmt = lambda x: "-" if x is None else f"{x * scale:.4g}"  # noqa: E731
             chg = lambda x: "-" if x is None else f"{100 * x:+.1f} %"  # noqa: E731
             lines.append(f"| {r['metric']} ({unit}) | {fmt(r['base_q50'])} | {fmt(r['tuned_q50'])} | {chg(r['change_q50'])} "
                          f"| {fmt(r['base_q99'])} | {fmt(r['tuned_q99'])} | {chg(r['change_q99'])} |")
+        return lines
+
+    def to_markdown(self, title: str | None = None) -> str:
+        opts = ", ".join(f"{k} {v}" for k, v in self.options.items())
+        lines = [title or f"# Held-out verdict: {self.n_variants} variants (seed {self.seed}), base vs tuned gains", "",
+                 self.last_line() if title is None else self._sweep_line("sweep"), ""]
+        if opts:
+            lines += [f"Options of the sweeps: {opts}.", ""]
+        lines += self.metrics_table()
         lines += ["", f"Guards (q50 and q99 may rise by at most {100 * self.tolerance:g} % or their absolute floor; "
+                  "a limit guard up to its limit or the base value, whichever is higher; "
                   "no more diverged variants than the base gains):", "",
                   "| guard | quantile | base | tuned | allowed | pass |", "|---|---|---|---|---|---|"]
         num = lambda x: "-" if x is None else f"{x:.4g}"  # noqa: E731
@@ -143,16 +212,45 @@ class Verdict:
         if a:
             lines += ["", f"ADT threshold vartheta* (10): base {a['base_s']:.4g} s, tuned {a['tuned_s']:.4g} s; "
                       f"the schedule's ADT {a['schedule_s']:.4g} s ({'respected' if a['respected'] else 'VIOLATED'})."]
-        return "\n".join(lines) + "\n"
+        if self.margin is not None:
+            m = self.margin
+            lines += ["", f"Stability margin (largest stable control period per payload phase, linearised about hover; "
+                      f"required >= {m['factor']:g} x dt = {1e3 * m['required_s']:.3g} ms):", "",
+                      "| phase | base (ms) | tuned (ms) | holds |", "|---|---|---|---|"]
+            for k, tuned in m["tuned_edge_s"].items():
+                lines.append(f"| {k} | {1e3 * m['base_edge_s'][k]:.3g} | {1e3 * tuned:.3g} | "
+                             f"{'yes' if tuned >= m['required_s'] else 'NO'} |")
+        text = "\n".join(lines) + "\n"
+        if self.realistic is not None:
+            text += "\n" + self.realistic.to_markdown(title=f"## The same variants under realistic sensing and rotors")
+        return text
+
+
+def margin_report(base_edges: dict, tuned_edges: dict, dt: float, factor: float) -> dict:
+    """The verdict's margin record: each phase's largest stable control period with both gains (s) and
+    whether every tuned one is at least ``factor`` x dt."""
+    required = factor * dt
+    key = lambda d: {str(k): float(v) for k, v in d.items()}  # noqa: E731  (JSON keys)
+    return {"factor": float(factor), "dt_s": float(dt), "required_s": required, "base_edge_s": key(base_edges),
+            "tuned_edge_s": key(tuned_edges), "holds": bool(all(v >= required for v in tuned_edges.values()))}
+
+
+def margin_line(m: dict) -> str:
+    worst = min(m["tuned_edge_s"].values())
+    return (f"stability margin: tuned edge {1e3 * worst:.3g} ms (worst phase) "
+            f"{'>=' if m['holds'] else 'BELOW'} {m['factor']:g} x dt = {1e3 * m['required_s']:.3g} ms")
 
 
 def verdict_from_summaries(base_summary: dict, tuned_summary: dict, *, seed: int, guards=DEFAULT_GUARDS,
                            tolerance: float = 0.05, adt: dict | None = None, headline_metric: str = "rms_e_z_m",
-                           metrics=REPORTED) -> Verdict:
+                           metrics=REPORTED, limits: dict | None = None, options: dict | None = None) -> Verdict:
+    """The verdict of one pair of sweeps (same variants): the table, the guards (``limits``: limit guards,
+    :func:`guard_check`) and the headline, median ``headline_metric``."""
     b, t = _quantile(base_summary, headline_metric, "q50"), _quantile(tuned_summary, headline_metric, "q50")
     headline = {"metric": headline_metric, "quantile": "q50", "base": b, "tuned": t, "change": relative_change(b, t)}
     return Verdict(int(base_summary["n_variants"]), seed, comparison_rows(base_summary, tuned_summary, metrics),
-                   guard_check(base_summary, tuned_summary, guards, tolerance), headline, tolerance, adt or {})
+                   guard_check(base_summary, tuned_summary, guards, tolerance, limits), headline, tolerance, adt or {},
+                   options or {})
 
 
 def write_verdict(verdict: Verdict, base_columns: dict, tuned_columns: dict, out: Path, plots: bool = True) -> list[Path]:
