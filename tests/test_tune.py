@@ -516,7 +516,7 @@ def test_cli_tune_on_the_mission_writes_the_verdict(tuned):
     assert last.startswith("held-out sweep (8 variants, seed 2): median rms_e_z_m")
     assert ("GUARD FAILED" not in last and "BELOW" not in last) == ev["passed"]
     assert "realistic sensing + rotors (8 variants, seed 2)" in last and "stability margin" in last
-    assert (out / "evaluation.md").read_text().count("| rms_e_z_m (cm) |") == 1
+    assert (out / "evaluation.md").read_text().count("| rms_e_z_m (cm) |") == 2  # the tuned options' and the realistic sweeps'
     hist = json.loads((out / "history.json").read_text())["history"]
     assert [r["step"] for r in hist] == [0, 1, 2, 3, 4] and all("validation_loss" in r for r in hist if r["step"] % 2 == 0)
     for name in ("loss_curves.png", "tracking_before_after.png", "evaluation.png", "checkpoint.npz"):

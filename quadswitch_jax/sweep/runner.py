@@ -108,7 +108,7 @@ def bytes_per_variant(base: Scenario, spec: SweepSpec) -> int:
     k = spec.schedule.max_switches if spec.schedule is not None else int(np.shape(base.plant_schedule.switch_times)[-1])
     # counted by hand, kept rather than jax.eval_shape's (smaller) count so that chunk sizes stay as they
     # were; tests/test_sweep.py checks it is not below the real carry of the default config
-    carry = 12 + 6 * base.n_subsystems + 8 + 8 * (k + 1) + 16
+    carry = 12 + 6 * base.n_subsystems + 8 + 8 * (k + 1) + 17  # 17: the sweep metrics' scalars (max_command_thrust the last)
     return itemsize * (32 * (_floats_in(base) + carry) + 64 + 8 * k)
 
 
