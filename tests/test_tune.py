@@ -768,7 +768,11 @@ def test_pareto_front_points_are_loadable_and_non_dominated(mission_file, tmp_pa
     for r in rows:  # each point: a gains file simulate can load, judged by its own held-out sweep
         scn, _ = io.load_scenario(None, r["gains_file"])
         assert np.all(np.asarray(scn.gains.k1) > 0)
-        assert json.loads((Path(r["gains_file"]).parent / "evaluation.json").read_text())["n_variants"] == 8
+        ev = json.loads((Path(r["gains_file"]).parent / "evaluation.json").read_text())
+        assert ev["n_variants"] == 8
+        real = {m["metric"]: m for m in ev["realistic"]["metrics"]}  # the point on a vehicle, from its own verdict
+        assert r["realistic_saturation_fraction_q50"] == real["saturation_fraction"]["tuned_q50"]
+        assert r["realistic_rms_e_z_m_q50"] == real["rms_e_z_m"]["tuned_q50"]
     assert cli_main(["tune", "--pareto", "1", "--out", str(tmp_path / "x")]) == 2
     assert "--pareto needs at least 2 points" in capsys.readouterr().err and not (tmp_path / "x").exists()
 

@@ -288,12 +288,15 @@ def _pareto(args, base, config, settings, spec, out: Path) -> dict:
         warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
         rows = pareto.pareto_front(base, config, settings, spec=spec, out_dir=out, points=args.pareto,
                                    progress=not args.quiet, plots=not args.no_plots)
-    print("| point | thrust weight | RMS e_z q50 (cm) | peak thrust q50 (N) | max e_att q50 (deg) | vartheta* (s) | guards | front |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| point | thrust weight | RMS e_z q50 (cm) | peak thrust q50 (N) | max e_att q50 (deg) | vartheta* (s) "
+          "| realistic: RMS e_z q50 (cm), saturated q50 | verdicts | front |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
+        real = (f"{100 * r['realistic_rms_e_z_m_q50']:.3g}, {100 * r['realistic_saturation_fraction_q50']:.3g} %"
+                if "realistic_rms_e_z_m_q50" in r else "-")
         print(f"| {r['point']} | {r['thrust_weight']:.3g} | {100 * r['rms_e_z_m_q50']:.3g} | {r['max_thrust_N_q50']:.4g} | "
-              f"{math.degrees(r['max_e_att_rad_q50']):.3g} | {r['adt_threshold_s']:.4g} | {'pass' if r['guards_pass'] else 'FAIL'} | "
-              f"{'yes' if r['on_front'] else ''} |")
+              f"{math.degrees(r['max_e_att_rad_q50']):.3g} | {r['adt_threshold_s']:.4g} | {real} | "
+              f"{'pass' if r['guards_pass'] else 'FAIL'} | {'yes' if r['on_front'] else ''} |")
     b = rows[0]
     print(f"base gains: RMS e_z q50 {100 * b['base_rms_e_z_m_q50']:.3g} cm, peak thrust q50 {b['base_max_thrust_N_q50']:.4g} N; "
           f"wrote {out}/pareto.json" + ("" if args.no_plots else ", pareto.png") + f" and {len(rows)} gains files")

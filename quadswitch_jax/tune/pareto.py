@@ -69,6 +69,11 @@ def pareto_front(base, config, settings, *, spec=None, out_dir, points: int = 5,
                      "max_e_att_rad_q50": by["max_e_att_rad"]["tuned_q50"],
                      "adt_threshold_s": result.adt_threshold_after, "guards_pass": v.passed,
                      "base_rms_e_z_m_q50": by["rms_e_z_m"]["base_q50"], "base_max_thrust_N_q50": by["max_thrust_N"]["base_q50"]})
+        if v.realistic is not None:  # what the point does on a vehicle with noisy sensors and rotors
+            real = {r["metric"]: r for r in v.realistic.rows}
+            rows[-1].update(realistic_rms_e_z_m_q50=real["rms_e_z_m"]["tuned_q50"],
+                            realistic_saturation_fraction_q50=real["saturation_fraction"]["tuned_q50"],
+                            realistic_saturation_fraction_q99=real["saturation_fraction"]["tuned_q99"])
     front = non_dominated(rows)
     for i, r in enumerate(rows):
         r["on_front"] = i in front
