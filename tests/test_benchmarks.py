@@ -111,3 +111,27 @@ def test_ab_mode_times_both_trees_alternately(tmp_path):
     for side in ("A", "B"):
         _sane(r["median_variant_steps_per_s"][side])
     _sane(r["ratio_of_medians"])
+
+
+def test_ab_command_times_whole_commands_of_both_trees(tmp_path):
+    """``ab_command.py`` on ``--help`` (both sides exported from HEAD): each side's fresh process imports its
+    own tree (the script refuses to time a side that imports another), rounds alternate, and the JSON
+    holds every wall time and the ratios; no command is refused before anything runs."""
+    root = BENCH.parent
+    if not (root / ".git").exists():
+        import pytest
+
+        pytest.skip("not a git checkout: no revision to export")
+    out = tmp_path / "abc.json"
+    proc = subprocess.run([sys.executable, str(BENCH / "ab_command.py"), "--baseline", "HEAD", "--candidate", "HEAD",
+                           "--rounds", "2", "--json", str(out), "--", "--help"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r = json.loads(out.read_text())
+    assert r["command"] == ["--help"] and r["order"] == [["A", "B"], ["B", "A"]]
+    assert len(r["wall_s"]["A"]) == len(r["wall_s"]["B"]) == 2
+    for side in ("A", "B"):
+        _sane(r["median_wall_s"][side])
+    _sane(r["speedup_ratio_of_medians"])
+    assert "speed-up B/A" in proc.stderr
+    bad = subprocess.run([sys.executable, str(BENCH / "ab_command.py"), "--baseline", "HEAD"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "give the command after --" in bad.stderr
