@@ -466,7 +466,7 @@ def test_realistic_verdict_fails_gains_that_saturate_the_rotors():
     assert real_config == dataclasses.replace(MISSION_CONFIG, sensors="noisy", actuation="rotors")
     real_hot = dataclasses.replace(real_base, gains=hot.gains)
     a, b = (sw.run_sweep(spec, 8, 2, real_config, scn, progress=False) for scn in (real_base, real_hot))
-    limits = {**tune.thrust_limits(10.0), **tune.SATURATION_LIMITS}
+    limits = tune.SATURATION_LIMITS
     verdict = tune.verdict_from_summaries(a.summary, b.summary, seed=2, limits=limits, metrics=tune.reported_metrics("rotors"))
     sat = {g_["quantile"]: g_ for g_ in verdict.guards if g_["metric"] == "saturation_fraction"}
     assert sat["q50"]["tuned"] > max(0.05, sat["q50"]["base"]) and not sat["q50"]["pass"], sat
@@ -580,8 +580,7 @@ def test_tuned_gains_file_reproduces_the_verdict(tuned, mission_file):
                                                                    {"sensors": "noisy", "actuation": "rotors"})
     cols = {who: sw.run_sweep(spec, ev["n_variants"], ev["seed"], real_config, scn, progress=False).columns
             for who, scn in (("base", real_base), ("tuned", real_tuned))}
-    recheck_verdict(real, cols, {"max_thrust_settled_N": {"q50": 40.0, "q99": 40.0},
-                                 "saturation_fraction": {"q50": 0.05, "q99": 0.10}}, "rotors")
+    recheck_verdict(real, cols, {"saturation_fraction": {"q50": 0.05, "q99": 0.10}}, "rotors")
     # the margin: each phase's edge is the analysis' own (quadswitch analyze's bisection, finer), >= 3 dt
     from quadswitch_jax.analysis import stability_edge
 

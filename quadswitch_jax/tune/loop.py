@@ -542,9 +542,10 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
         def judged(scenario, cfg, adt):
             scenarios = (scenario, dataclasses.replace(scenario, **{group: gains}))
             runs = [run_sweep(spec, s.n_test, seed, cfg, scn, progress=progress, devices=devices) for scn in scenarios]
-            limits = thrust_limits(float(np.max(np.asarray(base.actuator.rotor_thrust_max))))
-            if cfg.actuation == "rotors":
-                limits.update(SATURATION_LIMITS)
+            # with rotors the actuator bounds the thrust and the saturation fraction is the measure; elsewhere the
+            # command itself must stay within four rotors' thrust
+            limits = (dict(SATURATION_LIMITS) if cfg.actuation == "rotors"
+                      else thrust_limits(float(np.max(np.asarray(base.actuator.rotor_thrust_max)))))
             v = verdict_from_summaries(runs[0].summary, runs[1].summary, seed=seed, guards=s.guards,
                                        tolerance=s.guard_tolerance, adt=adt, metrics=reported_metrics(cfg.actuation),
                                        limits=limits, options={"sensors": cfg.sensors, "actuation": cfg.actuation})

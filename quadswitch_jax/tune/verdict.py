@@ -71,7 +71,8 @@ def realistic_setup(base, config):
 
 
 def thrust_limits(rotor_thrust_max: float) -> dict:
-    """The limit guard of the peak commanded thrust after the transient: four rotors' worth (q50 and q99)."""
+    """The limit guard of the peak commanded thrust after the transient: four rotors' worth (q50 and q99);
+    the tuner applies it where the actuation is not ``"rotors"`` (there the saturation fraction is the measure)."""
     return {"max_thrust_settled_N": {"q50": 4.0 * rotor_thrust_max, "q99": 4.0 * rotor_thrust_max}}
 
 
