@@ -123,7 +123,7 @@ class TuneSettings:
     guards: tuple = DEFAULT_GUARDS
     guard_tolerance: float = 0.05
     margin: float = 3.0
-    noise_headroom: float = 2.0
+    noise_headroom: float = 1.25
     verdict_realism: bool = True
     seed: int = 0
 

@@ -257,7 +257,7 @@ class MissionLoss:
     adt_limit: float = math.inf
     adt_weight: float = 10.0
     noise_std: tuple | None = None
-    noise_sigmas: float = 2.0
+    noise_sigmas: float = 1.25
 
 
 class MissionAux(NamedTuple):
