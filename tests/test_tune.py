@@ -363,6 +363,9 @@ def test_noise_headroom_against_sampled_noise_and_finite_differences():
     weight = np.asarray(base.vehicle.mass) * float(base.vehicle.gravity)
     # m g / 4 per rotor, up to the adaptive robust term's share with the states at (9f) (rho_0 ~ 0: 0.2 %)
     np.testing.assert_allclose(np.asarray(hover), np.repeat(weight[:, None] / 4.0, 4, axis=1), rtol=5e-3)
+    # the PID holds each phase's hover with its integral at the trim value (not the nominal mass's thrust)
+    hover_pid = tune.hover_rotor_noise(base, qs.paper_config(controller="pid"), std)[0]
+    np.testing.assert_allclose(np.asarray(hover_pid), np.repeat(weight[:, None] / 4.0, 4, axis=1), rtol=1e-9)
     ctrl = CONTROLLERS["switched_adaptive"]
     derived, state = derive(base, config.dt), ctrl.init(base)
     rng = np.random.default_rng(0)

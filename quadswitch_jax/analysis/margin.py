@@ -50,11 +50,12 @@ def margin_holds(scenario: Scenario, config: SimConfig, factor: float, *, n_grid
     return all(r < 1.0 for r in worst.values()), worst
 
 
-def phase_edges(scenario: Scenario, config: SimConfig) -> dict:
+def phase_edges(scenario: Scenario, config: SimConfig, factor: float = 3.0) -> dict:
     """{phase (1-based): largest stable control period (s; the upper bound searched if stable throughout,
-    0 if unstable at the lower bound)} of each visited phase."""
+    0 if unstable at the lower bound)} of each visited phase; the search reaches at least 2 x ``factor`` x dt,
+    so an edge beyond the margin asked for is never cut below it."""
     dt = float(config.dt)
-    bounds = (min(DEFAULT_DT_BOUNDS[0], dt / 10.0), max(DEFAULT_DT_BOUNDS[1], 10.0 * dt))
+    bounds = (min(DEFAULT_DT_BOUNDS[0], dt / 10.0), max(DEFAULT_DT_BOUNDS[1], 10.0 * dt, 2.0 * factor * dt))
     edges = {}
     for sigma in visited_phases(scenario, config):
         edge = search_edge(_radius(scenario, config, sigma), bounds, rtol=1e-3)

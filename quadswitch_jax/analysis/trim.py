@@ -186,7 +186,7 @@ def hover_plant(frozen: Scenario, config: SimConfig, static_error) -> PlantState
                       euler=q[1:].astype(dtype), velocity=zeros, euler_rates=zeros)
 
 
-def _pid_trim(scenario: Scenario, sigma: int, static_error) -> PIDState:
+def pid_trim(scenario: Scenario, sigma: int, static_error) -> PIDState:
     """The PID integral at the trim: u_z = -Kp e_z* - Ki I_z must equal u* = g (m / m_1 - 1) (controllers/baselines.py)."""
     v, b = scenario.vehicle, scenario.baseline
     u_star = v.gravity * (v.mass[sigma] / b.nominal_mass - 1.0)
@@ -270,7 +270,7 @@ def trim_point(scenario: Scenario, config: SimConfig, sigma: int, *, adaptive="i
     else:
         ctrl = controller.init(frozen)
         if isinstance(ctrl, PIDState):
-            ctrl = _pid_trim(frozen, sigma, e_star)
+            ctrl = pid_trim(frozen, sigma, e_star)
     state = dataclasses.replace(initial_state(frozen, config), plant=plant, controller=ctrl)
     if config.actuation == "rotors":  # the rotors at the steady command that holds the trim
         out, _ = controller.step(ctrl, trim_measurement(plant, frozen, config), frozen, derive(frozen, config.dt),

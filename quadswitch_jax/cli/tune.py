@@ -55,7 +55,8 @@ _SETTINGS = (
 
 # (MissionWeights field, option, help); the defaults are MissionWeights' own
 _WEIGHTS = (
-    ("headroom_weight", "--headroom-weight", "weight of the rotor headroom hinge in the objective (0: off)"),
+    ("headroom_weight", "--headroom-weight", "weight of both rotor headroom hinges in the objective, the rollout's and "
+                                             "the noise term's (0: both off)"),
     ("headroom_fraction", "--headroom-fraction", "the headroom kept below rotor_thrust_max and above 0, as a fraction of it"),
     ("headroom_start", "--headroom-start", "the headroom hinge ignores t < this (s; the take-off step)"),
 )
@@ -70,11 +71,15 @@ def _description() -> str:
         "Tune a controller's gains by gradient descent through the whole mission (the scenario's own horizon, "
         "schedule, disturbances and transient window), over variants drawn from a sweep spec. "
         f"Objective: {MissionWeights().describe()}. "
-        "Selection: the best validation loss among the evaluations whose guards hold on the validation pool. "
+        f"Noise headroom: at each phase's hover the rotor commands +- {s.noise_headroom:g} x their std under sensor noise "
+        "stay in the headroom band. "
+        "Selection: the best validation loss among the evaluations whose guards hold on the validation pool and whose "
+        f"largest stable control period is >= {s.margin:g} x dt in every phase. "
         f"Verdict: a held-out sweep ({s.n_test} variants by default) of the base and the tuned gains on the same "
-        f"variants; guards {', '.join(s.guards)} and the failure rate: q50 and q99 may rise by at most "
-        f"{100 * s.guard_tolerance:g} % or an absolute floor ({GUARD_FLOORS['rms_e_phi_rad']:.3g} rad = 1e-3 deg on angles); "
-        "the improvement printed last is the sweep's median RMS e_z.")
+        f"variants, again under realistic sensors and rotors; guards {', '.join(s.guards)} and the failure rate: q50 and "
+        f"q99 may rise by at most {100 * s.guard_tolerance:g} % or an absolute floor ({GUARD_FLOORS['rms_e_phi_rad']:.3g} rad "
+        "= 1e-3 deg on angles); limits on rotor saturation (5 % / 10 %) and on the commanded thrust (40 N); the stability "
+        "margin; the improvement printed last is the sweep's median RMS e_z.")
 
 
 HELP = "tune gains by gradient descent on the mission, judged by a held-out sweep"

@@ -555,7 +555,8 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
         if realistic is not None:
             verdict.realistic = judged(*realistic, {})[0]
         if s.margin:
-            verdict.margin = margin_report(phase_edges(base, config), phase_edges(tuned_base, config), config.dt, s.margin)
+            edges = [phase_edges(scn, config, s.margin) for scn in (base, tuned_base)]
+            verdict.margin = margin_report(*edges, config.dt, s.margin)
         if out_dir is not None:
             write_verdict(verdict, *columns, Path(out_dir), plots=plots)
     return TuneResult(controller.name, group, leaves, gains, base_group, best["params"], history, val_before, val_after,

@@ -91,7 +91,7 @@ class MissionWeights:
         growth_threshold: xi_thr of the growth hinge (||xi|| of (8), mixed units).
         growth_weight: w_g.
         divergence_cost: c_div per diverged variant.
-        headroom_weight: w_h of the rotor headroom hinge (0: off).
+        headroom_weight: w_h of both headroom hinges, the rollout's and the noise term's (0: both off).
         headroom_fraction: a, the margin kept below f_max and above 0, as a fraction of f_max (in [0, 0.5)).
         headroom_start: t_h, s: the hinge ignores t < t_h (the take-off step).
     """
@@ -134,7 +134,8 @@ class MissionWeights:
                 f"{self.divergence_cost:g} per diverged variant"
                 + (f"; a rotor headroom hinge ({self.headroom_weight:g} x the mean squared distance of the rotor commands "
                    f"to [{self.headroom_fraction:g}, {1 - self.headroom_fraction:g}] x rotor_thrust_max after "
-                   f"t = {self.headroom_start:g} s)" if self.headroom_weight else ""))
+                   f"t = {self.headroom_start:g} s, and the same weight on the noise headroom at hover)"
+                   if self.headroom_weight else ""))
 
 
 class MissionCarry(NamedTuple):
@@ -273,7 +274,8 @@ def hover_rotor_noise(scenario, config, noise_std) -> tuple[jax.Array, jax.Array
     """(f_hover, sigma_f), each ``(N, 4)`` N: the rotor commands at the hover trim of each payload phase and
     the std of their response to white measurement noise, linearised.
 
-    At the trim (e = e* = (e_z*, 0, 0, 0), e' = 0, q'' = 0, the adaptive states at (9f)) the rotor commands
+    At the trim (e = e* = (e_z*, 0, 0, 0), e' = 0, q'' = 0, the adaptive states at (9f), a PID's integral at
+    its hover value) the rotor commands
     f = unmix(tau) respond to noise n on the measured q, q' and q'' (stds ``noise_std``: the 12 of
     ``SensorParams.state_noise_std`` then the 4 of ``accel_noise_std``) through the law's feedthrough
     J = df/dn (``jax.jacfwd``); sigma_f = sqrt(sum_i J_i^2 std_i^2).
@@ -283,9 +285,10 @@ def hover_rotor_noise(scenario, config, noise_std) -> tuple[jax.Array, jax.Array
     from quadswitch_jax.core.rollout import derive
     from quadswitch_jax.realism.actuation import unmix
 
+    from quadswitch_jax.analysis.trim import pid_trim
+
     controller = CONTROLLERS[config.controller]
     derived = derive(scenario, config.dt)
-    state = controller.init(scenario)
     std = jnp.asarray(noise_std, jnp.asarray(scenario.vehicle.mass).dtype)
     # the measured q = (z, phi, theta, psi) and q' = (z', Euler rates) are entries 2..5 and 8..11 of the 12
     std_n = jnp.concatenate([std[2:6], std[8:12], std[12:16]])
@@ -294,8 +297,10 @@ def hover_rotor_noise(scenario, config, noise_std) -> tuple[jax.Array, jax.Array
     for sigma in range(jnp.shape(scenario.vehicle.mass)[-1]):
         sigma_c = sigma if controller.switched else 0
         e_star = zero4.at[0].set(controller.static_error(scenario, sigma, sigma_c))
+        # the controller's states at the trim: (9f) for the adaptive laws; the PID's integral holds the hover
+        state = pid_trim(scenario, sigma, e_star) if controller.name == "pid" else controller.init(scenario)
 
-        def rotors(n, sigma_c=sigma_c, e_star=e_star):  # level hover: the laws read the height only through e
+        def rotors(n, sigma_c=sigma_c, e_star=e_star, state=state):  # level hover: the laws read the height only through e
             seen = Measurement(e_star + n[:4], n[4:8], e_star + n[:4], n[4:8], zero4, n[8:12])
             out, _ = controller.step(state, seen, scenario, derived, jnp.asarray(sigma_c, jnp.int32), config.dt)
             return unmix(out.tau, scenario.actuator)
