@@ -353,11 +353,10 @@ def test_noise_headroom_against_sampled_noise_and_finite_differences():
     from quadswitch_jax.controllers.base import Measurement
     from quadswitch_jax.core.rollout import derive
     from quadswitch_jax.realism.actuation import unmix
-    from quadswitch_jax.tune.loop import noise_std
 
     base, config = qs.paper_scenario(), qs.paper_config()
     base = dataclasses.replace(base, gains=generic_gains(base.gains, seed=5))
-    std = noise_std(base, config)
+    std = tune.noise_std(base, config)
     assert std[:12] == tuple(float(x) for x in np.asarray(realistic_sensors(0).state_noise_std))
     hover, spread = tune.hover_rotor_noise(base, config, std)
     weight = np.asarray(base.vehicle.mass) * float(base.vehicle.gravity)

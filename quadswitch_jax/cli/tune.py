@@ -196,7 +196,7 @@ def tune_main(args, argv) -> dict:
 
 
 CHECKPOINT = "checkpoint.npz"
-"""The file ``--resume`` continues from (``quadswitch_jax.tune.loop.CHECKPOINT_NAME``)."""
+"""The file ``--resume`` continues from (``quadswitch_jax.tune.checkpoint.CHECKPOINT_NAME``)."""
 
 TUNE_OUTPUTS = ("tuned_gains.json", "history.json", "checkpoint.npz", "checkpoint.json", "checkpoint.tmp.npz",
                 "evaluation.json", "evaluation.md", "*.png", "pareto.json", "point_*", ".*.tmp*")

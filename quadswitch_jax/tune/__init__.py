@@ -55,17 +55,15 @@ from quadswitch_jax.tune.cost import (
     value_and_grad_jit,
     variant_cost,
 )
+from quadswitch_jax.tune.checkpoint import CHECKPOINT_NAME, StepCheck, step_size_check
 from quadswitch_jax.tune.loop import (
-    CHECKPOINT_NAME,
     SEED_OFFSETS,
-    StepCheck,
     TuneResult,
     TuneSettings,
     make_optimizer,
     mission_config,
     sample_pool,
     settings_to_dict,
-    step_size_check,
     tune,
     validation_guards,
 )
@@ -83,6 +81,7 @@ from quadswitch_jax.tune.mission import (
     mission_observer,
     mission_value_and_grad_jit,
     noise_headroom,
+    noise_std,
     variant_metrics,
 )
 from quadswitch_jax.tune.pareto import non_dominated, pareto_front, thrust_weights

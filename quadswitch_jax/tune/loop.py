@@ -9,7 +9,6 @@ import json
 import math
 import warnings
 from pathlib import Path
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -17,10 +16,10 @@ import numpy as np
 import optax
 
 from quadswitch_jax import io
+from quadswitch_jax.analysis.margin import margin_holds, phase_edges
 from quadswitch_jax.controllers import CONTROLLERS
 from quadswitch_jax.core.checks import SEED_LIMIT
 from quadswitch_jax.core.params import PhysicalPlausibilityWarning, Scenario, SimConfig
-from quadswitch_jax.core.rollout import rollout_batch
 from quadswitch_jax.core.switching import (
     DEFAULT_CHATTER_BOUND,
     schedule_average_dwell_time,
@@ -31,6 +30,13 @@ from quadswitch_jax.core.validation import (
     validate_scenario,
 )
 from quadswitch_jax.progress import Progress
+from quadswitch_jax.tune.checkpoint import (
+    CHECKPOINT_NAME,
+    StepCheck,
+    load_checkpoint,
+    save_checkpoint,
+    step_size_check,
+)
 from quadswitch_jax.tune.cost import TUNE_DIVERGENCE_BOUND, sqrt_chunk
 from quadswitch_jax.tune.mission import (
     OBJECTIVE_METRICS,
@@ -39,6 +45,7 @@ from quadswitch_jax.tune.mission import (
     guard_bound,
     mission_loss_jit,
     mission_value_and_grad_jit,
+    noise_std,
     variant_metrics,
 )
 from quadswitch_jax.tune.reparam import (
@@ -49,7 +56,6 @@ from quadswitch_jax.tune.reparam import (
     to_unconstrained,
     with_tuned,
 )
-from quadswitch_jax.analysis.margin import margin_holds, phase_edges
 from quadswitch_jax.tune.verdict import (
     DEFAULT_GUARDS,
     SATURATION_LIMITS,
@@ -200,16 +206,6 @@ def sample_pool(spec, base: Scenario, seed: int, n: int) -> Scenario:
     return sample_variants(spec, base, jax.random.key(seed), jnp.arange(n))
 
 
-def noise_std(base: Scenario, config: SimConfig) -> tuple:
-    """The 16 noise stds of the noise headroom term: the scenario's own sensors where the config has noisy
-    sensors, else the realistic preset (:func:`~quadswitch_jax.scenarios.realistic_sensors`, the verdict's)."""
-    from quadswitch_jax.scenarios import realistic_sensors
-
-    sensor = base.sensor if config.sensors == "noisy" else realistic_sensors(0)
-    return tuple(float(x) for x in np.concatenate([np.asarray(sensor.state_noise_std, np.float64).reshape(-1),
-                                                   np.asarray(sensor.accel_noise_std, np.float64).reshape(-1)]))
-
-
 def _take(tree, idx):
     return jax.tree.map(lambda x: x[idx], tree)
 
@@ -231,77 +227,6 @@ def validation_guards(metrics: np.ndarray, diverged: np.ndarray, ref: np.ndarray
                 failed.append(g)
                 break
     return failed
-
-
-def _save_tree(path: Path, trees: dict, meta: dict) -> None:
-    """One atomic checkpoint file: the trees' leaves and the metadata (JSON) together in one ``.npz``,
-    written to a temporary file and renamed (a kill leaves the old or the new checkpoint, never a mix);
-    the ``.json`` beside it is a readable copy of the metadata."""
-    arrays = {"meta": np.asarray(json.dumps(meta))}
-    for name, tree in trees.items():
-        for i, leaf in enumerate(jax.tree.leaves(tree)):
-            arrays[f"{name}/{i}"] = np.asarray(jax.device_get(leaf))
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **arrays)
-    tmp.replace(path)
-    tmp_json = path.with_suffix(".tmp.json")
-    tmp_json.write_text(json.dumps(meta, indent=1))
-    tmp_json.replace(path.with_suffix(".json"))
-
-
-def _load_tree(path: Path, templates: dict) -> tuple[dict, dict]:
-    """The trees and metadata of a checkpoint; ``ValueError`` naming the file when it is unreadable or
-    does not fit the templates (another run's, truncated, corrupted)."""
-    try:
-        with np.load(path) as data:
-            meta = json.loads(str(data["meta"]))
-            out = {}
-            for name, template in templates.items():
-                leaves, treedef = jax.tree.flatten(template)
-                new = []
-                for i, t in enumerate(leaves):
-                    value = data[f"{name}/{i}"]
-                    if value.shape != np.shape(t):
-                        raise ValueError(f"{name}/{i} has shape {value.shape}, expected {np.shape(t)}")
-                    new.append(jnp.asarray(value, dtype=jnp.asarray(t).dtype))
-                out[name] = jax.tree.unflatten(treedef, new)
-    except (OSError, KeyError, ValueError, EOFError) as err:
-        raise ValueError(f"cannot resume from {path}: not a checkpoint of this tuning run ({err})") from None
-    except Exception as err:  # zipfile.BadZipFile and other corruptions
-        raise ValueError(f"cannot resume from {path}: the file is corrupted ({type(err).__name__}: {err})") from None
-    return out, meta
-
-
-CHECKPOINT_NAME = "checkpoint.npz"
-
-
-class StepCheck(NamedTuple):
-    """Re-check of gains at dt against dt/2 (issue item 5)."""
-
-    stable: bool  # no variant diverged at dt nor at dt/2
-    accurate: bool  # max |e(dt) - e(dt/2)| <= atol + rtol max |e|
-    max_error_difference: float
-    max_abs_error: float
-    diverged_dt: int
-    diverged_half_dt: int
-
-
-def step_size_check(variants: Scenario, base: Scenario, config: SimConfig,
-                    rtol: float = 1e-2, atol: float = 1e-4) -> StepCheck:
-    """Run ``variants`` (with the gains to check) at ``config.dt`` and at dt/2 (same save instants) and compare."""
-    runs = []
-    for k in (1, 2):
-        cfg = dataclasses.replace(config, dt=config.dt / k, save_every=config.save_every * k, checkpoint=False)
-        runs.append(jax.jit(lambda s, c=cfg: rollout_batch(s, c, base))(variants))
-    e1, e2 = (np.asarray(r.trajectory.error) for r in runs)
-    d1, d2 = (int(np.sum(np.asarray(r.metrics.diverged))) for r in runs)
-    n = min(e1.shape[1], e2.shape[1])
-    diff = float(np.max(np.abs(e1[:, :n] - e2[:, :n])))
-    scale = float(np.max(np.abs(e2[:, :n])))
-    stable = d1 == 0 and d2 == 0 and np.all(np.isfinite(e1)) and np.all(np.isfinite(e2))
-    return StepCheck(bool(stable), bool(stable and diff <= atol + rtol * scale), diff, scale, d1, d2)
-
-
 
 
 @dataclasses.dataclass
@@ -468,7 +393,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     if resume and (ckpt is None or not ckpt.exists()):
         raise ValueError(f"resume: no checkpoint {CHECKPOINT_NAME} in {out_dir} to continue (leave --resume out to start)")
     if resume:
-        trees, meta = _load_tree(ckpt, {"params": params, "opt_state": opt_state, "best": params})
+        trees, meta = load_checkpoint(ckpt, {"params": params, "opt_state": opt_state, "best": params})
         if meta.get("identity") != identity:
             differs = sorted(k for k in identity if meta.get("identity", {}).get(k) != identity[k])
             raise ValueError(f"{ckpt} was written by another tuning run ({', '.join(differs)} differ); "
@@ -481,7 +406,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
         if ckpt is None:
             return
         ckpt.parent.mkdir(parents=True, exist_ok=True)
-        _save_tree(ckpt, {"params": params, "opt_state": opt_state, "best": best["params"]},
+        save_checkpoint(ckpt, {"params": params, "opt_state": opt_state, "best": best["params"]},
                    {"step": step, "history": history, "best_val": best["val"], "best_step": best["step"],
                     "bad_evals": bad_evals, "stopped": stopped, "identity": identity})
 

@@ -311,6 +311,16 @@ def hover_rotor_noise(scenario, config, noise_std) -> tuple[jax.Array, jax.Array
     return jnp.stack(hover), jnp.stack(spread)
 
 
+def noise_std(base, config) -> tuple:
+    """The 16 noise stds of the noise headroom term: the scenario's own sensors where the config has noisy
+    sensors, else the realistic preset (:func:`~quadswitch_jax.scenarios.realistic_sensors`, the verdict's)."""
+    from quadswitch_jax.scenarios import realistic_sensors
+
+    sensor = base.sensor if config.sensors == "noisy" else realistic_sensors(0)
+    return tuple(float(x) for x in np.concatenate([np.asarray(sensor.state_noise_std, np.float64).reshape(-1),
+                                                   np.asarray(sensor.accel_noise_std, np.float64).reshape(-1)]))
+
+
 def noise_headroom(scenario, config, noise_std, sigmas: float, fraction: float) -> jax.Array:
     """``()`` the noise headroom hinge of one variant: the sum over payload phases and rotors of
     [max(u + k s - (1 - a), 0) + max(a - u + k s, 0)]^2 with u = f_hover / f_max, s = sigma_f / f_max
