@@ -27,7 +27,7 @@ from _common import machine, time_call  # noqa: E402
 from throughput import batched_variants  # noqa: E402
 
 import quadswitch_jax as qs  # noqa: E402
-from quadswitch_jax.scenarios import realistic_sensors  # noqa: E402
+from quadswitch_jax.sim.scenarios import realistic_sensors  # noqa: E402
 
 NULL = qs.Observer(lambda scenario, config: (), lambda carry, sample, scenario, config: carry)
 """An observer that records nothing (what the streaming metrics cost)."""

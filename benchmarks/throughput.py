@@ -72,7 +72,7 @@ from _common import machine, time_call  # noqa: E402
 import quadswitch_jax as qs  # noqa: E402
 
 warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
-import quadswitch_jax.core.rollout as _rollout_module  # noqa: E402  (the root imports its modules lazily)
+import quadswitch_jax.sim.rollout as _rollout_module  # noqa: E402  (the root imports its modules lazily)
 
 
 def batched_variants(base, n, seed=0):

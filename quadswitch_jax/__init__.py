@@ -13,26 +13,26 @@ from __future__ import annotations
 
 import importlib
 
-__version__ = "0.1.0"
+from quadswitch_jax.version import __version__
 
 _EXPORTS = {
     "controllers": ("CONTROLLERS", "Controller", "ControlOutput", "Measurement", "PIDState"),
     "controllers.baselines": ("BaselineGains",),
     "core.linalg": ("lyapunov_blocks", "lyapunov_bounds", "lyapunov_matrix", "safe_norm"),
     "core.metrics": ("STANDARD", "Metrics", "Observer", "Sample", "rms_error"),
-    "core.params": ("DisturbanceParams", "GainParams", "PhysicalPlausibilityWarning", "ReferenceParams", "Scenario",
+    "sim.params": ("DisturbanceParams", "GainParams", "PhysicalPlausibilityWarning", "ReferenceParams", "Scenario",
                     "SimConfig", "VehicleParams", "as_dtype"),
     "core.profiles": ("mission_schedule",),
-    "core.rollout": ("Record", "RolloutResult", "batch_in_axes", "initial_state", "rollout", "rollout_batch",
+    "sim.rollout": ("Record", "RolloutResult", "batch_in_axes", "initial_state", "rollout", "rollout_batch",
                      "rollout_jit", "simulate", "step"),
     "core.state": ("AdaptiveState", "ClosedLoopState", "PlantState", "init_state"),
     "core.switching": ("DEFAULT_CHATTER_BOUND", "Schedule", "active_mode", "adt_threshold", "average_dwell_time",
                        "finite_switch_times", "make_schedule", "satisfies_definition1", "schedule_average_dwell_time"),
-    "core.validation": ("invalid_variants", "validate", "validate_config", "validate_options", "validate_scenario"),
+    "sim.validation": ("invalid_variants", "validate", "validate_config", "validate_options", "validate_scenario"),
     "realism.actuation": ("ActuatorParams",),
     "realism.lateral": ("LateralParams",),
     "realism.sensing": ("SensorParams",),
-    "scenarios": ("PRESETS", "paper_config", "paper_scenario", "vertical_operation_config",
+    "sim.scenarios": ("PRESETS", "paper_config", "paper_scenario", "vertical_operation_config",
                   "vertical_operation_scenario"),
     "sweep": ("SWEEP", "Dist", "Payload", "PayloadModel", "ScheduleSpec", "SweepMetrics", "SweepResult", "SweepSpec",
               "load_spec", "make_observer", "resimulate", "run_sweep", "sample_variants", "spec_from_dict",

@@ -81,8 +81,8 @@ INTEGRATORS = Registry("integrator", {
 """``SimConfig.integrator`` name -> integrator ``(deriv, y, dt) -> y_next``; the default first."""
 
 PRESETS = Registry("scenario preset", {
-    "paper": "quadswitch_jax.scenarios:paper_preset",
-    "vertical_operation": "quadswitch_jax.scenarios:vertical_operation_preset",
+    "paper": "quadswitch_jax.sim.scenarios:paper_preset",
+    "vertical_operation": "quadswitch_jax.sim.scenarios:vertical_operation_preset",
 }, {"paper": "The paper's Section 5 scenario (60 s, ideal actuation).",
     "vertical_operation": "Pick and place with two payloads, rotors, a vertical gust (60 s; docs/missions.md)."})
 """Scenario preset name -> a callable returning (Scenario, SimConfig); the paper's first (each description is the

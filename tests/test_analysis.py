@@ -15,7 +15,7 @@ import pytest
 
 import quadswitch_jax as qs
 from quadswitch_jax import analysis as an
-from quadswitch_jax.analysis import command
+from quadswitch_jax.cli import analyze as command
 from quadswitch_jax.analysis import jacobian as jac
 from tests.test_cli_io import cli_in_process
 

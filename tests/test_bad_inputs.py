@@ -27,9 +27,10 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 import quadswitch_jax as qs
-from quadswitch_jax import io, tune
+from quadswitch_jax import tune
+from quadswitch_jax.sim import scenario_files
 from quadswitch_jax import sweep as sw
-from quadswitch_jax.core.params import PARAMETER_GROUPS, SimConfig
+from quadswitch_jax.sim.params import PARAMETER_GROUPS, SimConfig
 from tests.test_cli_io import cli_in_process
 
 FEW = settings(max_examples=3, deadline=None, derandomize=True, database=None,
@@ -50,7 +51,7 @@ def naming(name: str) -> str:
 
 COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"  # jax._src.dispatch.BACKEND_COMPILE_EVENT
 VALIDATION_PROGRAMS = frozenset({
-    "lyapunov_bounds",  # (9e), (9f): core/validation.py's one jitted check
+    "lyapunov_bounds",  # (9e), (9f): sim/validation.py's one jitted check
     "sample_variants", "_threefry_seed",  # drawing a sweep's or the tuner's variants to check each one
     "stage", "convert_element_type", "broadcast_in_dim",  # single eager operations (building the paper scenario)
 })
@@ -149,7 +150,7 @@ def _every_kind(test):
 def test_a_leaf_that_is_not_numbers_is_refused_naming_it(leaf, value):
     group, field = leaf
     with pytest.raises(ValueError, match=naming(f"{group}.{field}")):
-        io.apply_overrides(PAPER, SHORT, {group: {field: value}})
+        scenario_files.apply_overrides(PAPER, SHORT, {group: {field: value}})
 
 
 READING_OPTION = {"actuator": {"actuation": "rotors"}, "lateral": {"lateral": True}, "sensor": {"sensors": "noisy"}}
@@ -180,7 +181,7 @@ def test_a_leaf_of_the_wrong_shape_is_refused_before_tracing(group, field, how, 
     config = dataclasses.replace(SHORT, **READING_OPTION.get(group, {}))
     with pytest.raises(ValueError, match=naming(f"{group}.{field}")) as err, warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        scn, cfg = io.apply_overrides(PAPER, config, {group: {field: value.tolist()}})
+        scn, cfg = scenario_files.apply_overrides(PAPER, config, {group: {field: value.tolist()}})
         qs.validate(scn, cfg)
     assert re.search(r"shape|dimension|row", str(err.value)), str(err.value)  # refused for its shape
 
@@ -205,7 +206,7 @@ CONFIG_FIELDS = [(f.name, type(f.default)) for f in dataclasses.fields(SimConfig
 def test_a_config_value_of_the_wrong_type_is_refused_naming_it(name, kind, data):
     for value in WRONG_TYPE_EXAMPLES[kind] + [data.draw(_wrong_type(kind))]:
         with pytest.raises(ValueError, match=rf"config\.{name}\b|SimConfig\.{name}\b"):
-            io.apply_overrides(PAPER, SHORT, {"config": {name: value}})
+            scenario_files.apply_overrides(PAPER, SHORT, {"config": {name: value}})
         with pytest.raises(ValueError, match=rf"SimConfig\.{name}\b"):  # the Python API: the same rule
             qs.validate_config(dataclasses.replace(SHORT, **{name: value}))
 
@@ -274,7 +275,7 @@ def test_a_file_that_is_not_a_json_object_is_refused(command, flag, what, conten
 COMMANDS = ("simulate", "sweep", "tune")
 CLI_LEAVES = [(g, f, COMMANDS[i % 3], NOT_NUMBER_EXAMPLES[i % len(NOT_NUMBER_EXAMPLES)]) for i, (g, f) in enumerate(LEAVES)]
 """Every leaf through one of the commands (in turn), with one kind of malformed value (in turn): each command
-reads its --scenario file with the same io.apply_overrides that the test above covers for every leaf and kind."""
+reads its --scenario file with the same scenario_files.apply_overrides that the test above covers for every leaf and kind."""
 
 
 @pytest.mark.parametrize("group, field, command, value", CLI_LEAVES, ids=[f"{g}.{f}-{c}" for g, f, c, _ in CLI_LEAVES])

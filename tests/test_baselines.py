@@ -10,7 +10,7 @@ import pytest
 
 import quadswitch_jax as qs
 from quadswitch_jax.controllers import CONTROLLERS, inverse_dynamics
-from quadswitch_jax.core.rollout import derive
+from quadswitch_jax.sim.rollout import derive
 from quadswitch_jax.core.switching import make_schedule
 from quadswitch_jax.plants.paper import actuated_acceleration, phase_body
 

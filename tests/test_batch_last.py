@@ -1,4 +1,4 @@
-"""The batch-last evaluator (core/batch_last.py) against jax.vmap, rule by rule, and the closed loop through it.
+"""The batch-last evaluator (batch_last/evaluator.py) against jax.vmap, rule by rule, and the closed loop through it.
 
 jax.vmap is the independent reference: every test runs the same single-variant function both ways.
 """
@@ -12,10 +12,10 @@ import pytest
 from jax import lax
 
 import quadswitch_jax as qs
-from quadswitch_jax.core import batch_last, fusion
+from quadswitch_jax.batch_last import evaluator as batch_last, fusion
 from quadswitch_jax.core.fastmath import sincos
-from quadswitch_jax.core.rollout import batch_in_axes, rollout
-from quadswitch_jax.scenarios import realistic_sensors
+from quadswitch_jax.sim.rollout import batch_in_axes, rollout
+from quadswitch_jax.sim.scenarios import realistic_sensors
 
 B = 7
 RNG = np.random.default_rng(0)
@@ -74,7 +74,7 @@ def dense_ops(t):
 
 
 def test_dense_rules_for_large_values_equal_vmap():
-    from quadswitch_jax.core.batch_last import SOA_LIMIT
+    from quadswitch_jax.batch_last.soa import SOA_LIMIT
     assert 70 > SOA_LIMIT and 90 > SOA_LIMIT
     tree = {"x": jnp.asarray(RNG.normal(size=(B, 70))), "m": jnp.asarray(RNG.normal(size=(B, 9, 10))),
             "i": jnp.asarray(RNG.integers(-1, 9, size=B), jnp.int32)}
@@ -222,7 +222,7 @@ def _carry_shapes(scns, config, base, layout):
 
 
 def test_auto_layout_is_batch_last_from_the_threshold_on_and_vmap_below():
-    from quadswitch_jax.core.rollout import BATCH_LAST_MIN_VARIANTS as n
+    from quadswitch_jax.sim.rollout import BATCH_LAST_MIN_VARIANTS as n
     base = qs.paper_scenario()
     config = qs.paper_config(t_final=0.002, save_every=2)
     for size, batch_last in ((n, True), (n - 1, False)):

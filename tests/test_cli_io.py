@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import quadswitch_jax as qs
-from quadswitch_jax import io
+from quadswitch_jax.sim import scenario_files
 from tests.conftest import tree_allclose
 
 
@@ -69,8 +69,8 @@ def test_simulate_cli_writes_figures_trajectory_and_summary(tmp_path):
 def test_simulate_cli_overrides_and_gains_roundtrip(tmp_path):
     gains_file = tmp_path / "gains.json"
     base = qs.paper_scenario()
-    io.save_gains(gains_file, base.gains)
-    loaded = io.load_gains(gains_file, base.gains)
+    scenario_files.save_gains(gains_file, base.gains)
+    loaded = scenario_files.load_gains(gains_file, base.gains)
     tree_allclose(loaded, base.gains)
     scen_file = tmp_path / "scen.json"
     scen_file.write_text(json.dumps({"gains": {"boundary_layer": 0.05},
@@ -105,14 +105,14 @@ def test_simulate_cli_bad_input_clear_error(tmp_path, payload, match):
 
 def test_scenario_dict_roundtrip():
     scn, cfg = qs.paper_scenario(), qs.paper_config()
-    d = json.loads(json.dumps(io.scenario_to_dict(scn, cfg)))
-    back, cfg2 = io.apply_overrides(qs.paper_scenario(0.5), qs.paper_config(dt=0.002), d)
+    d = json.loads(json.dumps(scenario_files.scenario_to_dict(scn, cfg)))
+    back, cfg2 = scenario_files.apply_overrides(qs.paper_scenario(0.5), qs.paper_config(dt=0.002), d)
     tree_allclose(back, scn)
     assert cfg2 == cfg
 
 
 def test_override_broadcasts_scalars():
-    scn, _ = io.apply_overrides(qs.paper_scenario(), qs.paper_config(), {"gains": {"alpha": 0.7}})
+    scn, _ = scenario_files.apply_overrides(qs.paper_scenario(), qs.paper_config(), {"gains": {"alpha": 0.7}})
     assert scn.gains.alpha.shape == (3, 4) and np.all(np.asarray(scn.gains.alpha) == 0.7)
 
 

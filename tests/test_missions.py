@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 import quadswitch_jax as qs
-from quadswitch_jax import io, scenarios
+from quadswitch_jax.sim import scenario_files
+from quadswitch_jax.sim import scenarios
 from quadswitch_jax.core import profiles
 from quadswitch_jax.core.disturbance import disturbance, reference
 from quadswitch_jax.core.profiles import HOLD, LINEAR, QUINTIC
@@ -185,7 +186,7 @@ TWO_PULSE_YAW = """{"disturbance": {"pulse_height": 0,
 
 
 def test_two_pulse_yaw_disturbance_from_scenario_json():
-    scn, _ = io.apply_overrides(qs.paper_scenario(), qs.paper_config(), json.loads(TWO_PULSE_YAW))
+    scn, _ = scenario_files.apply_overrides(qs.paper_scenario(), qs.paper_config(), json.loads(TWO_PULSE_YAW))
     qs.validate_scenario(scn)
     assert scn.disturbance.window_height.shape == (2, 4)
     for t in np.linspace(0.0, 60.0, 1201):
@@ -193,27 +194,27 @@ def test_two_pulse_yaw_disturbance_from_scenario_json():
         hand = np.array([0.05 * np.sin(0.5 * t), 0.0, 0.0, 1e-4 * on])
         np.testing.assert_allclose(disturbance(scn.disturbance, t), hand, rtol=1e-12, atol=1e-18)
     # the resolved scenario writes the tables and reads them back; empty ones are left out
-    d = io.scenario_to_dict(scn)
+    d = scenario_files.scenario_to_dict(scn)
     assert d["disturbance"]["window_start"] == [15.0, 35.0] and "gust_std" not in d["disturbance"]
-    back, _ = io.apply_overrides(qs.paper_scenario(), qs.paper_config(), json.loads(json.dumps(d)))
+    back, _ = scenario_files.apply_overrides(qs.paper_scenario(), qs.paper_config(), json.loads(json.dumps(d)))
     jax.tree.map(np.testing.assert_array_equal, back, scn)
 
 
 def test_json_tables_take_the_files_shape():
     """A profile table is never broadcast: one knot stays one knot, [] empties a table."""
     one = {"reference": {"knot_time": [5.0], "knot_value": [[1.0, 0, 0, 0]], "segment_kind": []}}
-    scn, _ = io.apply_overrides(qs.paper_scenario(), qs.paper_config(), one)
+    scn, _ = scenario_files.apply_overrides(qs.paper_scenario(), qs.paper_config(), one)
     assert scn.reference.knot_time.shape == (1,) and scn.reference.segment_kind.shape == (0,)
     assert scn.reference.segment_kind.dtype == jnp.int32
     qs.validate_scenario(scn)
     np.testing.assert_allclose(reference(scn.reference, 0.0)[0], [3.0, 0, 0, 0])  # 2 + sin(0) + the knot's 1
     base = scenarios.vertical_operation_scenario()
-    empty, _ = io.apply_overrides(base, qs.paper_config(), {"disturbance": {"gust_std": [], "gust_time_scale": [],
+    empty, _ = scenario_files.apply_overrides(base, qs.paper_config(), {"disturbance": {"gust_std": [], "gust_time_scale": [],
                                                                             "gust_seed": []}})
     assert empty.disturbance.gust_std.shape == (0, 4)
     qs.validate_scenario(empty)
     # a broadcast field still broadcasts
-    scn, _ = io.apply_overrides(qs.paper_scenario(), qs.paper_config(), {"reference": {"offset": 1.0}})
+    scn, _ = scenario_files.apply_overrides(qs.paper_scenario(), qs.paper_config(), {"reference": {"offset": 1.0}})
     assert scn.reference.offset.shape == (4,)
 
 
@@ -303,8 +304,8 @@ def test_vertical_operation_preset_with_rotors_does_not_saturate():
 
 
 def test_preset_json_is_the_python_preset():
-    path = Path(scenarios.__file__).parent / "presets" / "vertical_operation.json"
-    scn, config = io.apply_overrides(qs.paper_scenario(), qs.paper_config(), io.load_json(path))
+    path = Path(qs.__file__).parent / "presets" / "vertical_operation.json"
+    scn, config = scenario_files.apply_overrides(qs.paper_scenario(), qs.paper_config(), scenario_files.load_json(path))
     want, want_config = scenarios.PRESETS["vertical_operation"]()
     assert config == want_config
     assert jax.tree.structure(scn) == jax.tree.structure(want)
@@ -341,5 +342,5 @@ def test_scenario_file_examples_of_the_docs_validate():
     files = [b for b in blocks if "params" not in b]
     assert len(files) >= 3
     for b in files:
-        scn, _ = io.apply_overrides(qs.paper_scenario(), qs.paper_config(), b)
+        scn, _ = scenario_files.apply_overrides(qs.paper_scenario(), qs.paper_config(), b)
         qs.validate_scenario(scn)

@@ -82,7 +82,7 @@ def test_resume_refuses_foreign_truncated_and_corrupted_chunks(tmp_path, referen
     refused(rf"{name}: column max_e_z_m fails its checksum")
     short = {"columns": {k[2:]: v[:5] for k, v in data.items() if k.startswith("c/")},
              "arrays": {k[2:]: v[:5] for k, v in data.items() if k.startswith("a/")}}
-    runner._write_chunk(a / "chunks" / name, short, header["identity"], 2, 32, 48)  # consistent header, 5 rows
+    runner.write_chunk(a / "chunks" / name, short, header["identity"], 2, 32, 48)  # consistent header, 5 rows
     refused(rf"{name}: column \w+ has \(5,\) rows, expected 16 \(truncated\)")
     (a / "chunks" / name).write_bytes(good)
     (a / "chunks" / "chunk_000004.npz").unlink()

@@ -11,7 +11,7 @@ import pytest
 import quadswitch_jax as qs
 from quadswitch_jax.realism.actuation import mix
 from quadswitch_jax.realism.lateral import tilt_reference
-from quadswitch_jax.scenarios import realistic_sensors
+from quadswitch_jax.sim.scenarios import realistic_sensors
 
 
 def run(scn, t_final=8.0, save_every=20, **options):
@@ -91,7 +91,7 @@ def test_accel_delay_line_holds_the_previous_measurements(paper):
 
 
 def test_the_controller_reads_the_oldest_entry_of_the_delay_line(paper):
-    from quadswitch_jax.core.rollout import derive, initial_state, step
+    from quadswitch_jax.sim.rollout import derive, initial_state, step
 
     cfg = qs.paper_config(accel_delay=2)
     derived = derive(paper, cfg.dt)
@@ -243,7 +243,7 @@ def test_rigid_body_plant_agrees_with_the_paper_plant_at_small_angles(paper):
 def test_bad_options_are_refused_before_tracing(paper, change, options, match, monkeypatch):
     import sys
 
-    ro = sys.modules["quadswitch_jax.core.rollout"]  # the package's ``rollout`` attribute is the function
+    ro = sys.modules["quadswitch_jax.sim.rollout"]  # the package's ``rollout`` attribute is the function
 
     def no_trace(*a, **k):
         raise AssertionError("traced before validation")

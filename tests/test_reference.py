@@ -167,7 +167,7 @@ PAPER_EVENTS = [(8.0, "switch 1 -> 2"), (11.0, "switch 2 -> 3"), (20.0, "yaw pul
 
 
 def _paper_mode(t):
-    return [0, 1, 2, 1, 0][int(np.searchsorted(qs.scenarios.PAPER_SWITCH_TIMES, t + 1e-12, side="right"))]
+    return [0, 1, 2, 1, 0][int(np.searchsorted(qs.sim.scenarios.PAPER_SWITCH_TIMES, t + 1e-12, side="right"))]
 
 
 @pytest.mark.parametrize("event, what", PAPER_EVENTS, ids=[w for _, w in PAPER_EVENTS])
@@ -183,7 +183,7 @@ def test_paper_scenario_matches_the_reference_across_every_switch_and_the_yaw_pu
     the match rests on."""
     result, config = paper_run
     dt, every = config.dt, config.save_every
-    assert qs.scenarios.PAPER_SWITCH_TIMES == (8.0, 11.0, 30.0, 45.0) and PRM["m"][_paper_mode(46.0)] == 1.5
+    assert qs.sim.scenarios.PAPER_SWITCH_TIMES == (8.0, 11.0, 30.0, 45.0) and PRM["m"][_paper_mode(46.0)] == 1.5
     t = np.asarray(result.trajectory.t)
     i0 = int(np.argmin(np.abs(t - (event - 0.2))))
     st = jax.tree.map(np.asarray, result.trajectory.state)

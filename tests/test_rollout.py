@@ -40,7 +40,7 @@ def test_paper_scenario_bounded_small_errors(paper_run):
     t, e = np.asarray(result.trajectory.t), np.asarray(result.trajectory.error)
     # z after each switch: the z loop is overdamped in every phase ((D_z K2)^2 > 4 m D_z K1), so |e_z| moves
     # monotonically from one phase's offset to the next's, within the quasi-static slack
-    for ts, before, after in zip(qs.scenarios.PAPER_SWITCH_TIMES, PHASES, PHASES[1:]):
+    for ts, before, after in zip(qs.sim.scenarios.PAPER_SWITCH_TIMES, PHASES, PHASES[1:]):
         w = (t >= ts) & (t < ts + 5)
         bound = max(abs(z_offset(before)), abs(z_offset(after))) + Z_SLACK
         assert np.abs(e[w, 0]).max() <= bound, (ts, np.abs(e[w, 0]).max(), bound)
@@ -172,7 +172,7 @@ def test_diverging_variant_is_flagged_frozen_and_isolated():
 
 def test_controller_schedule_separate_from_plant():
     scn = qs.paper_scenario()
-    delayed = qs.make_schedule(np.array(qs.scenarios.PAPER_SWITCH_TIMES) + 0.3, qs.scenarios.PAPER_SUBSYSTEMS)
+    delayed = qs.make_schedule(np.array(qs.sim.scenarios.PAPER_SWITCH_TIMES) + 0.3, qs.sim.scenarios.PAPER_SUBSYSTEMS)
     never = qs.make_schedule([], [1])
     config = qs.paper_config(t_final=15.0, save_every=10)
     nominal = qs.simulate(scn, config)

@@ -332,7 +332,7 @@ def test_wilson_interval_and_chunk_sizing():
     assert sw.block_width_for_budget(base, spec, 4, 64 * per, "cpu") == 16  # 256 -> 16: 4 x 16 x per fits
     assert sw.chunk_size_for_budget(base, spec, 4, 64 * per, "cpu") == 64 and sw.chunk_size_for_budget(base, spec, 4, 1, "cpu") == 4
     # the estimate's hand-counted carry (state and sweep metrics) is at least the real one
-    from quadswitch_jax.core.rollout import initial_state
+    from quadswitch_jax.sim.rollout import initial_state
     from quadswitch_jax.sweep.runner import _floats_in
 
     config = qs.paper_config()

@@ -36,7 +36,7 @@ def _brute_force_adt_ok(times, adt, n0, t_end):
 
 
 def test_schedule_adt_and_definition1():
-    times = np.array(qs.scenarios.PAPER_SWITCH_TIMES)
+    times = np.array(qs.sim.scenarios.PAPER_SWITCH_TIMES)
     assert qs.schedule_average_dwell_time(times, 2) == pytest.approx(18.5)  # (45 - 8) / (4 - 2)
     assert qs.schedule_average_dwell_time(times, 1) == pytest.approx(3.0)  # 11 - 8
     assert qs.satisfies_definition1(times, 18.5, 2) and not qs.satisfies_definition1(times, 18.6, 2)

@@ -22,10 +22,11 @@ import numpy as np
 import pytest
 
 import quadswitch_jax as qs
-from quadswitch_jax import io, tune
+from quadswitch_jax import tune
+from quadswitch_jax.sim import scenario_files
 from quadswitch_jax import sweep as sw
 from quadswitch_jax.cli import main as cli_main
-from quadswitch_jax.scenarios import realistic_sensors
+from quadswitch_jax.sim.scenarios import realistic_sensors
 
 # 0.6 s at 2 ms: 300 steps, switches 1 -> 2 -> 3 inside the horizon (every subsystem's gains matter).
 GRAD_CONFIG = tune.tune_config(t_final=0.6, dt=2e-3)
@@ -217,7 +218,7 @@ MISSION_CONFIG = qs.paper_config(t_final=3.0, dt=2e-3, metrics_start=0.5)
 
 def short_mission():
     """The short mission's scenario, as ``quadswitch ... --scenario`` loads the file of ``MISSION``."""
-    return io.apply_overrides(qs.paper_scenario(), qs.paper_config(), MISSION)[0]
+    return scenario_files.apply_overrides(qs.paper_scenario(), qs.paper_config(), MISSION)[0]
 
 
 def mission_spec():
@@ -351,7 +352,7 @@ def test_noise_headroom_against_sampled_noise_and_finite_differences():
     commands are m g / 4 per rotor; its gradient in the gains against central differences (float64)."""
     from quadswitch_jax.controllers import CONTROLLERS
     from quadswitch_jax.controllers.base import Measurement
-    from quadswitch_jax.core.rollout import derive
+    from quadswitch_jax.sim.rollout import derive
     from quadswitch_jax.realism.actuation import unmix
 
     base, config = qs.paper_scenario(), qs.paper_config()
@@ -524,7 +525,7 @@ def test_cli_tune_on_the_mission_writes_the_verdict(tuned):
     for name in ("loss_curves.png", "tracking_before_after.png", "evaluation.png", "checkpoint.npz"):
         assert (out / name).stat().st_size > 0
     paper = qs.paper_scenario()
-    gains = io.load_gains(out / "tuned_gains.json", paper.gains)  # the `quadswitch simulate --gains` path
+    gains = scenario_files.load_gains(out / "tuned_gains.json", paper.gains)  # the `quadswitch simulate --gains` path
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
         qs.validate_scenario(dataclasses.replace(paper, gains=gains))  # K1, K2, Q, D > 0; (9e); (9f)
@@ -551,7 +552,7 @@ def _quantiles(columns: dict, name: str) -> dict:
 
 def test_tuned_gains_file_reproduces_the_verdict(tuned, mission_file):
     """``evaluation.json`` against an independent re-sweep: the tuned gains reloaded from ``tuned_gains.json``
-    through ``io.load_scenario(scenario, gains)`` (the path of ``quadswitch simulate/sweep --gains``) and the
+    through ``scenario_files.load_scenario(scenario, gains)`` (the path of ``quadswitch simulate/sweep --gains``) and the
     base gains, each swept with ``run_sweep`` over the verdict's variants (its n and seed, the tuner's
     default spec, the mission's config); every quantile, bound and pass/fail of the verdict recomputed from
     the columns with the rule of docs (q50 and q99 may rise by 5 % or the floor of 1e-3 deg; no more
@@ -560,8 +561,8 @@ def test_tuned_gains_file_reproduces_the_verdict(tuned, mission_file):
     tiny tune's ideal guards must hold."""
     out, _ = tuned
     ev = json.loads((out / "evaluation.json").read_text())
-    base, config = io.load_scenario(mission_file)
-    tuned_scn, tuned_config = io.load_scenario(mission_file, out / "tuned_gains.json")
+    base, config = scenario_files.load_scenario(mission_file)
+    tuned_scn, tuned_config = scenario_files.load_scenario(mission_file, out / "tuned_gains.json")
     assert tuned_config == config == MISSION_CONFIG
     for a, b in zip(jax.tree.leaves(base), jax.tree.leaves(short_mission()), strict=True):  # the library tests' mission
         assert jax.typeof(a) == jax.typeof(b) and np.array_equal(a, b)
@@ -644,11 +645,11 @@ def test_tune_a_baseline_alike_and_its_gains_file(mission_file, tmp_path):
     data = json.loads((out / "tuned_gains.json").read_text())
     assert data["controller"] == "pd" and set(data["baseline"]) >= {"kp", "kd", "ki"} and "gains" not in data
     assert data["tune"]["leaves"] == ["kp", "kd"] and data["tune"]["verdict"] is None
-    scn, _ = io.load_scenario(None, out / "tuned_gains.json")
+    scn, _ = scenario_files.load_scenario(None, out / "tuned_gains.json")
     assert not np.allclose(np.asarray(scn.baseline.kp), 120.0) and np.all(np.asarray(scn.baseline.kp) > 0)
-    io.check_gains_file_controller(out / "tuned_gains.json", "pd")
+    scenario_files.check_gains_file_controller(out / "tuned_gains.json", "pd")
     with pytest.raises(ValueError, match="does not read"):  # baseline gains for the adaptive law: refused, not ignored
-        io.check_gains_file_controller(out / "tuned_gains.json", "switched_adaptive")
+        scenario_files.check_gains_file_controller(out / "tuned_gains.json", "switched_adaptive")
 
 
 def test_resume_continues_exactly(tuned, tmp_path):
@@ -767,7 +768,7 @@ def test_pareto_front_points_are_loadable_and_non_dominated(mission_file, tmp_pa
     rows = json.loads((out / "pareto.json").read_text())
     assert [r["thrust_weight"] for r in rows] == [0.0, 0.01] and any(r["on_front"] for r in rows)
     for r in rows:  # each point: a gains file simulate can load, judged by its own held-out sweep
-        scn, _ = io.load_scenario(None, r["gains_file"])
+        scn, _ = scenario_files.load_scenario(None, r["gains_file"])
         assert np.all(np.asarray(scn.gains.k1) > 0)
         ev = json.loads((Path(r["gains_file"]).parent / "evaluation.json").read_text())
         assert ev["n_variants"] == 8

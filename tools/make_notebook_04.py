@@ -31,7 +31,7 @@ CELLS = [
         "import quadswitch_jax as qs\n"
         "from quadswitch_jax import sweep\n"
         "from quadswitch_jax.sweep import compare, plots as sweep_plots\n"
-        "from quadswitch_jax.scenarios import realistic_sensors\n\n"
+        "from quadswitch_jax.sim.scenarios import realistic_sensors\n\n"
         "warnings.simplefilter('ignore', qs.PhysicalPlausibilityWarning)  # the paper's phases 2 and 3\n"
         "T_FINAL = float(os.environ.get('QUADSWITCH_T_FINAL', '60'))\n"
         "N = int(os.environ.get('QUADSWITCH_SWEEP_N', '32' if 'QUADSWITCH_T_FINAL' in os.environ else '1000'))\n"

@@ -1,7 +1,7 @@
 """Design analysis from the differentiable closed-loop step: sampled-data stability, margins, a report.
 
 For a scenario, a ``SimConfig`` and a payload phase sigma (0-based here, 1-based in reports), the
-analysis linearises the project's own one-step map x_{k+1} = F(x_k) (:func:`quadswitch_jax.core.rollout.step`,
+analysis linearises the project's own one-step map x_{k+1} = F(x_k) (:func:`quadswitch_jax.sim.rollout.step`,
 so every controller, plant, actuation and sensor option the config builds) about a hover trim, with
 ``jax.jacfwd`` on the flat state vector, and reads off the sampled closed loop's modes, its spectral
 radius, the largest stable control period, the steady error and the ADT threshold (10). Method and
@@ -13,8 +13,9 @@ assumptions: docs/analysis.md; equations: docs/model.md.
   :func:`spectral_radius` (differentiable), :func:`stability_edge` (bisection in dt),
   :func:`simulated_edge` (the edge by simulation, from a settled hover);
 * :mod:`~quadswitch_jax.analysis.report` -- :func:`design_report` -> :class:`DesignReport`
-  (``to_json``, ``to_markdown``), :func:`save_figures`, :func:`stability_warning`;
-* :mod:`~quadswitch_jax.analysis.command` -- ``quadswitch analyze`` (``add_arguments``, ``analyze_main``).
+  (``to_json``, ``to_markdown``), :func:`save_figures`;
+* :mod:`~quadswitch_jax.analysis.warning` -- :func:`stability_warning` (before every run), :func:`visited_phases`;
+* ``quadswitch analyze`` (its options and ``analyze_main``) is :mod:`quadswitch_jax.cli.analyze`.
 """
 
 from quadswitch_jax.analysis.jacobian import Linearization, Mode, StateLayout, linearize, modes, state_layout
@@ -33,8 +34,6 @@ from quadswitch_jax.analysis.report import (
     PhaseReport,
     design_report,
     save_figures,
-    stability_warning,
-    visited_phases,
 )
 from quadswitch_jax.analysis.trim import (
     ADAPTIVE_OPTIONS,
@@ -44,6 +43,7 @@ from quadswitch_jax.analysis.trim import (
     settle_run,
     trim_point,
 )
+from quadswitch_jax.analysis.warning import stability_warning, visited_phases
 
 __all__ = [
     "ADAPTIVE_OPTIONS", "DEFAULT_DT_BOUNDS", "DISTURBANCE_OPTIONS", "DesignReport", "Linearization", "Mode",

@@ -1,7 +1,7 @@
 """The Jacobian of the closed loop's one-step map and its modes (the margins built on them, spectral radius and
 stability edge in dt, are :mod:`quadswitch_jax.analysis.stability`).
 
-The map is the project's own :func:`quadswitch_jax.core.rollout.step` with the given ``SimConfig`` (any
+The map is the project's own :func:`quadswitch_jax.sim.rollout.step` with the given ``SimConfig`` (any
 controller, plant, actuation, sensor, delay or timing option it builds), on the frozen scenario of a
 :class:`~quadswitch_jax.analysis.trim.Trim`: x_{k+1} = F(x_k), sampled at the control instants t_k = k dt.
 Under the default zero-order hold, F samples the state at t_k, evaluates the law (5a), (5b) with
@@ -58,8 +58,8 @@ from quadswitch_jax.analysis.trim import (
     controller_mode,
     trim_point,
 )
-from quadswitch_jax.core.params import Scenario, SimConfig
-from quadswitch_jax.core.rollout import derive, step
+from quadswitch_jax.sim.params import Scenario, SimConfig
+from quadswitch_jax.sim.rollout import derive, step
 from quadswitch_jax.core.state import AdaptiveState, ClosedLoopState
 
 Q_NAMES = ("z", "phi", "theta", "psi")
@@ -90,7 +90,7 @@ def flat_state(state: ClosedLoopState) -> jax.Array:
 
 
 def flat_step(v, dt, scenario: Scenario, state: ClosedLoopState, config: SimConfig):
-    """F on the full flat vector: one :func:`~quadswitch_jax.core.rollout.step` from the state ``v``.
+    """F on the full flat vector: one :func:`~quadswitch_jax.sim.rollout.step` from the state ``v``.
 
     ``state`` supplies the structure and the non-dynamic leaves (step count, divergence flag, held
     command); ``dt`` (which may be traced) replaces ``config.dt``; ``None`` keeps ``config.dt``.
@@ -103,12 +103,12 @@ def flat_step(v, dt, scenario: Scenario, state: ClosedLoopState, config: SimConf
     return ravel_pytree(_parts(new))[0]
 
 
-def _dt_free(config: SimConfig) -> SimConfig:
+def dt_free_config(config: SimConfig) -> SimConfig:
     """The static config with a placeholder dt (the traced dt replaces it): one compile for every dt."""
     return dataclasses.replace(config, dt=1.0, t_final=1.0)
 
 
-_jac_traced = jax.jit(jax.jacfwd(flat_step), static_argnames=("config",))
+jacobian_traced = jax.jit(jax.jacfwd(flat_step), static_argnames=("config",))
 _step_traced = jax.jit(flat_step, static_argnames=("config",))
 
 
@@ -116,7 +116,7 @@ def full_jacobian(trim: Trim, config: SimConfig, dt: float) -> np.ndarray:
     """dF/dx on the full flat state at the trim, as a float64 NumPy array (jitted; dt traced: one compile
     serves every dt)."""
     v = flat_state(trim.state)
-    return np.asarray(_jac_traced(v, jnp.asarray(dt, v.dtype), trim.scenario, trim.state, config=_dt_free(config)),
+    return np.asarray(jacobian_traced(v, jnp.asarray(dt, v.dtype), trim.scenario, trim.state, config=dt_free_config(config)),
                       np.float64)
 
 
@@ -125,7 +125,7 @@ def full_step(trim: Trim, config: SimConfig, dt: float, v=None) -> np.ndarray:
     v0 = flat_state(trim.state)
     v = v0 if v is None else jnp.asarray(v, v0.dtype)
     return np.asarray(_step_traced(v, jnp.asarray(dt, v0.dtype), trim.scenario, trim.state,
-                                   config=_dt_free(config)), np.float64)
+                                   config=dt_free_config(config)), np.float64)
 
 
 # -------------------------------------------------------------------------------------------- the layout

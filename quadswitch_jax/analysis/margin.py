@@ -2,7 +2,7 @@
 closed loop of a payload phase loses stability (the analysis' own edge, docs/analysis.md).
 
 Two questions, both per phase the plant schedule visits, linearised about hover with the adaptive
-states at (9f) and the disturbance off (as :func:`~quadswitch_jax.analysis.report.stability_warning`):
+states at (9f) and the disturbance off (as :func:`~quadswitch_jax.analysis.warning.stability_warning`):
 
 * :func:`margin_holds` -- is the spectral radius below 1 at every control period of a log grid over
   [dt, factor x dt]? Cheap (a few Jacobians per phase): the tuner asks it of every candidate it would
@@ -18,10 +18,10 @@ import math
 import numpy as np
 
 from quadswitch_jax.analysis.jacobian import checked_layout, radius_function
-from quadswitch_jax.analysis.report import visited_phases
+from quadswitch_jax.analysis.warning import visited_phases
 from quadswitch_jax.analysis.stability import DEFAULT_DT_BOUNDS, search_edge
 from quadswitch_jax.analysis.trim import trim_point
-from quadswitch_jax.core.params import Scenario, SimConfig
+from quadswitch_jax.sim.params import Scenario, SimConfig
 
 
 def _radius(scenario: Scenario, config: SimConfig, sigma: int):

@@ -7,12 +7,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import warnings
 from pathlib import Path
 
 import numpy as np
 
-from quadswitch_jax.analysis.jacobian import Mode, checked_layout, linearize, modes, radius_function, slowest_fastest
+from quadswitch_jax.analysis.jacobian import Mode, linearize, modes, radius_function, slowest_fastest
 from quadswitch_jax.analysis.stability import (
     DEFAULT_DT_BOUNDS,
     SimulatedEdge,
@@ -22,6 +21,7 @@ from quadswitch_jax.analysis.stability import (
     simulated_edge,
     with_crossing,
 )
+from quadswitch_jax.analysis.warning import check_concrete, format_ms
 from quadswitch_jax.analysis.trim import (
     DEFAULT_SETTLE_TIME,
     NULL_OBSERVER,
@@ -34,7 +34,7 @@ from quadswitch_jax.analysis.trim import (
     trim_terms,
 )
 from quadswitch_jax.controllers import CONTROLLERS
-from quadswitch_jax.core.params import PhysicalPlausibilityWarning, Scenario, SimConfig
+from quadswitch_jax.sim.params import Scenario, SimConfig
 from quadswitch_jax.core.state import AdaptiveState, actuated
 from quadswitch_jax.core.switching import (
     DEFAULT_CHATTER_BOUND,
@@ -42,17 +42,10 @@ from quadswitch_jax.core.switching import (
     finite_switch_times,
     schedule_average_dwell_time,
 )
-from quadswitch_jax.core.validation import (
-    validate_config,
-    validate_options,
-    validate_scenario,
-)
 
-WARNING_MARGIN = 0.2
-""":func:`stability_warning` fires when dt > (1 - WARNING_MARGIN) x the predicted edge of a phase."""
 
 ASSUMPTIONS = (
-    "The one-step map is the project's own closed-loop step (core/rollout.py) with the given SimConfig, "
+    "The one-step map is the project's own closed-loop step (sim/rollout.py) with the given SimConfig, "
     "sampled at the control instants t_k = k dt: zero-order hold of the command by default (the law (5a), (5b), "
     "(8) evaluated once per step, the adaptive laws (9) advanced exactly over the held step), the measured q'' "
     "of the previous step (Remark 4) a state of the loop.",
@@ -200,10 +193,6 @@ class DesignReport:
         return _markdown(self)
 
 
-def _ms(t) -> str:
-    return "-" if t is None else f"{t * 1e3:.4g} ms"
-
-
 def _time(t) -> str:
     if t is None:
         return "-"
@@ -212,16 +201,16 @@ def _time(t) -> str:
 
 def _edge_text(edge: StabilityEdge) -> str:
     if edge.status == "unstable_throughout":
-        return f"unstable at {_ms(edge.bounds[0])} already"
+        return f"unstable at {format_ms(edge.bounds[0])} already"
     if edge.status == "stable_throughout":
-        return f"> {_ms(edge.bounds[1])} (stable on the whole bracket)"
-    text = f"{_ms(edge.dt_edge)}"
+        return f"> {format_ms(edge.bounds[1])} (stable on the whole bracket)"
+    text = f"{format_ms(edge.dt_edge)}"
     if edge.crossing_axis is not None:
         lam = edge.crossing_eigenvalue
         where = "through -1" if lam.real < 0 and abs(lam.imag) < 1e-9 else f"at lambda = {lam.real:.3g}{lam.imag:+.3g}i"
         text += f" ({edge.crossing_axis} mode {where})"
     if edge.regained_at is not None:
-        text += f" (stable again at {_ms(edge.regained_at)})"
+        text += f" (stable again at {format_ms(edge.regained_at)})"
     return text
 
 
@@ -235,7 +224,7 @@ def _markdown(r: DesignReport) -> str:
     c = r.config
     lines = [f"# Design report: {c['controller']} controller, {c['plant']} plant, {c['actuation']} actuation",
              "",
-             f"Sampled closed loop at dt = {_ms(c['dt'])} ({c['timing']} timing, {c['integrator']} plant integrator, "
+             f"Sampled closed loop at dt = {format_ms(c['dt'])} ({c['timing']} timing, {c['integrator']} plant integrator, "
              f"{c['substeps']} substep(s)), {r.dtype}. Trim: hover on q_d(t = {r.t_trim:g} s) with the registry's "
              f"static error, zero rates; disturbance {'off' if r.disturbance == 'off' else 'held at d(t_trim)'}. "
              f"Adaptive states: {r.adaptive}; "
@@ -261,8 +250,8 @@ def _markdown(r: DesignReport) -> str:
                   "|---|---|---|"]
         for p in r.phases:
             if p.simulated is not None:
-                lines.append(f"| {p.phase} | {_edge_text(p.edge)} | {_ms(p.simulated.dt_stable)} / "
-                             f"{_ms(p.simulated.dt_unstable)} |")
+                lines.append(f"| {p.phase} | {_edge_text(p.edge)} | {format_ms(p.simulated.dt_stable)} / "
+                             f"{format_ms(p.simulated.dt_unstable)} |")
     for p in r.phases:
         lines += ["", f"## Phase {p.phase}", ""]
         z, phi, theta, psi = p.trim_q
@@ -276,10 +265,10 @@ def _markdown(r: DesignReport) -> str:
         if p.settled_error_z_m is not None:
             lines.append(f"Settling run: e_z at its end = {p.settled_error_z_m * 100:.4g} cm"
                          f"{' (DIVERGED)' if p.settled_diverged else ''}.")
-        lines.append(f"{p.n_states} states; spectral radius {p.spectral_radius:.6g} at dt = {_ms(p.dt_s)}; "
+        lines.append(f"{p.n_states} states; spectral radius {p.spectral_radius:.6g} at dt = {format_ms(p.dt_s)}; "
                      f"{p.n_deadbeat} deadbeat eigenvalue(s); predicted largest stable dt {_edge_text(p.edge)} "
-                     f"(bracket {_ms(p.edge.bounds[0])} .. {_ms(p.edge.bounds[1])}"
-                     f"{'' if p.edge.dt_unstable is None else f', unstable at {_ms(p.edge.dt_unstable)}'}).")
+                     f"(bracket {format_ms(p.edge.bounds[0])} .. {format_ms(p.edge.bounds[1])}"
+                     f"{'' if p.edge.dt_unstable is None else f', unstable at {format_ms(p.edge.dt_unstable)}'}).")
         for n in p.notes:
             lines.append(f"Note: {n}")
         lines += ["", "| lambda | abs | tau | 2 % settle | freq (rad/s) | axis (share) | largest eigenvector "
@@ -298,29 +287,12 @@ def _markdown(r: DesignReport) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _check_concrete(scenario: Scenario, config: SimConfig) -> list[str]:
-    """Validate a concrete scenario and config (ValueError); non-physical inertias come back as notes."""
-    validate_config(config)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", PhysicalPlausibilityWarning)
-        validate_scenario(scenario)
-    validate_options(scenario, config)
-    return [str(w.message) for w in caught if issubclass(w.category, PhysicalPlausibilityWarning)]
-
-
 def check_adaptive_state(adaptive: AdaptiveState, n: int) -> None:
     """Shapes and finiteness of an explicit ``AdaptiveState`` for N subsystems (ValueError naming it)."""
     for name, shape in (("theta_hat", (n, 4)), ("zeta", (n,)), ("gamma", (n,))):
         value = np.asarray(getattr(adaptive, name), np.float64)
         if value.shape != shape or not np.all(np.isfinite(value)):
             raise ValueError(f"adaptive.{name} must be finite with shape {shape}; got shape {value.shape}")
-
-
-def visited_phases(scenario: Scenario, config: SimConfig) -> list[int]:
-    """The 0-based phases the plant schedule holds before ``config.t_final``, sorted."""
-    times = finite_switch_times(scenario.plant_schedule, config.t_final)
-    modes_ = np.asarray(scenario.plant_schedule.modes).reshape(-1)
-    return sorted({int(m) for m in modes_[: times.size + 1]})
 
 
 def _adaptive_text(adaptive, controller, settle_time: float, config: SimConfig) -> str:
@@ -332,7 +304,7 @@ def _adaptive_text(adaptive, controller, settle_time: float, config: SimConfig) 
     if adaptive == "initial":
         return "initial values (9f)"
     if adaptive == "settled":
-        return f"settled: the end of a {settle_time:g} s constant-phase run from the trim at dt = {_ms(config.dt)}"
+        return f"settled: the end of a {settle_time:g} s constant-phase run from the trim at dt = {format_ms(config.dt)}"
     return f"the end of the scenario's own run ({config.t_final:g} s, its schedule)"
 
 
@@ -358,7 +330,7 @@ def design_report(scenario: Scenario, config: SimConfig, *, sigmas=None, adaptiv
         simulate_edges: also find the edge by simulation from a settled hover (:func:`simulated_edge`).
         top: eigenvector components named per mode.
     """
-    notes = _check_concrete(scenario, config)
+    notes = check_concrete(scenario, config)
     n = scenario.n_subsystems
     check_sigma(scenario, 0)
     sigmas = list(range(n)) if sigmas is None else [check_sigma(scenario, s, "sigmas") for s in sigmas]
@@ -372,7 +344,7 @@ def design_report(scenario: Scenario, config: SimConfig, *, sigmas=None, adaptiv
         check_adaptive_state(adaptive, n)
     run_end = None
     if controller.adaptive and adaptive == "run_end":
-        from quadswitch_jax.core.rollout import rollout_jit
+        from quadswitch_jax.sim.rollout import rollout_jit
 
         full = dataclasses.replace(config, save_every=config.n_steps)
         final = rollout_jit(scenario, config=full, observer=NULL_OBSERVER).final
@@ -445,44 +417,6 @@ def design_report(scenario: Scenario, config: SimConfig, *, sigmas=None, adaptiv
         adt=adt, phases=phases, assumptions=list(ASSUMPTIONS), notes=notes)
 
 
-def stability_warning(scenario: Scenario, config: SimConfig, *, margin: float = WARNING_MARGIN) -> str | None:
-    """A one-line warning when ``config.dt`` is beyond the predicted sampled-data stability edge of a phase
-    the plant schedule visits before ``t_final``, or within ``margin`` (20 %) of it; ``None`` otherwise.
-
-    The edge of each phase is that of :func:`design_report` with the adaptive states frozen at their
-    initial values (9f) (no run needed) and the disturbance off: linearised about the hover trim. Costs
-    one compile of the Jacobian (about a second) plus ~60 Jacobians per phase. Validates the
-    scenario and config first (``ValueError``); one unbatched scenario (pass a sweep's base scenario).
-    """
-    _check_concrete(scenario, config)
-    check_sigma(scenario, 0, "scenario")
-    if not (isinstance(margin, (int, float)) and 0 <= margin < 1):
-        raise ValueError(f"margin must lie in [0, 1); got {margin!r}")
-    dt = float(config.dt)
-    bounds = (min(DEFAULT_DT_BOUNDS[0], dt / 10.0), max(DEFAULT_DT_BOUNDS[1], 2.0 * dt))
-    worst = None
-    for sigma in visited_phases(scenario, config):
-        trim = trim_point(scenario, config, sigma, adaptive="initial")
-        layout, _ = checked_layout(trim, config, sigma, include_adaptive=False, dt=dt)
-        edge = search_edge(radius_function(trim, config, layout), bounds, rtol=1e-3)
-        limit = 0.0 if edge.dt_edge is None else edge.dt_edge
-        ratio = math.inf if limit == 0.0 else dt / limit
-        if worst is None or ratio > worst[0]:
-            worst = (ratio, sigma, edge)
-    ratio, sigma, edge = worst
-    where = "linearised about hover with the adaptive states at (9f); quadswitch analyze, docs/analysis.md"
-    if edge.status == "unstable_throughout":
-        return (f"the sampled closed loop of payload phase {sigma + 1} is predicted unstable at every control period "
-                f">= {_ms(edge.bounds[0])} ({where}); dt = {_ms(dt)} will likely diverge")
-    if ratio > 1.0:
-        return (f"control period dt = {_ms(dt)} is beyond the predicted stability edge of payload phase {sigma + 1} "
-                f"({_ms(edge.dt_edge)}; {where}): the run will likely diverge")
-    if ratio > 1.0 - margin:
-        return (f"control period dt = {_ms(dt)} is within {margin * 100:g} % of the predicted stability edge of "
-                f"payload phase {sigma + 1} ({_ms(edge.dt_edge)}; {where})")
-    return None
-
-
 def save_figures(report: DesignReport, out_dir) -> list[Path]:
     """One PNG per phase, ``eigenvalues_phase<k>.png``: the eigenvalues in the complex plane against the
     unit circle (left) and a close-up of the neighbourhood of z = 1 where the slow modes sit (right)."""
@@ -501,7 +435,7 @@ def save_figures(report: DesignReport, out_dir) -> list[Path]:
         for ax, zoom in zip(axes, (False, True)):
             ax.plot(circle.real, circle.imag, color="0.6", lw=1, label="|z| = 1")
             ax.scatter(lam.real, lam.imag, s=22, marker="x", color="C3" if p.spectral_radius >= 1 else "C0",
-                       label=f"eigenvalues (dt = {_ms(p.dt_s)})")
+                       label=f"eigenvalues (dt = {format_ms(p.dt_s)})")
             ax.axhline(0, color="0.85", lw=0.8)
             ax.axvline(0, color="0.85", lw=0.8)
             ax.set_xlabel("Re lambda")

@@ -18,8 +18,8 @@ from jax import lax
 
 from quadswitch_jax.analysis.jacobian import (
     StateLayout,
-    _dt_free,
-    _jac_traced,
+    dt_free_config,
+    jacobian_traced,
     checked_layout,
     flat_state,
     full_jacobian,
@@ -37,8 +37,8 @@ from quadswitch_jax.analysis.trim import (
     settle_run,
     trim_point,
 )
-from quadswitch_jax.core.params import Scenario, SimConfig
-from quadswitch_jax.core.rollout import derive, step
+from quadswitch_jax.sim.params import Scenario, SimConfig
+from quadswitch_jax.sim.rollout import derive, step
 from quadswitch_jax.core.state import actuated
 
 # -------------------------------------------------------------------------- differentiable spectral radius
@@ -94,7 +94,7 @@ def spectral_radius(scenario: Scenario, config: SimConfig, sigma: int, *, dt: fl
                       settle_time=settle_time)
     layout = state_layout(trim.state, config, sigma, include_adaptive=include_adaptive)
     v = flat_state(trim.state)
-    j = _jac_traced(v, jnp.asarray(dt, v.dtype), trim.scenario, trim.state, config=_dt_free(config))
+    j = jacobian_traced(v, jnp.asarray(dt, v.dtype), trim.scenario, trim.state, config=dt_free_config(config))
     kept = jnp.asarray(layout.kept)
     j = j[kept][:, kept]
     if method == "eig":
@@ -305,7 +305,7 @@ def simulated_edge(scenario: Scenario, config: SimConfig, sigma: int, *, settle_
     grid = np.geomspace(lo, hi, n_grid)
     stable, unstable = None, None
     for _ in range(rounds):
-        ratio, diverged = _restarts(jnp.asarray(grid, dtype), frozen, start, config=_dt_free(config),
+        ratio, diverged = _restarts(jnp.asarray(grid, dtype), frozen, start, config=dt_free_config(config),
                                     n_steps=n_steps)
         bad = np.asarray(diverged) | ~(np.asarray(ratio, np.float64) <= growth)
         if not bad.any():  # only in the first round: the refined grids end at a known unstable dt

@@ -42,8 +42,8 @@ from quadswitch_jax.controllers import CONTROLLERS, Measurement, PIDState
 from quadswitch_jax.core.disturbance import disturbance as _disturbance
 from quadswitch_jax.core.disturbance import reference as _reference
 from quadswitch_jax.core.metrics import Observer
-from quadswitch_jax.core.params import Scenario, SimConfig
-from quadswitch_jax.core.rollout import derive, initial_state, rollout_jit
+from quadswitch_jax.sim.params import Scenario, SimConfig
+from quadswitch_jax.sim.rollout import derive, initial_state, rollout_jit
 from quadswitch_jax.core.state import (
     AdaptiveState,
     ClosedLoopState,
@@ -215,7 +215,7 @@ def settle_run(scenario: Scenario, config: SimConfig, sigma: int, *, t_trim: flo
     (for the adaptive laws (9): the initial values (9f)) and holds phase ``sigma``, the frozen
     reference and disturbance (:func:`frozen_scenario`). Its final adaptive gains are the
     ``adaptive="settled"`` values; its final plant state is where a restart (the simulated stability
-    edge) begins. Unvalidated and traceable (it is a :func:`~quadswitch_jax.core.rollout.rollout`).
+    edge) begins. Unvalidated and traceable (it is a :func:`~quadswitch_jax.sim.rollout.rollout`).
     """
     frozen = frozen_scenario(scenario, sigma, t_trim=t_trim, disturbance=disturbance)
     e_star = static_error(frozen, config, sigma)

@@ -40,9 +40,9 @@ def merge_main(args, argv) -> dict:
 
     from quadswitch_jax.cli.sweep import merge_into
     from quadswitch_jax.sweep import MANIFEST
-    from quadswitch_jax.sweep.shards import _shard_dirs
+    from quadswitch_jax.sweep.shards import list_shard_dirs
 
-    first = _shard_dirs(args.dirs)[0] / MANIFEST
+    first = list_shard_dirs(args.dirs)[0] / MANIFEST
     try:
         dtype = json.loads(first.read_text()).get("dtype")
     except (OSError, ValueError, AttributeError) as err:

@@ -1,5 +1,5 @@
 """Command-line options shared by ``simulate``, ``sweep`` and ``tune``: controller, plant, sensors,
-actuation, outer loop, integrator and controller rate (:class:`~quadswitch_jax.core.params.SimConfig` fields)."""
+actuation, outer loop, integrator and controller rate (:class:`~quadswitch_jax.sim.params.SimConfig` fields)."""
 
 from __future__ import annotations
 
@@ -52,7 +52,7 @@ def controller_names(value) -> list[str]:
 def apply_model_arguments(args, scenario, config, controller: str | None = None):
     """(scenario, config) with the model options of ``args`` applied; ``controller`` overrides ``args.controller``."""
     from quadswitch_jax.core.checks import differs_from_default
-    from quadswitch_jax.scenarios import realistic_sensors
+    from quadswitch_jax.sim.scenarios import realistic_sensors
 
     over = {}
     name = controller if controller is not None else (None if getattr(args, "controller", None) is None
@@ -85,7 +85,7 @@ def apply_model_arguments(args, scenario, config, controller: str | None = None)
     if rate is not None:
         if not (rate > 0 and rate != float("inf")):
             raise ValueError(f"--control-rate must be a finite number > 0 (Hz); got {rate}")
-        from quadswitch_jax.core.validation import validate_config
+        from quadswitch_jax.sim.validation import validate_config
 
         validate_config(config)  # dt and substeps are read below
         step = config.dt / config.substeps  # the integration step (already set from --dt)

@@ -52,15 +52,15 @@ def simulate_main(args, argv) -> dict:
     if args.x64:
         jax.config.update("jax_enable_x64", True)
     import quadswitch_jax as qs
-    from quadswitch_jax import io
+    from quadswitch_jax.sim import scenario_files
     from quadswitch_jax.cli import options as cli_options
 
-    scenario, config = io.load_scenario(args.scenario, args.gains, args.scenario_preset)
+    scenario, config = scenario_files.load_scenario(args.scenario, args.gains, args.scenario_preset)
     overrides = {k: v for k, v in (("t_final", args.t_final), ("dt", args.dt), ("save_every", args.save_every)) if v is not None}
     config = dataclasses.replace(config, **overrides)
     scenario, config = cli_options.apply_model_arguments(args, scenario, config)
     if args.gains is not None:
-        io.check_gains_file_controller(args.gains, config.controller)
+        scenario_files.check_gains_file_controller(args.gains, config.controller)
     chatter = qs.DEFAULT_CHATTER_BOUND if args.chatter_bound is None else args.chatter_bound
 
     qs.validate_config(config)
@@ -88,7 +88,8 @@ def _simulate_into(out: Path, args, argv, scenario, config, chatter, notes, sche
     import numpy as np
 
     import quadswitch_jax as qs
-    from quadswitch_jax import io, plotting
+    from quadswitch_jax import plotting
+    from quadswitch_jax.sim import scenario_files
 
     print(f"quadswitch simulate: {config.controller} controller, {config.plant} plant, {config.actuation} actuation, "
           f"{config.sensors} sensors{', lateral loop' if config.lateral else ''}; "
@@ -139,12 +140,12 @@ def _simulate_into(out: Path, args, argv, scenario, config, chatter, notes, sche
             "python": platform.python_version(),
             "platform": platform.platform(),
             "dtype": "float64" if args.x64 else "float32",
-            "scenario": io.scenario_to_dict(scenario, config),
+            "scenario": scenario_files.scenario_to_dict(scenario, config),
         },
     }
     outdir.write_text(out / "summary.json", json.dumps(summary, indent=1))
     with outdir.atomic_path(out / "trajectory.npz") as tmp:
-        io.save_trajectory(tmp, result.trajectory)
+        scenario_files.save_trajectory(tmp, result.trajectory)
     if not args.no_plots:
         plotting.save_paper_figures(result.trajectory, scenario.disturbance, out, config.metrics_start)
     r, mx = summary["rms_error"], summary["max_abs_error"]

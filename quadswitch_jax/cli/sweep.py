@@ -209,16 +209,17 @@ def _compare(args, argv, names, prepared, out) -> dict:
 
 def _prepare(args, controller):
     import quadswitch_jax as qs
-    from quadswitch_jax import io, sweep
+    from quadswitch_jax import sweep
+    from quadswitch_jax.sim import scenario_files
     from quadswitch_jax.cli.options import apply_model_arguments
 
-    base, config = io.load_scenario(args.scenario, args.gains, args.scenario_preset)
+    base, config = scenario_files.load_scenario(args.scenario, args.gains, args.scenario_preset)
     over = {k: v for k, v in (("t_final", args.t_final), ("dt", args.dt), ("metrics_start", args.transient),
                               ("divergence_bound", args.divergence_bound)) if v is not None}
     config = dataclasses.replace(config, **over)
     base, config = apply_model_arguments(args, base, config, controller)
     if args.gains is not None:
-        io.check_gains_file_controller(args.gains, config.controller)
+        scenario_files.check_gains_file_controller(args.gains, config.controller)
     spec = sweep.load_spec(args.spec) if args.spec is not None else sweep.spec_from_dict(sweep.DEFAULT_SPEC)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)  # warned once, and kept, by the sweep itself
@@ -324,7 +325,7 @@ def _write_results(args, result, out, spec, seed, config, base, plots: bool = Tr
             cfg = dataclasses.replace(config, save_every=max(1, config.n_steps // 2000))
             sweep_plots.save_worst_cases(spec, seed, worst, cfg, base, out, result.columns, first=first)
         summary["worst_variants"] = [first + i for i in worst]
-    outdir.write_text(out / "summary.json", json.dumps(sweep._jsonable(summary), indent=1))
+    outdir.write_text(out / "summary.json", json.dumps(sweep.jsonable(summary), indent=1))
 
 
 def _one_sweep(args, argv, controller, out, prepared=None) -> dict:

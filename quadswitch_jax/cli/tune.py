@@ -152,7 +152,8 @@ def tune_main(args, argv) -> dict:
     configure_host_devices(args.host_devices)  # before any computation creates the backend
 
     import quadswitch_jax as qs
-    from quadswitch_jax import io, sweep
+    from quadswitch_jax import sweep
+    from quadswitch_jax.sim import scenario_files
     from quadswitch_jax.cli.options import apply_model_arguments
 
     settings = _settings(args)  # every input checked before any work
@@ -162,12 +163,12 @@ def tune_main(args, argv) -> dict:
         thrust_weights(args.pareto)  # K >= 2
         if settings.n_test < 1:
             raise ValueError(f"--pareto needs a held-out verdict per point: --n-test must be >= 1; got {settings.n_test}")
-    base, config = io.load_scenario(args.scenario, args.gains, args.scenario_preset)
+    base, config = scenario_files.load_scenario(args.scenario, args.gains, args.scenario_preset)
     over = {k: v for k, v in (("t_final", args.t_final), ("dt", args.dt), ("metrics_start", args.transient)) if v is not None}
     config = dataclasses.replace(config, **over)
     base, config = apply_model_arguments(args, base, config)
     if args.gains is not None:
-        io.check_gains_file_controller(args.gains, config.controller)
+        scenario_files.check_gains_file_controller(args.gains, config.controller)
     spec = sweep.load_spec(args.spec) if args.spec is not None else None
     qs.validate_config(config)
     with warnings.catch_warnings():
@@ -176,10 +177,10 @@ def tune_main(args, argv) -> dict:
         qs.validate_options(base, config)
         from quadswitch_jax.controllers import CONTROLLERS
         from quadswitch_jax.tune.loop import check_pools
-        from quadswitch_jax.tune.reparam import TUNABLE_BY_GROUP, _check_leaves
+        from quadswitch_jax.tune.reparam import TUNABLE_BY_GROUP, check_leaves
 
         if settings.leaves is not None:  # a typo refused before the pools are drawn
-            _check_leaves(settings.leaves, TUNABLE_BY_GROUP[CONTROLLERS[config.controller].gains_group])
+            check_leaves(settings.leaves, TUNABLE_BY_GROUP[CONTROLLERS[config.controller].gains_group])
         checked = sweep.validate_spec(sweep.spec_from_dict(sweep.DEFAULT_SPEC) if spec is None else spec, base, config, probe=0)
         check_pools(checked, base, config, settings)  # every variant of the pools, before any compile
 
@@ -234,7 +235,8 @@ def _tune_into(args, argv, base, config, settings, spec, out: Path) -> dict:
     import jax
 
     import quadswitch_jax as qs
-    from quadswitch_jax import io, outdir, tune
+    from quadswitch_jax import outdir, tune
+    from quadswitch_jax.sim import scenario_files
 
     if not args.quiet:
         print(f"quadswitch tune: {config.controller} controller on the mission ({config.t_final:g} s, dt {config.dt:g} s, "
@@ -256,7 +258,7 @@ def _tune_into(args, argv, base, config, settings, spec, out: Path) -> dict:
                   "dtype": "float64" if args.x64 else "float32", "config": dataclasses.asdict(config),
                   "settings": tune.settings_to_dict(settings)}
     with outdir.atomic_path(out / "tuned_gains.json") as tmp:
-        io.save_gains(tmp, result.gains, group=result.group, controller=result.controller, tune=summary,
+        scenario_files.save_gains(tmp, result.gains, group=result.group, controller=result.controller, tune=summary,
                       provenance=provenance)
     outdir.write_text(out / "history.json", json.dumps({"history": result.history, "summary": summary}, indent=1))
     if not args.no_plots:

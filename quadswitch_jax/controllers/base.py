@@ -63,7 +63,7 @@ class Controller(NamedTuple):
         adaptive: True when it runs the adaptive laws (9) (its gains are what the tuner tunes).
         feeds_back_accel: True when it reads the measured q'' (Remark 4); the baselines do not.
         validate: ``(scenario, config) -> None``, raises ``ValueError`` for parameters it cannot run with
-            (checks beyond the core's; called by :func:`quadswitch_jax.core.validation.validate_options`).
+            (checks beyond the core's; called by :func:`quadswitch_jax.sim.validation.validate_options`).
     """
 
     name: str

@@ -13,7 +13,7 @@
     constant payload within the integral's authority, |g (m / m_1 - 1)| <= Ki_z * limit_z; beyond it
     e_z = -sign(u*) (|u*| - Ki_z limit_z) / Kp_z with u* = g (m / m_1 - 1). It does not feed back q''.
 
-The baselines read ``scenario.baseline`` (:class:`~quadswitch_jax.core.params.BaselineGains`: gains and
+The baselines read ``scenario.baseline`` (:class:`~quadswitch_jax.sim.params.BaselineGains`: gains and
 the fixed nominal body m_1, I_1 they assume); the adaptive ones ``scenario.gains`` and ``scenario.adaptive_init``.
 """
 

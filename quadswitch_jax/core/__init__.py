@@ -1,7 +1,7 @@
-"""The simulation core: parameter and state pytrees, the static config, validation, the closed-loop
-step and its ``lax.scan`` rollout, switching signals and the ADT, integrators, streaming metrics.
+"""The primitives every layer above builds on: the state pytrees (``state``), switching signals and the
+ADT (``switching``), integrators, reference and disturbance profiles, streaming metrics and the
+observer interface (``metrics``), small linear algebra, fast math and input checks.
 
-Data flow: ``params`` (Scenario, SimConfig) -> ``validation`` -> ``rollout.step`` (sensors ->
-controller -> actuators -> plant integrator -> observer) -> ``rollout.rollout`` (``lax.scan``) ->
-``rollout.rollout_batch`` (``vmap``) -> sweeps, tuning, CLI.
+Nothing here imports another layer of the package; the closed loop that assembles these is
+:mod:`quadswitch_jax.sim`.
 """

@@ -5,7 +5,7 @@ Validation runs in plain NumPy on concrete values before anything is traced; eac
 (a batch of variants): the checks apply to every variant. A broken value rule raises
 :class:`InvalidValues`, a ``ValueError`` that also carries the mask of the entries that break it, so
 that a batch of variants can be checked at once and the invalid ones counted
-(:func:`quadswitch_jax.core.validation.invalid_variants`).
+(:func:`quadswitch_jax.sim.validation.invalid_variants`).
 """
 
 from __future__ import annotations

@@ -3,8 +3,8 @@
 Every profile is a **table**: a leaf whose leading axis counts its terms (knots, sinusoids, windows,
 gust sources) and whose last axis, where there is one, is the channel q = (z, phi, theta, psi). A
 table with no rows is off and adds no operations (its length is a static shape). The tables are
-ordinary pytree leaves of :class:`~quadswitch_jax.core.params.ReferenceParams` and
-:class:`~quadswitch_jax.core.params.DisturbanceParams`: batched, swept and differentiated like every
+ordinary pytree leaves of :class:`~quadswitch_jax.sim.params.ReferenceParams` and
+:class:`~quadswitch_jax.sim.params.DisturbanceParams`: batched, swept and differentiated like every
 other parameter. The profile language with JSON examples: docs/missions.md.
 
 * **Knot profile** ``knot_time (K,)``, ``knot_value (K, 4)``, ``segment_kind (K-1,)`` (int): segment

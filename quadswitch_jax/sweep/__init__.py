@@ -56,7 +56,7 @@ from quadswitch_jax.sweep import compare
 from quadswitch_jax.sweep.distributions import KINDS
 from quadswitch_jax.sweep.files import (
     first_variant,
-    _jsonable,  # noqa: F401 -- private, used by cli.sweep
+    jsonable,  # noqa: F401 -- the JSON normaliser of the sweep's files, used by cli.sweep
     load_metrics,
     resimulate,
     worst_variants,
@@ -75,9 +75,9 @@ from quadswitch_jax.sweep.observer import (
     make_observer,
     settle_reference,
 )
+from quadswitch_jax.sweep.chunks import FORMAT_VERSION
 from quadswitch_jax.sweep.runner import (
     BLOCK_WIDTH,
-    FORMAT_VERSION,
     MANIFEST,
     SweepResult,
     available_memory_bytes,

@@ -26,7 +26,7 @@ KINDS = {"fixed": ("value",), "uniform": ("low", "high"), "normal": ("mean", "st
 """Distribution name -> the names of its parameters (the JSON keys and :class:`Dist` fields)."""
 
 
-def _support(d: Dist) -> tuple[np.ndarray, np.ndarray]:
+def dist_support(d: Dist) -> tuple[np.ndarray, np.ndarray]:
     """(lowest, highest) value the distribution can draw (normal: mean -/+ 6 std)."""
     k = d.kind
     if k == "fixed":
@@ -44,7 +44,7 @@ def _support(d: Dist) -> tuple[np.ndarray, np.ndarray]:
     return v.min(axis=0), v.max(axis=0)
 
 
-def _check_dist(d: Dist, where: str, shape, positive=False, nonnegative=False, nominal=None):
+def check_dist(d: Dist, where: str, shape, positive=False, nonnegative=False, nominal=None):
     k = d.kind
     if k not in KINDS:
         raise ValueError(f"{where}: dist must be one of {sorted(KINDS)}; got {k!r}")
@@ -92,7 +92,7 @@ def _check_dist(d: Dist, where: str, shape, positive=False, nonnegative=False, n
             raise ValueError(f"{where} must stay {need}: its {k} distribution{rel} reaches {np.min(lo):.6g}{hint}")
 
 
-def _draw(d: Dist, key, shape, dtype, nominal=None):
+def draw_dist(d: Dist, key, shape, dtype, nominal=None):
     """One draw of ``d`` with the target ``shape`` (``relative``: times ``nominal``)."""
     dshape = () if d.shared else tuple(shape)
     f = lambda x: jnp.asarray(np.asarray(x, np.float64), dtype)  # noqa: E731

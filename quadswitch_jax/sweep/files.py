@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from quadswitch_jax.core.params import Scenario, SimConfig
+from quadswitch_jax.sim.params import Scenario, SimConfig
 from quadswitch_jax.sweep.observer import make_observer
 from quadswitch_jax.sweep.sampling import sample_variants
 from quadswitch_jax.sweep.spec import SweepSpec, resolve_spec
@@ -37,7 +37,7 @@ def write_outputs(result: SweepResult, out) -> list[Path]:
     with outdir.atomic_path(out / "metrics.csv") as tmp, open(tmp, "w") as f:
         f.write(",".join(["variant", *cols]) + "\n")
         _write_csv_rows(f, [variant, *cols.values()])
-    outdir.write_text(out / "summary.json", json.dumps(_jsonable(result.summary), indent=1))
+    outdir.write_text(out / "summary.json", json.dumps(jsonable(result.summary), indent=1))
     return [out / "metrics.npz", out / "metrics.csv", out / "summary.json"]
 
 
@@ -78,15 +78,15 @@ def _write_csv_rows(f, columns: list) -> None:
         f.write("\n".join([row % r for r in zip(*lists)]) + "\n")
 
 
-def _jsonable(x):
+def jsonable(x):
     if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
+        return {k: jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
+        return [jsonable(v) for v in x]
     if isinstance(x, float) and not math.isfinite(x):
         return None if math.isnan(x) else ("inf" if x > 0 else "-inf")
     if isinstance(x, (np.floating, np.integer, np.bool_)):
-        return _jsonable(x.item())
+        return jsonable(x.item())
     return x
 
 
@@ -98,9 +98,9 @@ def load_metrics(out) -> dict:
 
 def resimulate(spec: SweepSpec, seed: int, index: int, config: SimConfig, base: Scenario | None = None, observer=None):
     """Re-run variant ``index`` of a sweep with its trajectory saved (``config.save_every``), via
-    :func:`quadswitch_jax.core.rollout`: returns ``(scenario, RolloutResult)``."""
-    from quadswitch_jax.core.rollout import rollout_jit
-    from quadswitch_jax.scenarios import paper_scenario
+    :func:`quadswitch_jax.sim.rollout`: returns ``(scenario, RolloutResult)``."""
+    from quadswitch_jax.sim.rollout import rollout_jit
+    from quadswitch_jax.sim.scenarios import paper_scenario
 
     base = paper_scenario() if base is None else base
     spec = resolve_spec(spec, base)

@@ -30,9 +30,9 @@ import numpy as np
 
 from quadswitch_jax.controllers import CONTROLLERS
 from quadswitch_jax.core.metrics import Metrics, Observer, Sample, init_metrics, update_metrics
-from quadswitch_jax.core.params import Scenario, SimConfig
+from quadswitch_jax.sim.params import Scenario, SimConfig
 from quadswitch_jax.core.switching import DEFAULT_CHATTER_BOUND, adt_threshold, average_dwell_time
-from quadswitch_jax.sweep.paths import _leaf, _parse_path
+from quadswitch_jax.sweep.paths import scenario_leaf, parse_path
 
 if TYPE_CHECKING:
     from quadswitch_jax.sweep.spec import SweepSpec
@@ -247,10 +247,10 @@ def finalize(m: SweepMetrics, scenario: Scenario, config: SimConfig, spec: Sweep
         for a, axis in enumerate(("xx", "yy", "zz")):
             cols[f"inertia_{axis}_{k + 1}_kgm2"] = v.inertia[k, a]
     for path, _ in spec.params:
-        group, field, idx = _parse_path(path)
+        group, field, idx = parse_path(path)
         if f"{group}.{field}" in ("vehicle.mass", "vehicle.inertia"):
             continue
-        leaf = jnp.asarray(_leaf(scenario, group, field))
+        leaf = jnp.asarray(scenario_leaf(scenario, group, field))
         val = (leaf[idx] if idx is not None else leaf).reshape(-1)
         ids = np.arange(int(np.prod(leaf.shape))).reshape(leaf.shape)
         ids = (ids[idx] if idx is not None else ids).reshape(-1)

@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import re
 
-from quadswitch_jax.core.params import Scenario
+from quadswitch_jax.sim.params import Scenario
 
 _PATH = re.compile(r"^([a-z_]+)\.([a-z_0-9]+)(?:\[([0-9:, ]+)\])?$")
 
 
-def _parse_path(path: str):
+def parse_path(path: str):
     m = _PATH.match(path.strip())
     if not m:
         raise ValueError(f"parameter path {path!r} must read 'group.field' or 'group.field[i, j]'")
@@ -25,5 +25,5 @@ def _parse_path(path: str):
     return group, field, idx
 
 
-def _leaf(scenario: Scenario, group: str, field: str):
+def scenario_leaf(scenario: Scenario, group: str, field: str):
     return getattr(getattr(scenario, group), field)

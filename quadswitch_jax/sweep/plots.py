@@ -2,7 +2,7 @@
 
 Not imported by the core, nor by ``import quadswitch_jax.sweep`` (loaded on first use of
 ``sweep.plots``; importing it selects the Agg backend). Worst-case trajectories are re-simulated with
-:func:`quadswitch_jax.sweep.files.resimulate` (i.e. :func:`quadswitch_jax.core.rollout`) and drawn with
+:func:`quadswitch_jax.sweep.files.resimulate` (i.e. :func:`quadswitch_jax.sim.rollout`) and drawn with
 :mod:`quadswitch_jax.plotting`.
 """
 

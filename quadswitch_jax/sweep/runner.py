@@ -22,12 +22,10 @@ A process only ever runs on its own devices (``jax.local_devices()``): many proc
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 import platform
 import time
-import zlib
 from pathlib import Path
 from typing import NamedTuple
 
@@ -37,17 +35,17 @@ import numpy as np
 
 from quadswitch_jax import outdir
 from quadswitch_jax.core.checks import SEED_LIMIT
-from quadswitch_jax.core.params import Scenario, SimConfig
-from quadswitch_jax.core.rollout import rollout
+from quadswitch_jax.sim.params import Scenario, SimConfig
+from quadswitch_jax.sim.rollout import rollout
 from quadswitch_jax.core.switching import adt_threshold
 from quadswitch_jax.progress import Progress
+from quadswitch_jax.sweep.chunks import FORMAT_VERSION, chunk_identity, check_resume, read_chunk, write_chunk
 from quadswitch_jax.sweep.observer import finalize, make_observer
 from quadswitch_jax.sweep.sampling import sample_variant
 from quadswitch_jax.sweep.spec import SweepSpec, check_variants, spec_to_dict, validate_spec
 from quadswitch_jax.sweep.stats import summarize
 
 MANIFEST = "sweep_manifest.json"
-FORMAT_VERSION = 2  # 2: block width, chunk identity headers and checksums
 
 
 def sweep_config(config: SimConfig) -> SimConfig:
@@ -152,9 +150,9 @@ def chunk_size_for_budget(base: Scenario, spec: SweepSpec, n_devices: int, memor
 
 
 def _versions() -> dict:
-    import quadswitch_jax
+    from quadswitch_jax.version import __version__
 
-    return {"quadswitch_jax": getattr(quadswitch_jax, "__version__", "unknown"), "jax": jax.__version__,
+    return {"quadswitch_jax": __version__, "jax": jax.__version__,
             "numpy": np.__version__, "format": FORMAT_VERSION}
 
 
@@ -183,97 +181,16 @@ def check_shard(shard, n: int) -> tuple[int, int] | None:
 
 def _manifest(spec, seed, n, config, base, chunk_size, block_width, shard=None, invalid="refuse",
               platform_name="cpu") -> dict:
-    from quadswitch_jax import io
+    from quadswitch_jax.sim import scenario_files
 
     shard_info = None
     if shard is not None:
         start, stop = shard_range(n, *shard)
         shard_info = {"index": shard[0], "count": shard[1], "start": start, "stop": stop}
     return {"spec": spec_to_dict(spec), "seed": int(seed), "n_variants": int(n), "config": dataclasses.asdict(config),
-            "base_scenario": io.scenario_to_dict(base), "dtype": str(jnp.asarray(base.vehicle.mass).dtype),
+            "base_scenario": scenario_files.scenario_to_dict(base), "dtype": str(jnp.asarray(base.vehicle.mass).dtype),
             "versions": _versions(), "device_platform": platform_name, "chunk_size": int(chunk_size),
             "block_width": int(block_width), "shard": shard_info, "invalid": invalid}
-
-
-def _json_roundtrip(x):
-    return json.loads(json.dumps(x))
-
-
-_IDENTITY_KEYS = ("spec", "seed", "n_variants", "config", "base_scenario", "dtype", "versions", "device_platform", "shard")
-
-
-def _check_resume(recorded: dict, asked: dict, out: Path) -> None:
-    diffs = [k for k in _IDENTITY_KEYS if _json_roundtrip(recorded.get(k)) != _json_roundtrip(asked[k])]
-    if diffs:
-        detail = "; ".join(f"{k}: recorded {json.dumps(recorded.get(k))[:200]} vs asked {json.dumps(asked[k])[:200]}"
-                           for k in diffs)
-        raise ValueError(f"cannot resume {out}: its recorded {', '.join(diffs)} differ(s) from this sweep ({detail}). "
-                         "Use a new --out directory, or ask for the recorded sweep.")
-
-
-def _digest(x) -> str:
-    return hashlib.sha256(json.dumps(_json_roundtrip(x), sort_keys=True).encode()).hexdigest()[:16]
-
-
-def _chunk_identity(manifest: dict) -> dict:
-    """What every chunk file of a sweep carries in its header, and a resume checks: the seed, size, block
-    width, chunk size, dtype and versions as they are, the spec, config and base scenario by digest."""
-    ident = {k: _json_roundtrip(manifest.get(k)) for k in ("seed", "n_variants", "block_width", "chunk_size", "dtype",
-                                                            "versions", "device_platform", "shard")}
-    ident.update({f"{k}_sha256": _digest(manifest[k]) for k in ("spec", "config", "base_scenario")})
-    return ident
-
-
-def _column_crcs(flat: dict) -> dict:
-    return {k: [zlib.crc32(np.ascontiguousarray(v).tobytes()), list(np.shape(v)), str(np.asarray(v).dtype)]
-            for k, v in flat.items()}
-
-
-def _write_chunk(path: Path, res: dict, identity: dict, c: int, start: int, stop: int) -> None:
-    flat = {f"c/{k}": v for k, v in res["columns"].items()} | {f"a/{k}": v for k, v in res["arrays"].items()}
-    header = {"format": FORMAT_VERSION, "identity": identity, "chunk": c, "start": start, "stop": stop,
-              "columns": _column_crcs(flat)}
-    with outdir.atomic_path(path) as tmp, open(tmp, "wb") as f:
-        np.savez(f, __header__=np.frombuffer(json.dumps(header).encode(), np.uint8), **flat)
-
-
-def _read_chunk(path: Path, identity: dict, c: int, start: int, stop: int, out: Path, action: str = "resume") -> dict:
-    """A finished chunk, checked: readable, this sweep's (identity), the expected variants, every column
-    its recorded checksum and length; otherwise a ``ValueError`` that names the file and what to do
-    (``action``: ``"resume"`` a sweep in ``out``, or ``"merge"`` the shard in ``out``)."""
-    where = f"cannot {action} {out}: chunk file {path}"
-    fix = (f"delete it to recompute variants {start}-{stop - 1}, or use a new --out" if action == "resume" else
-           f"delete it and rerun that shard's job with --resume (it recomputes variants {start}-{stop - 1}), then merge again")
-    try:
-        data = outdir.read_npz(path, "chunk file")
-    except ValueError as err:
-        raise ValueError(f"cannot {action} {out}: {err}; {fix}") from None
-    try:
-        header = json.loads(data.pop("__header__").tobytes().decode())
-    except (KeyError, ValueError, AttributeError):
-        raise ValueError(f"{where} has no readable identity header (not written by this version?); {fix}") from None
-    if header.get("format") != FORMAT_VERSION:
-        raise ValueError(f"{where} has format {header.get('format')!r}, this version writes {FORMAT_VERSION}; {fix}")
-    theirs = header.get("identity") or {}
-    differ = [k for k in identity if theirs.get(k) != identity[k]]
-    if differ:
-        detail = "; ".join(f"{k} {json.dumps(theirs.get(k))[:80]} vs {json.dumps(identity[k])[:80]}" for k in differ)
-        raise ValueError(f"{where} belongs to another sweep ({detail}); {fix}")
-    if (header.get("chunk"), header.get("start"), header.get("stop")) != (c, start, stop):
-        raise ValueError(f"{where} holds chunk {header.get('chunk')} (variants {header.get('start')}-{header.get('stop')}), "
-                         f"expected chunk {c} (variants {start}-{stop}); {fix}")
-    crcs = header.get("columns") or {}
-    if sorted(crcs) != sorted(data):
-        raise ValueError(f"{where} does not hold the columns its header lists (missing "
-                         f"{sorted(set(crcs) - set(data))[:5]}, extra {sorted(set(data) - set(crcs))[:5]}); {fix}")
-    got = _column_crcs(data)
-    for k, v in data.items():
-        if np.ndim(v) < 1 or np.shape(v)[0] != stop - start:
-            raise ValueError(f"{where}: column {k[2:]} has {np.shape(v)[:1]} rows, expected {stop - start} (truncated); {fix}")
-        if got[k] != crcs[k]:
-            raise ValueError(f"{where}: column {k[2:]} fails its checksum (corrupted); {fix}")
-    return {"columns": {k[2:]: v for k, v in data.items() if k.startswith("c/")},
-            "arrays": {k[2:]: v for k, v in data.items() if k.startswith("a/")}}
 
 
 class SweepResult(NamedTuple):
@@ -344,7 +261,7 @@ def run_sweep(spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scena
         :class:`SweepResult`; diverged variants are flagged in ``columns["diverged"]`` (their other
         metrics are frozen at the last good step and left out of the summary statistics).
     """
-    from quadswitch_jax.scenarios import paper_scenario
+    from quadswitch_jax.sim.scenarios import paper_scenario
 
     if isinstance(n, bool) or not (isinstance(n, (int, np.integer)) and n >= 1):
         raise ValueError(f"n (number of variants) must be an integer >= 1; got {n!r}")
@@ -372,11 +289,11 @@ def run_sweep(spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scena
             shard, invalid)
     if out_dir is not None:
         with outdir.locked(out_dir):  # one writer per directory
-            return _dropped(_run(*args), invalid, bad, broken, lo)
-    return _dropped(_run(*args), invalid, bad, broken, lo)
+            return mark_dropped(_run(*args), invalid, bad, broken, lo)
+    return mark_dropped(_run(*args), invalid, bad, broken, lo)
 
 
-def _dropped(result: SweepResult, invalid: str, bad: np.ndarray, broken: list, first: int = 0) -> SweepResult:
+def mark_dropped(result: SweepResult, invalid: str, bad: np.ndarray, broken: list, first: int = 0) -> SweepResult:
     """With ``invalid="drop"``: the ``invalid`` column, the statistics without those rows, and what was dropped
     (``first``: the variant index of row 0, a shard's start)."""
     if invalid != "drop":
@@ -409,7 +326,7 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
             recorded = json.loads(mpath.read_text())
         except (OSError, ValueError) as err:
             raise ValueError(f"cannot resume {out_dir}: {mpath} is unreadable ({err})") from None
-        _check_resume(recorded, manifest, out_dir)
+        check_resume(recorded, manifest, out_dir)
         for name, asked, have, rounded in (("block_width", block_width, recorded.get("block_width"), block_width),
                                            ("chunk_size", chunk_size, recorded.get("chunk_size"), cs)):
             if asked is not None and rounded != have:
@@ -419,14 +336,14 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
         manifest = _manifest(spec, seed, n, config, base, cs, width, shard, invalid, devices[0].platform)
     lo, hi = variant_range(n, shard)
     n_chunks = -(-(hi - lo) // cs)
-    identity = _chunk_identity(manifest)
+    identity = chunk_identity(manifest)
     if not fresh:  # every finished chunk checked before any work
         for p in sorted((out_dir / "chunks").glob("chunk_*.npz")):
             c = int(p.stem[6:]) if p.stem[6:].isdigit() else -1
             if not 0 <= c < n_chunks:
                 raise ValueError(f"cannot resume {out_dir}: {p} is not a chunk of this sweep ({n_chunks} chunks of {cs}); "
                                  "remove it or use a new --out")
-            done[c] = _read_chunk(p, identity, c, *chunk_range(lo, hi, cs, c), out_dir)
+            done[c] = read_chunk(p, identity, c, *chunk_range(lo, hi, cs, c), out_dir)
 
     prepared: dict = {}
     compile_s = 0.0
@@ -461,7 +378,7 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
             start, stop = chunk_range(lo, hi, cs, c)
             res = _run_chunk(on, devices, start, stop, width)
             if out_dir is not None:
-                _write_chunk(out_dir / "chunks" / f"chunk_{c:06d}.npz", res, identity, c, start, stop)
+                write_chunk(out_dir / "chunks" / f"chunk_{c:06d}.npz", res, identity, c, start, stop)
             results[c] = res
             ran += stop - start
             bar.update(sum(rows(i) for i in range(n_chunks) if results[i] is not None), force=True)

@@ -24,10 +24,10 @@ from typing import TYPE_CHECKING
 import jax
 import jax.numpy as jnp
 
-from quadswitch_jax.core.params import Scenario
+from quadswitch_jax.sim.params import Scenario
 from quadswitch_jax.core.switching import Schedule
-from quadswitch_jax.sweep.distributions import _draw
-from quadswitch_jax.sweep.paths import _leaf, _parse_path
+from quadswitch_jax.sweep.distributions import draw_dist
+from quadswitch_jax.sweep.paths import scenario_leaf, parse_path
 
 if TYPE_CHECKING:
     from quadswitch_jax.sweep.spec import PayloadModel, ScheduleSpec, SweepSpec
@@ -50,13 +50,13 @@ def _parallel_axis(mass, r):
 def payload_bodies(model: PayloadModel, key, n_subsystems: int, dtype):
     """Masses ``(N,)`` and diagonal inertias ``(N, 3)`` of the phases built from ``model`` (one draw)."""
     k_m, k_i = jax.random.fold_in(key, 1), jax.random.fold_in(key, 2)
-    m0 = _draw(model.airframe_mass, k_m, (), dtype)
-    i0 = _draw(model.airframe_inertia, k_i, (3,), dtype)
+    m0 = draw_dist(model.airframe_mass, k_m, (), dtype)
+    i0 = draw_dist(model.airframe_inertia, k_i, (3,), dtype)
     loads = []
     for j, p in enumerate(model.payloads):
         kj = jax.random.fold_in(key, 100 + j)
-        loads.append((_draw(p.mass, jax.random.fold_in(kj, 0), (), dtype), _draw(p.offset, jax.random.fold_in(kj, 1), (3,), dtype),
-                      _draw(p.size, jax.random.fold_in(kj, 2), (3,), dtype), p.phases))
+        loads.append((draw_dist(p.mass, jax.random.fold_in(kj, 0), (), dtype), draw_dist(p.offset, jax.random.fold_in(kj, 1), (3,), dtype),
+                      draw_dist(p.size, jax.random.fold_in(kj, 2), (3,), dtype), p.phases))
     masses, inertias = [], []
     for phase in range(1, n_subsystems + 1):
         carried = [(m, r, s) for m, r, s, ph in loads if phase in ph]
@@ -103,10 +103,10 @@ def sample_variant(spec: SweepSpec, base: Scenario, key, index) -> Scenario:
     vkey = jax.random.fold_in(key, index)
     scn = base
     for path, d in spec.params:
-        group, field, idx = _parse_path(path)
-        leaf = jnp.asarray(_leaf(scn, group, field))
+        group, field, idx = parse_path(path)
+        leaf = jnp.asarray(scenario_leaf(scn, group, field))
         target = leaf[idx] if idx is not None else leaf
-        value = _draw(d, jax.random.fold_in(vkey, _stable_id(path)), target.shape, leaf.dtype, nominal=target)
+        value = draw_dist(d, jax.random.fold_in(vkey, _stable_id(path)), target.shape, leaf.dtype, nominal=target)
         new = leaf.at[idx].set(value) if idx is not None else value
         scn = dataclasses.replace(scn, **{group: dataclasses.replace(getattr(scn, group), **{field: new})})
     if spec.payload is not None:
@@ -121,7 +121,7 @@ def sample_variant(spec: SweepSpec, base: Scenario, key, index) -> Scenario:
         plant = sample_schedule(s, jax.random.fold_in(vkey, _stable_id("schedule")), base.n_subsystems, 1e9, dtype)
         ctrl = plant
         if s.controller_delay is not None:
-            delay = _draw(s.controller_delay, jax.random.fold_in(vkey, _stable_id("controller_delay")), (), dtype)
+            delay = draw_dist(s.controller_delay, jax.random.fold_in(vkey, _stable_id("controller_delay")), (), dtype)
             ctrl = Schedule(plant.switch_times + delay, plant.modes)
         scn = dataclasses.replace(scn, plant_schedule=plant, controller_schedule=ctrl)
     # Each variant its own sensor-noise realisation (read only when config.sensors == "noisy"), drawn

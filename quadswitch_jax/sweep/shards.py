@@ -21,18 +21,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from quadswitch_jax.sweep.chunks import IDENTITY_KEYS, chunk_identity, identity_digest, json_roundtrip, read_chunk
 from quadswitch_jax.sweep.runner import (
-    _IDENTITY_KEYS,
     MANIFEST,
     SweepResult,
-    _chunk_identity,
-    _digest,
-    _dropped,
-    _json_roundtrip,
-    _read_chunk,
     check_shard,
     chunk_range,
     join_rows,
+    mark_dropped,
     provenance,
     run_sweep,
     shard_range,
@@ -61,7 +57,7 @@ def parse_shard(text: str) -> tuple[int, int]:
         raise ValueError(f"--shard must be I/M with integers 0 <= I < M (I counts from 0, e.g. 0/4 .. 3/4); got {text!r}") from None
 
 
-def _shard_dirs(dirs) -> list[Path]:
+def list_shard_dirs(dirs) -> list[Path]:
     """Each argument that holds a sweep manifest, or else its sub-directories that do (and ``shards/``'s)."""
     found = []
     for d in map(Path, dirs):
@@ -106,11 +102,11 @@ def merge_shards(dirs) -> tuple[SweepResult, dict]:
     Re-simulating the base scenario (``invalid="drop"``, the summary's description) needs the dtype the
     shards ran in (``jax_enable_x64`` for float64).
     """
-    shards = [(d, _read_manifest(d)) for d in _shard_dirs(dirs)]
+    shards = [(d, _read_manifest(d)) for d in list_shard_dirs(dirs)]
     (where, first) = shards[0]
-    same = (*(k for k in _IDENTITY_KEYS if k != "shard"), "block_width", "invalid")
+    same = (*(k for k in IDENTITY_KEYS if k != "shard"), "block_width", "invalid")
     for d, m in shards[1:]:
-        differ = [k for k in same if _json_roundtrip(m.get(k)) != _json_roundtrip(first.get(k))]
+        differ = [k for k in same if json_roundtrip(m.get(k)) != json_roundtrip(first.get(k))]
         if m["shard"]["count"] != first["shard"]["count"]:
             differ.append("shard count")
         if differ:
@@ -135,14 +131,14 @@ def merge_shards(dirs) -> tuple[SweepResult, dict]:
         if (m["shard"]["start"], m["shard"]["stop"]) != (lo, hi):
             raise ValueError(f"cannot merge: {d} records variants {m['shard']['start']}-{m['shard']['stop'] - 1} for "
                              f"shard {i}/{count}, which holds {lo}-{hi - 1}")
-        cs, identity = int(m["chunk_size"]), _chunk_identity(m)
+        cs, identity = int(m["chunk_size"]), chunk_identity(m)
         for c in range(-(-(hi - lo) // cs)):
             start, stop = chunk_range(lo, hi, cs, c)
             p = d / "chunks" / f"chunk_{c:06d}.npz"
             if not p.exists():
                 raise ValueError(f"cannot merge: shard {i}/{count} in {d} is unfinished (chunk {c}, variants "
                                  f"{start}-{stop - 1}, missing); rerun its job with --resume, then merge again")
-            results.append(_read_chunk(p, identity, c, start, stop, d, action="merge"))
+            results.append(read_chunk(p, identity, c, start, stop, d, action="merge"))
     columns, arrays = join_rows(results)
     whole = dict(first, shard=None, chunk_size=None)
     spec, seed, _, config, base = sweep_inputs(whole)
@@ -173,7 +169,7 @@ def merge_shards(dirs) -> tuple[SweepResult, dict]:
         from quadswitch_jax.sweep.spec import check_variants
 
         bad, broken = check_variants(spec, base, config, n, seed, invalid="drop")
-        result = _dropped(result, "drop", bad, broken)
+        result = mark_dropped(result, "drop", bad, broken)
     return result, whole
 
 
@@ -185,18 +181,18 @@ def sweep_inputs(manifest: dict):
     """
     import jax.numpy as jnp
 
-    import quadswitch_jax as qs
-    from quadswitch_jax import io
+    from quadswitch_jax.sim import scenario_files
+    from quadswitch_jax.sim.scenarios import paper_config, paper_scenario
     from quadswitch_jax.sweep.spec import spec_from_dict
 
-    base, config = io.apply_overrides(qs.paper_scenario(), qs.paper_config(),
+    base, config = scenario_files.apply_overrides(paper_scenario(), paper_config(),
                                       {**manifest["base_scenario"], "config": manifest["config"]})
     dtype = str(jnp.asarray(base.vehicle.mass).dtype)
     if dtype != manifest["dtype"]:
         raise ValueError(f"the sweep ran in {manifest['dtype']} but this process builds {dtype} arrays: "
                          + ("enable float64 (jax_enable_x64; quadswitch merge does it for float64 shards)"
                             if manifest["dtype"] == "float64" else "run it without jax_enable_x64"))
-    if _digest(io.scenario_to_dict(base)) != _digest(manifest["base_scenario"]):
+    if identity_digest(scenario_files.scenario_to_dict(base)) != identity_digest(manifest["base_scenario"]):
         raise ValueError("the recorded base scenario does not come back exactly from its manifest; cannot re-simulate it")
     return spec_from_dict(manifest["spec"]), int(manifest["seed"]), int(manifest["n_variants"]), config, base
 
@@ -210,7 +206,7 @@ def distributed_steps(out, run_shard, merge, timeout_s: float):
     import jax
 
     me, count = jax.process_index(), jax.process_count()
-    tag = _digest(str(Path(out).resolve()))
+    tag = identity_digest(str(Path(out).resolve()))
     run_shard(shard_dir(out, me, count), (me, count))
     barrier(f"quadswitch-shards-done-{tag}", timeout_s)
     merged = None
@@ -231,7 +227,7 @@ def run_distributed(spec, n: int, seed: int, config, base=None, *, out, resume: 
     :func:`shard_dir` under ``out``; process 0 merges them and returns the whole sweep's result, the
     others ``None``. Other keywords go to :func:`~quadswitch_jax.sweep.runner.run_sweep`.
     """
-    from quadswitch_jax.scenarios import paper_scenario
+    from quadswitch_jax.sim.scenarios import paper_scenario
     from quadswitch_jax.sweep.runner import sweep_config
     from quadswitch_jax.sweep.spec import check_variants, validate_spec
 

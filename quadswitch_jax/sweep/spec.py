@@ -16,9 +16,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from quadswitch_jax.core.checks import InvalidValues
-from quadswitch_jax.core.params import PARAMETER_GROUPS, Scenario, SimConfig
+from quadswitch_jax.sim.params import PARAMETER_GROUPS, Scenario, SimConfig
 from quadswitch_jax.core.switching import DEFAULT_CHATTER_BOUND, adt_threshold
-from quadswitch_jax.core.validation import (
+from quadswitch_jax.sim.validation import (
     NONNEGATIVE_LEAVES,
     POSITIVE_LEAVES,
     invalid_variants,
@@ -26,10 +26,10 @@ from quadswitch_jax.core.validation import (
     validate_options,
     validate_scenario,
 )
-from quadswitch_jax.io import describe, json_array, json_bool, json_int, json_number, load_json
-from quadswitch_jax.sweep.distributions import KINDS, _check_dist, _support
+from quadswitch_jax.sim.scenario_files import describe, json_array, json_bool, json_int, json_number, load_json
+from quadswitch_jax.sweep.distributions import KINDS, check_dist, dist_support
 from quadswitch_jax.sweep.observer import DEFAULT_SETTLE_BAND
-from quadswitch_jax.sweep.paths import _leaf, _parse_path
+from quadswitch_jax.sweep.paths import scenario_leaf, parse_path
 from quadswitch_jax.sweep.sampling import sample_variants
 
 GROUPS = PARAMETER_GROUPS
@@ -76,7 +76,7 @@ class Dist:
 
     def support(self) -> tuple[np.ndarray, np.ndarray]:
         """(lowest, highest) value the distribution can draw (normal: mean -/+ 6 std)."""
-        return _support(self)
+        return dist_support(self)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -307,7 +307,7 @@ def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: 
     n_sub = base.n_subsystems
     seen = set()
     for path, d in spec.params:
-        group, field, idx = _parse_path(path)
+        group, field, idx = parse_path(path)
         if group not in GROUPS:
             if group in ("plant_schedule", "controller_schedule"):
                 raise ValueError(f"parameter {path!r}: schedules are sampled by the 'schedule' section, not 'params'")
@@ -315,7 +315,7 @@ def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: 
         names = [f.name for f in dataclasses.fields(getattr(base, group))]
         if field not in names:
             raise ValueError(f"unknown parameter {path!r}: {group} has fields {names}")
-        leaf = np.asarray(_leaf(base, group, field))
+        leaf = np.asarray(scenario_leaf(base, group, field))
         try:
             target = leaf[idx] if idx is not None else leaf
         except IndexError:
@@ -329,16 +329,16 @@ def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: 
         seen.add(key)
         if spec.payload is not None and key in ("vehicle.mass", "vehicle.inertia"):
             raise ValueError(f"parameter {path!r} conflicts with the payload model, which sets vehicle.mass and vehicle.inertia")
-        _check_dist(d, f"parameter {path!r}", np.shape(target), positive=key in POSITIVE_LEAVES, nonnegative=key in NONNEGATIVE_LEAVES,
+        check_dist(d, f"parameter {path!r}", np.shape(target), positive=key in POSITIVE_LEAVES, nonnegative=key in NONNEGATIVE_LEAVES,
                     nominal=target)
     if spec.payload is not None:
         p = spec.payload
-        _check_dist(p.airframe_mass, "payload.airframe_mass (kg)", (), positive=True)
-        _check_dist(p.airframe_inertia, "payload.airframe_inertia (kg m^2)", (3,), positive=True)
+        check_dist(p.airframe_mass, "payload.airframe_mass (kg)", (), positive=True)
+        check_dist(p.airframe_inertia, "payload.airframe_inertia (kg m^2)", (3,), positive=True)
         for i, x in enumerate(p.payloads):
-            _check_dist(x.mass, f"payload.payloads[{i}].mass (kg)", (), positive=True)
-            _check_dist(x.offset, f"payload.payloads[{i}].offset (m)", (3,))
-            _check_dist(x.size, f"payload.payloads[{i}].size (m)", (3,), nonnegative=True)
+            check_dist(x.mass, f"payload.payloads[{i}].mass (kg)", (), positive=True)
+            check_dist(x.offset, f"payload.payloads[{i}].offset (m)", (3,))
+            check_dist(x.size, f"payload.payloads[{i}].size (m)", (3,), nonnegative=True)
             if not x.phases or any(not (1 <= ph <= n_sub) for ph in x.phases):
                 raise ValueError(f"payload.payloads[{i}].phases must be 1-based ids in 1..{n_sub}; got {list(x.phases)}")
             for j, name in ((x.mass, "mass"), (x.offset, "offset"), (x.size, "size"), (p.airframe_mass, "airframe_mass"),
@@ -378,7 +378,7 @@ def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: 
         if n_sub < 2:
             raise ValueError("schedule: random schedules need at least 2 subsystems")
         if s.controller_delay is not None:
-            _check_dist(s.controller_delay, "schedule.controller_delay (s)", (), nonnegative=True)
+            check_dist(s.controller_delay, "schedule.controller_delay (s)", (), nonnegative=True)
         thr = float(adt_threshold(base.gains).threshold)
         if s.require_adt and not s.dwell_time > thr:
             raise ValueError(
@@ -392,7 +392,7 @@ def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: 
     if probe:
         import warnings
 
-        from quadswitch_jax.core.params import PhysicalPlausibilityWarning
+        from quadswitch_jax.sim.params import PhysicalPlausibilityWarning
 
         batch = sample_variants(spec, base, jax.random.key(0), jnp.arange(probe))
         try:

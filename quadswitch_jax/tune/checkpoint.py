@@ -12,8 +12,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from quadswitch_jax.core.params import Scenario, SimConfig
-from quadswitch_jax.core.rollout import rollout_batch
+from quadswitch_jax.sim.params import Scenario, SimConfig
+from quadswitch_jax.sim.rollout import rollout_batch
 
 
 def save_checkpoint(path: Path, trees: dict, meta: dict) -> None:

@@ -13,12 +13,12 @@ import jax.numpy as jnp
 
 from quadswitch_jax.core.linalg import safe_norm
 from quadswitch_jax.core.metrics import Observer, Sample
-from quadswitch_jax.core.params import (
+from quadswitch_jax.sim.params import (
     GainParams,
     Scenario,
     SimConfig,
 )
-from quadswitch_jax.core.rollout import rollout_batch
+from quadswitch_jax.sim.rollout import rollout_batch
 from quadswitch_jax.core.switching import (
     adt_threshold,
 )

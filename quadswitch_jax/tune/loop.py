@@ -15,16 +15,16 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from quadswitch_jax import io
+from quadswitch_jax.sim import scenario_files
 from quadswitch_jax.analysis.margin import margin_holds, phase_edges
 from quadswitch_jax.controllers import CONTROLLERS
 from quadswitch_jax.core.checks import SEED_LIMIT
-from quadswitch_jax.core.params import PhysicalPlausibilityWarning, Scenario, SimConfig
+from quadswitch_jax.sim.params import PhysicalPlausibilityWarning, Scenario, SimConfig
 from quadswitch_jax.core.switching import (
     DEFAULT_CHATTER_BOUND,
     schedule_average_dwell_time,
 )
-from quadswitch_jax.core.validation import (
+from quadswitch_jax.sim.validation import (
     validate_config,
     validate_options,
     validate_scenario,
@@ -50,7 +50,7 @@ from quadswitch_jax.tune.mission import (
 )
 from quadswitch_jax.tune.reparam import (
     TUNABLE_BY_GROUP,
-    _check_leaves,
+    check_leaves,
     default_leaves,
     to_gains,
     to_unconstrained,
@@ -325,7 +325,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
         spec = validate_spec(spec_from_dict(DEFAULT_SPEC) if spec is None else spec, base, config, probe=0)  # check_pools
     controller = CONTROLLERS[config.controller]
     group = controller.gains_group
-    leaves = _check_leaves(default_leaves(controller.name) if s.leaves is None else s.leaves, TUNABLE_BY_GROUP[group])
+    leaves = check_leaves(default_leaves(controller.name) if s.leaves is None else s.leaves, TUNABLE_BY_GROUP[group])
     moved = set(leaves) | ({"alpha"} if group == "gains" and {"k1", "k2", "q"} & set(leaves) else set())  # alpha follows varrho
     sampled = sorted(path for path, _ in spec.params if path.split("[")[0] in {f"{group}.{leaf}" for leaf in moved})
     if sampled:
@@ -386,7 +386,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     start, bad_evals, stopped = 0, 0, False
     identity = json.loads(json.dumps({  # JSON-canonical: what a checkpoint records reads back equal
         "settings": settings_to_dict(s), "spec": spec_to_dict(spec), "controller": controller.name, "leaves": list(leaves),
-        "config": dataclasses.asdict(config), "base_scenario": io.scenario_to_dict(base),
+        "config": dataclasses.asdict(config), "base_scenario": scenario_files.scenario_to_dict(base),
         "dtype": str(jnp.asarray(base.vehicle.mass).dtype)}))
 
     ckpt = None if out_dir is None else Path(out_dir) / CHECKPOINT_NAME

@@ -49,7 +49,7 @@ from quadswitch_jax.core.metrics import (
     init_metrics,
     update_metrics,
 )
-from quadswitch_jax.core.rollout import rollout_batch
+from quadswitch_jax.sim.rollout import rollout_batch
 from quadswitch_jax.core.switching import adt_threshold
 from quadswitch_jax.tune.cost import adt_penalty, aggregate
 from quadswitch_jax.tune.reparam import with_tuned
@@ -282,7 +282,7 @@ def hover_rotor_noise(scenario, config, noise_std) -> tuple[jax.Array, jax.Array
     """
     from quadswitch_jax.controllers import CONTROLLERS
     from quadswitch_jax.controllers.base import Measurement
-    from quadswitch_jax.core.rollout import derive
+    from quadswitch_jax.sim.rollout import derive
     from quadswitch_jax.realism.actuation import unmix
 
     from quadswitch_jax.analysis.trim import pid_trim
@@ -313,8 +313,8 @@ def hover_rotor_noise(scenario, config, noise_std) -> tuple[jax.Array, jax.Array
 
 def noise_std(base, config) -> tuple:
     """The 16 noise stds of the noise headroom term: the scenario's own sensors where the config has noisy
-    sensors, else the realistic preset (:func:`~quadswitch_jax.scenarios.realistic_sensors`, the verdict's)."""
-    from quadswitch_jax.scenarios import realistic_sensors
+    sensors, else the realistic preset (:func:`~quadswitch_jax.sim.scenarios.realistic_sensors`, the verdict's)."""
+    from quadswitch_jax.sim.scenarios import realistic_sensors
 
     sensor = base.sensor if config.sensors == "noisy" else realistic_sensors(0)
     return tuple(float(x) for x in np.concatenate([np.asarray(sensor.state_noise_std, np.float64).reshape(-1),

@@ -43,7 +43,7 @@ def pareto_front(base, config, settings, *, spec=None, out_dir, points: int = 5,
                  plots: bool = True, devices=None) -> list[dict]:
     """Tune ``points`` times with the peak-thrust weights of :func:`thrust_weights`; write
     ``out_dir/point_<k>/`` (each with ``tuned_gains.json`` and its verdict), ``pareto.json`` and ``pareto.png``."""
-    from quadswitch_jax import io
+    from quadswitch_jax.sim import scenario_files
     from quadswitch_jax.tune.loop import tune
 
     out_dir = Path(out_dir)
@@ -58,7 +58,7 @@ def pareto_front(base, config, settings, *, spec=None, out_dir, points: int = 5,
         s = dataclasses.replace(settings, weights=dataclasses.replace(settings.weights, metrics=tuple(metrics)))
         where = out_dir / f"point_{k}"
         result = tune(base, config, s, spec=spec, out_dir=where, progress=progress, plots=plots, devices=devices)
-        io.save_gains(where / "tuned_gains.json", result.gains, group=result.group, controller=result.controller,
+        scenario_files.save_gains(where / "tuned_gains.json", result.gains, group=result.group, controller=result.controller,
                       tune=result.summary())
         v = result.verdict
         if v is None:

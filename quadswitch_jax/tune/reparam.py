@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 
 from quadswitch_jax.core.linalg import lyapunov_bounds
-from quadswitch_jax.core.params import (
+from quadswitch_jax.sim.params import (
     GainParams,
 )
 
@@ -48,7 +48,7 @@ def _half_varrho(gains: GainParams):
     return 0.5 * lyapunov_bounds(gains.k1, gains.k2, gains.q).varrho_sigma[..., None]
 
 
-def _check_leaves(leaves, allowed: tuple = TUNABLE) -> tuple[str, ...]:
+def check_leaves(leaves, allowed: tuple = TUNABLE) -> tuple[str, ...]:
     leaves = tuple(leaves)
     bad = [x for x in leaves if x not in allowed]
     if bad or not leaves or len(set(leaves)) != len(leaves):
@@ -63,7 +63,7 @@ def to_unconstrained(gains, leaves=DEFAULT_LEAVES) -> dict:
     ``gains`` to satisfy (9e) with margin above ``ALPHA_FLOOR``.
     """
     allowed = BASELINE_TUNABLE if not isinstance(gains, GainParams) else TUNABLE
-    leaves = _check_leaves(leaves, allowed)
+    leaves = check_leaves(leaves, allowed)
     out = {}
     for name in leaves:
         if name == "alpha":

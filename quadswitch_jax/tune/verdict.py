@@ -58,12 +58,12 @@ def _quantile(summary: dict, name: str, q: str):
 def realistic_setup(base, config):
     """(scenario, config) of the realistic verdict, or None where ``config`` is realistic already (noisy
     sensors and rotors): what ``--sensors realistic --actuation rotors`` gives, i.e. the sensor preset
-    :func:`~quadswitch_jax.scenarios.realistic_sensors` where the sensors were ideal (noisy sensors keep
+    :func:`~quadswitch_jax.sim.scenarios.realistic_sensors` where the sensors were ideal (noisy sensors keep
     their own parameters) and the scenario's own rotors, mixer and motor lag."""
     if config.sensors == "noisy" and config.actuation == "rotors":
         return None
     if config.sensors == "ideal":
-        from quadswitch_jax.scenarios import realistic_sensors
+        from quadswitch_jax.sim.scenarios import realistic_sensors
 
         seed = np.asarray(base.sensor.seed)
         base = dataclasses.replace(base, sensor=realistic_sensors(int(seed) if seed.ndim == 0 else 0))

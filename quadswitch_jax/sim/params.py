@@ -12,7 +12,7 @@ indexed 0..N-1 inside the code; files, the CLI and plots use the paper's 1-based
 
 The option groups live beside the code that reads them (``BaselineGains`` in
 :mod:`quadswitch_jax.controllers.baselines`, ``SensorParams``, ``ActuatorParams``, ``LateralParams`` in
-:mod:`quadswitch_jax.realism`); validation is :mod:`quadswitch_jax.core.validation`.
+:mod:`quadswitch_jax.realism`); validation is :mod:`quadswitch_jax.sim.validation`.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ intermediates once.
 XLA CPU makes one kernel per value that something other than an elementwise operation reads (a loop
 output, a shared divide or square root) and copies every cheap elementwise producer into each kernel that
 needs it; it has no multi-output fusion, and ``lax.optimization_barrier`` is removed before fusion. A
-batch-last step of ``(B,)`` lanes (``core/batch_last.py``) then ran its 892 lane-wide operations 3455
+batch-last step of ``(B,)`` lanes (``batch_last/evaluator.py``) then ran its 892 lane-wide operations 3455
 times. :func:`shared_plan` models that fusion and picks the shared values worth storing;
 :func:`compute_shared_once` re-emits a step with each of them divided by a run-time exact 1, which XLA
 stores once (the default step: 129 kernels, 1674 operations; docs/benchmarks.md).

@@ -15,7 +15,7 @@ Values the paper leaves open, chosen here (each is a field a user may override; 
   ones; with chatter bound N0 = 2 its average dwell time is 18.5 s > vartheta*;
 * the yaw pulse d_p of Fig. 4: 2e-4 N m on [20, 25) s (the yaw authority with D_psi = 1e-4 is small:
   1e-2 N m already gives tens of degrees);
-* horizon 60 s; step and integrator in :class:`~quadswitch_jax.core.params.SimConfig` (RK2, 1 ms: docs/step_study.md).
+* horizon 60 s; step and integrator in :class:`~quadswitch_jax.sim.params.SimConfig` (RK2, 1 ms: docs/step_study.md).
 
 Beside it, the ``vertical_operation`` preset (:func:`vertical_operation_scenario`, a pick-and-place
 mission with reference and disturbance profiles, docs/missions.md; the same as the scenario file
@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from quadswitch_jax.core.params import (
+from quadswitch_jax.sim.params import (
     DisturbanceParams,
     GainParams,
     ReferenceParams,

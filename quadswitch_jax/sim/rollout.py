@@ -36,7 +36,7 @@ from jax import lax
 from quadswitch_jax.controllers import CONTROLLERS, ControlOutput, Measurement, xi_norm
 from quadswitch_jax.controllers.adaptive import adaptive_rates
 from quadswitch_jax.controllers.law import control_law
-from quadswitch_jax.core.batch_last import vmap_batch_last
+from quadswitch_jax.batch_last.evaluator import vmap_batch_last
 from quadswitch_jax.core.disturbance import disturbance, reference
 from quadswitch_jax.core.integrators import INTEGRATORS
 from quadswitch_jax.core.linalg import (
@@ -45,10 +45,10 @@ from quadswitch_jax.core.linalg import (
     lyapunov_blocks,
 )
 from quadswitch_jax.core.metrics import STANDARD, Observer, Sample
-from quadswitch_jax.core.params import Scenario, SimConfig
+from quadswitch_jax.sim.params import Scenario, SimConfig
 from quadswitch_jax.core.state import ClosedLoopState, actuated, init_state
 from quadswitch_jax.core.switching import active_mode
-from quadswitch_jax.core.validation import (
+from quadswitch_jax.sim.validation import (
     check_structure,
     is_concrete,
     validate,
@@ -259,7 +259,7 @@ def rollout(scenario: Scenario, config: SimConfig, observer: Observer = STANDARD
     The trajectory holds the state at t = 0 and after every ``save_every`` steps (plus the final
     state when ``n_steps`` is not a multiple of ``save_every``), so memory grows with the number of
     saves, not of steps. Use :func:`simulate` for a validated, jitted call. Called with concrete values
-    (outside a trace) it validates them first (:func:`~quadswitch_jax.core.validation.validate`,
+    (outside a trace) it validates them first (:func:`~quadswitch_jax.sim.validation.validate`,
     ``ValueError``); inside ``jit``/``vmap``/``grad`` the values are tracers: call ``validate`` first.
     """
     if is_concrete(scenario):
@@ -343,7 +343,7 @@ def rollout_batch(scenarios: Scenario, config: SimConfig, single: Scenario, obse
     The result is ``jax.vmap(rollout)``'s (leading variant axis on every leaf) whatever ``layout`` says
     about how it is computed: ``"vmap"`` is ``jax.vmap`` (row-major ``(B, 3)`` arrays inside the scan);
     ``"batch_last"`` evaluates the same single-variant code with the variants on the minor axis, each
-    element of the state its own ``(B,)`` array (:func:`~quadswitch_jax.core.batch_last.vmap_batch_last`;
+    element of the state its own ``(B,)`` array (:func:`~quadswitch_jax.batch_last.evaluator.vmap_batch_last`;
     ~2x faster on CPU at 1024-4096 variants, slower to compile); ``"auto"`` takes batch-last from
     :data:`BATCH_LAST_MIN_VARIANTS` variants on. The two agree to rounding, each component against its own
     scale (float64 3e-14; float32 1.1e-6 on states, gains, errors and metrics, 3.6e-5 on q'' and tau;

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from quadswitch_jax.core.params import (
+from quadswitch_jax.sim.params import (
     PARAMETER_GROUPS,
     SCHEDULES,
     GainParams,
@@ -164,7 +164,7 @@ def _schedule_from(values, where: str) -> Schedule:
 
 def _config_from(config: SimConfig, values) -> SimConfig:
     """``config`` with the fields of a scenario file's ``config`` object, each parsed by its type."""
-    from quadswitch_jax.core.validation import CONFIG_TYPES, config_type_error
+    from quadswitch_jax.sim.validation import CONFIG_TYPES, config_type_error
 
     if not isinstance(values, dict):
         raise ValueError(f"config must be a JSON object of SimConfig fields; got {describe(values)}")
@@ -295,9 +295,9 @@ def check_gains_file_controller(path, controller: str) -> None:
 
 
 def load_scenario(scenario_file=None, gains_file=None, preset: str | None = None) -> tuple[Scenario, SimConfig]:
-    """The scenario and config of ``preset`` (a name of :data:`quadswitch_jax.scenarios.PRESETS`; default
+    """The scenario and config of ``preset`` (a name of :data:`quadswitch_jax.sim.scenarios.PRESETS`; default
     the paper's), overridden by a ``--scenario`` JSON file and then a ``--gains`` file."""
-    from quadswitch_jax.scenarios import PRESETS  # scenarios imports params only
+    from quadswitch_jax.sim.scenarios import PRESETS  # scenarios imports params only
 
     name = "paper" if preset is None else preset
     if name not in PRESETS:

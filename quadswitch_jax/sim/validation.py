@@ -36,7 +36,7 @@ from quadswitch_jax.core.checks import (
 )
 from quadswitch_jax.core.integrators import INTEGRATORS
 from quadswitch_jax.core.linalg import lyapunov_bounds
-from quadswitch_jax.core.params import (
+from quadswitch_jax.sim.params import (
     ACCEL_MODELS,
     PARAMETER_GROUPS,
     SCHEDULES,
@@ -161,7 +161,7 @@ def validate_config(config: SimConfig) -> None:
 
 @functools.cache
 def _paper() -> Scenario:
-    from quadswitch_jax.scenarios import paper_scenario  # scenarios imports params only
+    from quadswitch_jax.sim.scenarios import paper_scenario  # scenarios imports params only
 
     return paper_scenario()
 

@@ -23,7 +23,7 @@ minor axis of 3 or 4 instead of over the variants. Here the single-variant funct
   falls back to ``jax.vmap`` of that one primitive on the dense form (``in_axes=-1, out_axes=-1``):
   correct for every primitive, a transpose at worst;
 * in each re-emitted scan step, the shared intermediates that XLA's CPU fusion would recompute in every
-  kernel reading them are computed once (:mod:`quadswitch_jax.core.fusion`): XLA
+  kernel reading them are computed once (:mod:`quadswitch_jax.batch_last.fusion`): XLA
   makes one kernel per stored value and copies each cheap elementwise producer into every kernel that
   needs it, which ran the default step's 892 lane-wide operations 3455 times; with the pass ~1600-2100.
 
@@ -42,9 +42,18 @@ import numpy as np
 from jax import lax
 from jax.extend import core as jcore
 
-from quadswitch_jax.core.fusion import ELEMENTWISE as _ELEMENTWISE
-from quadswitch_jax.core.fusion import SHARED_KERNEL_COST, compute_shared_once
-from quadswitch_jax.core.fusion import bind as _bind
+from quadswitch_jax.batch_last.fusion import ELEMENTWISE as _ELEMENTWISE
+from quadswitch_jax.batch_last.fusion import SHARED_KERNEL_COST, compute_shared_once
+from quadswitch_jax.batch_last.fusion import bind as _bind
+from quadswitch_jax.batch_last.soa import (
+    Parts,
+    as_parts,
+    dense,
+    has_soa_rule,
+    is_small,
+    per_variant_axis,
+    soa_rule,
+)
 
 _SAME_AXES = frozenset("""
     reduce_sum reduce_max reduce_min reduce_prod reduce_and reduce_or reduce_xor argmax argmin
@@ -111,7 +120,7 @@ def _scan(eqn, vals, flags, size, shared_cost):
     ys_f = out_f[n_carry:]
     consts = vals[:n_consts]
     init = _flatten(vals[n_consts:n_consts + n_carry], flags[n_consts:n_consts + n_carry], carry_f, carry_avals, size)
-    xs = [_dense(x, size) for x in vals[n_consts + n_carry:]]
+    xs = [dense(x, size) for x in vals[n_consts + n_carry:]]
 
     def step(carry, x):
         args = list(consts) + _unflatten(carry, carry_f, carry_avals) + list(x)
@@ -123,7 +132,7 @@ def _scan(eqn, vals, flags, size, shared_cost):
     carry, ys = lax.scan(step, init, xs, length=p["length"], reverse=p["reverse"], unroll=p["unroll"])
     stacked, i = [], 0
     for f, aval in zip(ys_f, ys_avals):  # each (B,) part was stacked to (T, B): back to one (T, *shape, B)
-        if f and _small(aval):
+        if f and is_small(aval):
             n = int(np.prod(aval.shape, dtype=np.int64))
             parts = ys[i:i + n]
             whole = (jnp.stack(parts, axis=1) if n else jnp.zeros((p["length"], 0, size), aval.dtype))
@@ -198,10 +207,6 @@ def _elementwise(eqn, vals, flags, size):
     return _bind(eqn, full)
 
 
-def _per_variant_axis(axis, rank):
-    return axis + rank if axis < 0 else axis
-
-
 def _shape_op(eqn, vals, flags, size):
     """Primitives whose per-variant axes stay where they are and gain the trailing variant axis."""
     name, p = eqn.primitive.name, eqn.params
@@ -209,7 +214,7 @@ def _shape_op(eqn, vals, flags, size):
         vals = [v if b else _to_batched(v, size) for v, b in zip(vals, flags)]
         key = "dimension" if name == "concatenate" else "axis"
         rank = len(eqn.outvars[0].aval.shape)
-        return _bind(eqn, vals, **{key: _per_variant_axis(p[key], rank)})
+        return _bind(eqn, vals, **{key: per_variant_axis(p[key], rank)})
     (x,) = vals[:1]
     rank = len(eqn.invars[0].aval.shape)
     if name == "broadcast_in_dim":
@@ -218,7 +223,7 @@ def _shape_op(eqn, vals, flags, size):
     if name == "reshape" and p.get("dimensions") is None:
         return [lax.reshape(x, tuple(p["new_sizes"]) + (size,))]
     if name == "squeeze":
-        return [lax.squeeze(x, tuple(_per_variant_axis(d, rank) for d in p["dimensions"]))]
+        return [lax.squeeze(x, tuple(per_variant_axis(d, rank) for d in p["dimensions"]))]
     if name == "slice":
         strides = p["strides"]
         return [lax.slice(x, tuple(p["start_indices"]) + (0,), tuple(p["limit_indices"]) + (size,),
@@ -232,174 +237,17 @@ def _shape_op(eqn, vals, flags, size):
         return [lax.pad(x, jnp.asarray(pad_value, x.dtype), tuple(p["padding_config"]) + ((0, 0, 0),))]
     if name in _SAME_AXES:
         if name == "split":
-            return _bind(eqn, [x], axis=_per_variant_axis(p["axis"], rank))
+            return _bind(eqn, [x], axis=per_variant_axis(p["axis"], rank))
         if "axes" in p:
-            return _bind(eqn, [x], axes=tuple(_per_variant_axis(a, rank) for a in p["axes"]))
-        return _bind(eqn, [x], axis=_per_variant_axis(p["axis"], rank))
+            return _bind(eqn, [x], axes=tuple(per_variant_axis(a, rank) for a in p["axes"]))
+        return _bind(eqn, [x], axis=per_variant_axis(p["axis"], rank))
     return None
 
-
-
-SOA_LIMIT = 64
-"""A batched value of at most this many elements per variant is held as separate (B,) arrays, one per
-element (struct of arrays), so that no kernel of the step builds a (k, B) array by concatenation."""
-
-
-class Parts:
-    """A batched value as a NumPy object array (the per-variant shape) of (B,) arrays."""
-
-    __slots__ = ("a",)
-
-    def __init__(self, a):
-        self.a = a
-
-
-def _small(aval) -> bool:
-    return 0 < int(np.prod(aval.shape, dtype=np.int64)) <= SOA_LIMIT
-
-
-def _dense(x, size):
-    """A batched value as one (*shape, B) array."""
-    if not isinstance(x, Parts):
-        return x
-    flat = [p for p in x.a.reshape(-1)]
-    if x.a.ndim == 0:
-        return flat[0]
-    return jnp.stack(flat).reshape(x.a.shape + (size,))
-
-
-def _parts(x, batched, shape, dtype, size):
-    """A value (batched dense, Parts, or unbatched) as Parts of per-variant ``shape``."""
-    if isinstance(x, Parts):
-        return x
-    out = np.empty(shape, dtype=object)
-    if batched:
-        for idx in np.ndindex(*shape):
-            out[idx] = x[idx] if idx else x
-    else:
-        x = jnp.asarray(x, dtype)
-        for idx in np.ndindex(*shape):
-            out[idx] = lax.broadcast(x[idx] if idx else x, (size,))
-    return Parts(out)
-
-
-def _fold(op, items):
-    acc = items[0]
-    for it in items[1:]:
-        acc = op(acc, it)
-    return acc
-
-
-_REDUCERS = {"reduce_sum": lax.add, "reduce_max": lax.max, "reduce_min": lax.min, "reduce_prod": lax.mul,
-             "reduce_and": lax.bitwise_and, "reduce_or": lax.bitwise_or, "reduce_xor": lax.bitwise_xor}
-_SOA_SHAPE_OPS = frozenset("broadcast_in_dim reshape squeeze slice concatenate stack transpose pad "
-                           "dynamic_slice dot_general".split()) | frozenset(_REDUCERS)
-
-
-def _has_soa_rule(eqn) -> bool:
-    name = eqn.primitive.name
-    return name in _ELEMENTWISE or name in _SOA_SHAPE_OPS or name == "custom_jvp_call"
-
-
-def _soa(eqn, arrs, size):
-    """The struct-of-arrays rule of ``eqn`` on its operands as object arrays of (B,) parts, or None."""
-    name, p = eqn.primitive.name, eqn.params
-    out_aval = eqn.outvars[0].aval
-    if name in _ELEMENTWISE:
-        shape = tuple(out_aval.shape)
-        arrs = [np.broadcast_to(a, shape) for a in arrs]
-        out = np.empty(shape, dtype=object)
-        for idx in np.ndindex(*shape):
-            out[idx] = _bind(eqn, [a[idx] for a in arrs])[0]
-        return [Parts(out)]
-    if name == "custom_jvp_call":  # e.g. fastmath.sincos on one angle: its own rule, vmapped over the (B,) lanes
-        if any(a.ndim for a in arrs) or any(v.aval.shape for v in eqn.outvars):
-            return None
-        outs = jax.vmap(lambda *xs: _bind(eqn, xs), axis_size=size)(*[a[()] for a in arrs])
-        return [_scalar_parts(o) for o in outs]
-    a = arrs[0]
-    if name == "broadcast_in_dim":
-        shape, dims = tuple(p["shape"]), tuple(p["broadcast_dimensions"])
-        tmp = [1] * len(shape)
-        for i, d in enumerate(dims):
-            tmp[d] = a.shape[i]
-        return [Parts(np.broadcast_to(a.reshape(tmp), shape))]
-    if name == "squeeze" or (name == "reshape" and p.get("dimensions") is None):
-        return [Parts(a.reshape(tuple(out_aval.shape)))]
-    if name == "slice":
-        strides = p["strides"] or (1,) * a.ndim
-        return [Parts(a[tuple(slice(lo, hi, st) for lo, hi, st in zip(p["start_indices"], p["limit_indices"], strides))])]
-    if name == "concatenate":
-        return [Parts(np.concatenate(arrs, axis=p["dimension"]))]
-    if name == "stack":
-        return [Parts(np.stack(arrs, axis=p["axis"]))]
-    if name == "transpose":
-        return [Parts(a.transpose(tuple(p["permutation"])))]
-    if name == "pad":
-        config = p["padding_config"]
-        if any(lo < 0 or hi < 0 or inner for lo, hi, inner in config):
-            return None
-        out = np.empty(tuple(out_aval.shape), dtype=object)
-        for idx in np.ndindex(*out.shape):
-            out[idx] = arrs[1][()]
-        out[tuple(slice(lo, lo + n) for (lo, _, _), n in zip(config, a.shape))] = a
-        return [Parts(out)]
-    if name in _REDUCERS:
-        axes = tuple(sorted(_per_variant_axis(ax, a.ndim) for ax in p["axes"]))
-        kept = [d for d in range(a.ndim) if d not in axes]
-        moved = a.transpose(kept + list(axes)).reshape(tuple(a.shape[d] for d in kept) + (-1,))
-        out = np.empty(moved.shape[:-1], dtype=object)
-        for idx in np.ndindex(*out.shape):
-            out[idx] = _fold(_REDUCERS[name], list(moved[idx]))
-        return [Parts(out)]
-    if name == "dynamic_slice":
-        sizes = tuple(p["slice_sizes"])
-        starts = [x[()] for x in arrs[1:]]
-        ranges = [a.shape[d] - sizes[d] + 1 for d in range(a.ndim)]
-        if int(np.prod(ranges)) > 64:
-            return None
-        # clamp every start as dynamic_slice does, then one n-ary select over the possible starts
-        clamped = [lax.clamp(jnp.zeros((), jnp.int32), s.astype(jnp.int32), jnp.full((), r - 1, jnp.int32))
-                   for s, r in zip(starts, ranges)]
-        which = None
-        for c, r in zip(clamped, ranges):
-            which = c if which is None else which * r + c
-        combos = list(np.ndindex(*ranges))
-        out = np.empty(sizes, dtype=object)
-        for idx in np.ndindex(*sizes):
-            cases = [a[tuple(s + i for s, i in zip(combo, idx))] for combo in combos]
-            out[idx] = cases[0] if len(cases) == 1 else lax.select_n(which, *cases)
-        return [Parts(out)]
-    if name == "dot_general":
-        (lc, rc), (lb, rb) = p["dimension_numbers"]
-        dtype = out_aval.dtype
-        sides = []
-        for x, contract, batch in ((arrs[0], lc, lb), (arrs[1], rc, rb)):
-            free = [d for d in range(x.ndim) if d not in contract and d not in batch]
-            t = x.transpose(list(batch) + free + list(contract))
-            sides.append(t.reshape(tuple(x.shape[d] for d in batch) + tuple(x.shape[d] for d in free) + (-1,)))
-        lhs, rhs = sides
-        n_b = len(lb)
-        out = np.empty(tuple(out_aval.shape), dtype=object)
-        for idx in np.ndindex(*out.shape):
-            bi, rest = idx[:n_b], idx[n_b:]
-            li, ri = rest[:lhs.ndim - n_b - 1], rest[lhs.ndim - n_b - 1:]
-            terms = [lax.mul(lax.convert_element_type(u, dtype), lax.convert_element_type(w, dtype))
-                     for u, w in zip(lhs[bi + li], rhs[bi + ri])]
-            out[idx] = _fold(lax.add, terms)
-        return [Parts(out)]
-    return None
-
-
-def _scalar_parts(x):
-    out = np.empty((), dtype=object)
-    out[()] = x
-    return Parts(out)
 
 
 def evaluate(closed: jcore.ClosedJaxpr, args, flags, size, shared_cost: float = 0):
     """Evaluate ``closed`` on ``args`` (batched ones with the variant axis last, dense or :class:`Parts`).
-    Returns (outputs, their flags); a batched output may be dense or Parts (:func:`_dense` makes it one array)."""
+    Returns (outputs, their flags); a batched output may be dense or Parts (:func:`dense` makes it one array)."""
     jaxpr = closed.jaxpr
     env = {}
     for v, x in zip(jaxpr.constvars, closed.consts):
@@ -410,18 +258,18 @@ def evaluate(closed: jcore.ClosedJaxpr, args, flags, size, shared_cost: float = 
     def read(v):
         return (v.val, False) if isinstance(v, jcore.Literal) else env[v]
 
-    as_parts = {}  # each value split into (B,) parts once, however many equations read it that way
+    split_cache = {}  # each value split into (B,) parts once, however many equations read it that way
 
     def parts_of(var, x, batched):
         if isinstance(x, Parts):
             return x.a
         key = None if isinstance(var, jcore.Literal) else var
-        if key is None or key not in as_parts:
-            got = _parts(x, batched, tuple(var.aval.shape), var.aval.dtype, size).a
+        if key is None or key not in split_cache:
+            got = as_parts(x, batched, tuple(var.aval.shape), var.aval.dtype, size).a
             if key is None:
                 return got
-            as_parts[key] = got
-        return as_parts[key]
+            split_cache[key] = got
+        return split_cache[key]
 
     for eqn in jaxpr.eqns:
         vals, fl = zip(*[read(v) for v in eqn.invars]) if eqn.invars else ((), ())
@@ -438,10 +286,10 @@ def evaluate(closed: jcore.ClosedJaxpr, args, flags, size, shared_cost: float = 
             outs, out_f = _checkpoint(eqn, vals, fl, size, shared_cost)
         else:
             out_f = [True] * len(eqn.outvars)
-            if _has_soa_rule(eqn) and all(_small(v.aval) for v in list(eqn.invars) + list(eqn.outvars)):
-                outs = _soa(eqn, [parts_of(v, x, f) for v, x, f in zip(eqn.invars, vals, fl)], size)
+            if has_soa_rule(eqn) and all(is_small(v.aval) for v in list(eqn.invars) + list(eqn.outvars)):
+                outs = soa_rule(eqn, [parts_of(v, x, f) for v, x, f in zip(eqn.invars, vals, fl)], size)
             if outs is None:
-                vals = [_dense(v, size) for v in vals]
+                vals = [dense(v, size) for v in vals]
                 if name in _ELEMENTWISE:
                     outs = _elementwise(eqn, vals, fl, size)
                 elif name == "dynamic_slice":
@@ -462,10 +310,10 @@ def _flatten(values, have, want, avals, size):
     :func:`_unflatten` is the inverse."""
     flat = []
     for x, h, w, aval in zip(values, have, want, avals):
-        if w and _small(aval):
-            flat.extend(_parts(x, h, tuple(aval.shape), aval.dtype, size).a.reshape(-1))
+        if w and is_small(aval):
+            flat.extend(as_parts(x, h, tuple(aval.shape), aval.dtype, size).a.reshape(-1))
         elif w:
-            flat.append(_dense(x, size) if h else _to_batched(x, size))
+            flat.append(dense(x, size) if h else _to_batched(x, size))
         else:
             flat.append(x)
     return flat
@@ -474,7 +322,7 @@ def _flatten(values, have, want, avals, size):
 def _unflatten(flat, flags, avals):
     out, i = [], 0
     for f, aval in zip(flags, avals):
-        if f and _small(aval):
+        if f and is_small(aval):
             n = int(np.prod(aval.shape, dtype=np.int64))
             a = np.empty(n, dtype=object)
             for j in range(n):
@@ -513,7 +361,7 @@ def vmap_batch_last(fun, in_axes, axis_size: int, shared_kernel_cost: float = SH
         closed = jax.make_jaxpr(flat)(*per_variant)
         moved = [jnp.moveaxis(jnp.asarray(x), 0, -1) if f else x for x, f in zip(leaves, flags)]
         outs, out_f = evaluate(closed, moved, flags, axis_size, shared_kernel_cost)
-        outs = [_dense(x, axis_size) for x in outs]
+        outs = [dense(x, axis_size) for x in outs]
         back = [jnp.moveaxis(x, -1, 0) if f else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x))
                 for x, f in zip(outs, out_f)]
         return jax.tree.unflatten(out_tree[0], back)
