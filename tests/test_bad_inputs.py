@@ -291,7 +291,8 @@ NUMBER_OPTIONS = [  # (command, option, rule of its values, what the message nam
     ("sweep", "--memory-budget-gb", "positive", r"--memory-budget-gb"), ("sweep", "--chunk-size", "positive_int", r"--chunk-size"),
     ("sweep", "--transient", "nonnegative", r"--transient|metrics_start"), ("sweep", "--worst", "nonnegative_int", r"--worst"),
     ("sweep", "--divergence-bound", "positive_or_inf", r"--divergence-bound|divergence_bound"),
-    ("tune", "--lr", "positive", r"--lr|learning_rate"), ("tune", "--clip", "positive", r"--clip|clip_norm"),
+    ("tune", "--lr", "positive", r"--lr"), ("tune", "--clip", "positive", r"--clip"),
+    ("tune", "--variant-clip", "nonnegative", r"--variant-clip"),
     ("tune", "--cvar-fraction", "fraction", r"--cvar-fraction|cvar_fraction"), ("tune", "--patience", "nonnegative_int", "patience"),
     ("tune", "--eval-every", "positive_int", r"--eval-every|eval_every"), ("tune", "--seed", "seed", r"--seed|seed"),
     ("tune", "--dt", "positive", r"--dt|SimConfig\.dt"), ("tune", "--steps", "nonnegative_int", r"--steps|steps"),
@@ -436,6 +437,27 @@ def test_scenario_values_are_parsed_by_type_and_shape(payload, match):
 ])
 def test_spec_values_are_parsed_by_type(spec, match):
     refused("sweep", "--n", "4", "--spec", "{tmp}/s.json", match=match, files={"s.json": spec})
+
+
+def test_a_leaf_given_whole_and_by_entries_is_refused_naming_both():
+    """vehicle.mass and vehicle.mass[0] in one spec: neither would say which wins (either order)."""
+    for params in ({"vehicle.mass": U(1.0, 1.2), "vehicle.mass[0]": U(1.0, 1.1)},
+                   {"vehicle.mass[0]": U(1.0, 1.1), "vehicle.mass": U(1.0, 1.2)}):
+        with pytest.raises(ValueError, match=r"overlaps 'vehicle\.mass' given (whole|by entries).*not both"):
+            sw.validate_spec(sw.spec_from_dict({"params": params}), PAPER, SHORT, probe=0)
+    with pytest.raises(ValueError, match=r"'vehicle\.mass\[1\]' is given twice"):
+        sw.validate_spec(sw.SweepSpec(params=(("vehicle.mass[1]", sw.Dist("uniform", low=1.0, high=1.2)),) * 2), PAPER, SHORT,
+                         probe=0)
+    entries = {"vehicle.mass[0]": U(1.0, 1.1), "vehicle.mass[2]": U(1.0, 1.1)}  # distinct entries stay fine
+    sw.validate_spec(sw.spec_from_dict({"params": entries}), PAPER, SHORT, probe=0)
+
+
+def test_a_numpy_scalar_config_value_is_the_number_it_holds():
+    """paper_config(dt=np.float32(1e-3)) runs: the NumPy scalar becomes the Python number it holds."""
+    config = qs.paper_config(dt=np.float32(1e-3), t_final=np.float64(0.05), save_every=np.int64(5))
+    assert type(config.dt) is float and type(config.save_every) is int and config.dt == float(np.float32(1e-3))
+    qs.validate_config(config)
+    assert config == qs.paper_config(dt=float(np.float32(1e-3)), t_final=0.05, save_every=5)
 
 
 def test_the_python_api_refuses_what_the_files_refuse():

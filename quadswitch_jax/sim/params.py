@@ -264,6 +264,14 @@ class SimConfig:
     accel_delay: int = 0
     lateral: bool = False
 
+    def __post_init__(self):
+        # a NumPy scalar (np.float32(1e-3), np.int64(10), ...) becomes the Python number it holds, so that it
+        # passes the type checks, hashes and compares as that number does (a static jit argument)
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if isinstance(value, np.generic):
+                object.__setattr__(self, field.name, value.item())
+
     @property
     def n_steps(self) -> int:
         return int(round(self.t_final / self.dt))

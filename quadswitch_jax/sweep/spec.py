@@ -324,9 +324,14 @@ def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: 
         if key == "sensor.seed":
             raise ValueError("parameter 'sensor.seed' cannot be sampled: each variant's noise seed is drawn from the "
                              "base scenario's sensor.seed and the variant index; set sensor.seed in the base scenario")
-        if key in seen and idx is None:
-            raise ValueError(f"parameter {key!r} is given twice")
-        seen.add(key)
+        entry = (key, None if idx is None else repr(idx))
+        if entry in seen:
+            raise ValueError(f"parameter {path!r} is given twice")
+        whole, entries = (key, None) in seen, sorted(e for k, e in seen if k == key and e is not None)
+        if (idx is None and entries) or (idx is not None and whole):
+            raise ValueError(f"parameter {path!r} overlaps {key!r} given {'by entries' if idx is None else 'whole'}: "
+                             "neither would say which wins; give the leaf whole or by its entries, not both")
+        seen.add(entry)
         if spec.payload is not None and key in ("vehicle.mass", "vehicle.inertia"):
             raise ValueError(f"parameter {path!r} conflicts with the payload model, which sets vehicle.mass and vehicle.inertia")
         check_dist(d, f"parameter {path!r}", np.shape(target), positive=key in POSITIVE_LEAVES, nonnegative=key in NONNEGATIVE_LEAVES,
