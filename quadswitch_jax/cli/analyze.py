@@ -13,6 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from quadswitch_jax import outdir
 from quadswitch_jax.cli.options import add_model_arguments
 
 HELP = "sampled-data stability, modes and the largest stable dt per phase"
@@ -89,9 +90,9 @@ def analyze_main(args, argv) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     data = report.to_dict()
     data["provenance"] = {"command": [Path(sys.argv[0]).name] + list(argv), "scenario": scenario_files.scenario_to_dict(scenario, config)}
-    (out / "report.json").write_text(json.dumps(data, indent=1))
+    outdir.write_text(out / "report.json", json.dumps(data, indent=1))
     markdown = report.to_markdown()
-    (out / "report.md").write_text(markdown)
+    outdir.write_text(out / "report.md", markdown)
     figures = [] if args.no_plots else save_figures(report, out)
     print(markdown)
     print(f"wrote {out}/report.json, report.md" + (f", {len(figures)} figure(s)" if figures else ""), file=sys.stderr)

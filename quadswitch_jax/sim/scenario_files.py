@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from quadswitch_jax import outdir
 from quadswitch_jax.sim.params import (
     PARAMETER_GROUPS,
     SCHEDULES,
@@ -315,14 +316,13 @@ def save_gains(path, gains, group: str = "gains", **extra) -> None:
     if group not in GAINS_GROUPS:
         raise ValueError(f"save_gains: group must be one of {GAINS_GROUPS}; got {group!r}")
     payload = {group: {f.name: _tolist(getattr(gains, f.name)) for f in dataclasses.fields(gains)}, **extra}
-    Path(path).write_text(json.dumps(payload, indent=1))
+    outdir.write_text(path, json.dumps(payload, indent=1))
 
 
 def save_trajectory(path, trajectory) -> None:
-    """Write a decimated trajectory (``Record``) as flat ``.npz`` arrays; modes 1-based."""
+    """Write a decimated trajectory (``Record``) as flat ``.npz`` arrays (atomically); modes 1-based."""
     st = trajectory.state
-    np.savez_compressed(
-        path,
+    arrays = dict(
         t=np.asarray(trajectory.t),
         position=np.asarray(st.plant.position),
         euler=np.asarray(st.plant.euler),
@@ -337,3 +337,5 @@ def save_trajectory(path, trajectory) -> None:
         plant_subsystem=np.asarray(trajectory.plant_mode) + 1,
         controller_subsystem=np.asarray(trajectory.controller_mode) + 1,
     )
+    with outdir.atomic_path(path) as tmp:
+        np.savez_compressed(tmp, **arrays)

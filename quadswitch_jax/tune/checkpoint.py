@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from quadswitch_jax import outdir
 from quadswitch_jax.sim.params import Scenario, SimConfig
 from quadswitch_jax.sim.rollout import rollout_batch
 
@@ -24,12 +25,9 @@ def save_checkpoint(path: Path, trees: dict, meta: dict) -> None:
     for name, tree in trees.items():
         for i, leaf in enumerate(jax.tree.leaves(tree)):
             arrays[f"{name}/{i}"] = np.asarray(jax.device_get(leaf))
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **arrays)
-    tmp.replace(path)
-    tmp_json = path.with_suffix(".tmp.json")
-    tmp_json.write_text(json.dumps(meta, indent=1))
-    tmp_json.replace(path.with_suffix(".json"))
+    with outdir.atomic_path(path) as tmp:
+        np.savez(tmp, **arrays)
+    outdir.write_text(path.with_suffix(".json"), json.dumps(meta, indent=1))
 
 
 def load_checkpoint(path: Path, templates: dict) -> tuple[dict, dict]:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from quadswitch_jax import outdir
 from quadswitch_jax.tune.mission import OBJECTIVE_METRICS
 
 THRUST = OBJECTIVE_METRICS.index("max_thrust_N")
@@ -77,7 +78,7 @@ def pareto_front(base, config, settings, *, spec=None, out_dir, points: int = 5,
     front = non_dominated(rows)
     for i, r in enumerate(rows):
         r["on_front"] = i in front
-    (out_dir / "pareto.json").write_text(json.dumps(rows, indent=1))
+    outdir.write_text(out_dir / "pareto.json", json.dumps(rows, indent=1))
     if plots:
         _figure(rows, out_dir / "pareto.png")
     return rows

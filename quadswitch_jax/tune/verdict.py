@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from quadswitch_jax import outdir
 from quadswitch_jax.tune import mission
 
 GUARD_FLOORS = mission.GUARD_FLOORS
@@ -259,8 +260,8 @@ def write_verdict(verdict: Verdict, base_columns: dict, tuned_columns: dict, out
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "evaluation.json", out / "evaluation.md"]
-    paths[0].write_text(json.dumps(verdict.to_dict(), indent=1))
-    paths[1].write_text(verdict.to_markdown())
+    outdir.write_text(paths[0], json.dumps(verdict.to_dict(), indent=1))
+    outdir.write_text(paths[1], verdict.to_markdown())
     if plots:
         paths.append(_figure(verdict, base_columns, tuned_columns, out / "evaluation.png"))
     return paths
