@@ -245,3 +245,8 @@ def test_quadswitch_analyze_sub_command(tmp_path, capsys):
     assert "# Design report" in capsys.readouterr().out
     assert main(["analyze", "--phase", "7", "--no-plots", "--out", str(tmp_path / "bad")]) == 2
     assert "phase" in capsys.readouterr().err and not (tmp_path / "bad").exists()
+    # a non-empty --out is refused before any work; --overwrite replaces the previous report
+    assert main(["analyze", "--phase", "1", "--no-plots", "--controller", "pd", "--out", str(out)]) == 2
+    assert "not empty" in capsys.readouterr().err
+    assert main(["analyze", "--phase", "1", "--x64", "--no-plots", "--controller", "pd", "--overwrite",
+                 "--out", str(out)]) == 0

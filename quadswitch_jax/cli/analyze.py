@@ -16,6 +16,9 @@ from pathlib import Path
 from quadswitch_jax import outdir
 from quadswitch_jax.cli.options import add_model_arguments
 
+ANALYZE_OUTPUTS = ("report.json", "report.md", "eigenvalues_phase*.png", ".*.tmp*")
+"""What ``analyze`` writes into ``--out`` (what ``--overwrite`` removes first)."""
+
 HELP = "sampled-data stability, modes and the largest stable dt per phase"
 """The one-line help ``quadswitch --help`` lists."""
 
@@ -53,18 +56,23 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
                     help="also find each phase's stability edge by simulation from a settled hover")
     ap.add_argument("--x64", action="store_true", help="run in float64 (default float32; float64 recommended)")
     ap.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="write into a non-empty --out, replacing a previous report there (default: refused)")
     add_model_arguments(ap)
     return ap
 
 
 def analyze_main(args, argv) -> dict:
     """Run the analysis for parsed ``args``; print the markdown report, write the files; return the JSON dict."""
+    import datetime as _dt
+
+    out = args.out or Path("runs") / _dt.datetime.now().strftime("analysis-%Y%m%d-%H%M%S")
+    outdir.check_vacant(out, overwrite=args.overwrite, resumable=False)  # first: before JAX starts or anything compiles
     import jax
 
     if args.x64:
         jax.config.update("jax_enable_x64", True)
     import dataclasses
-    import datetime as _dt
     import json
 
     from quadswitch_jax.analysis.report import design_report, save_figures
@@ -83,17 +91,16 @@ def analyze_main(args, argv) -> dict:
         if not 1 <= args.phase <= n:
             raise ValueError(f"--phase must be a payload phase id in 1..{n} (1-based); got {args.phase}")
         sigmas = [args.phase - 1]
-    out = args.out or Path("runs") / _dt.datetime.now().strftime("analysis-%Y%m%d-%H%M%S")
     report = design_report(scenario, config, sigmas=sigmas, adaptive=args.adaptive,
                            include_adaptive=args.include_adaptive, t_trim=args.t_trim, disturbance=args.disturbance,
                            settle_time=args.settle_time, simulate_edges=args.simulate_edges)
-    out.mkdir(parents=True, exist_ok=True)
     data = report.to_dict()
     data["provenance"] = {"command": [Path(sys.argv[0]).name] + list(argv), "scenario": scenario_files.scenario_to_dict(scenario, config)}
-    outdir.write_text(out / "report.json", json.dumps(data, indent=1))
     markdown = report.to_markdown()
-    outdir.write_text(out / "report.md", markdown)
-    figures = [] if args.no_plots else save_figures(report, out)
+    with outdir.claim(out, ANALYZE_OUTPUTS, overwrite=args.overwrite, resumable=False):  # refused inputs write nothing
+        outdir.write_text(out / "report.json", json.dumps(data, indent=1))
+        outdir.write_text(out / "report.md", markdown)
+        figures = [] if args.no_plots else save_figures(report, out)
     print(markdown)
     print(f"wrote {out}/report.json, report.md" + (f", {len(figures)} figure(s)" if figures else ""), file=sys.stderr)
     return data
