@@ -292,7 +292,6 @@ NUMBER_OPTIONS = [  # (command, option, rule of its values, what the message nam
     ("sweep", "--transient", "nonnegative", r"--transient|metrics_start"), ("sweep", "--worst", "nonnegative_int", r"--worst"),
     ("sweep", "--divergence-bound", "positive_or_inf", r"--divergence-bound|divergence_bound"),
     ("tune", "--lr", "positive", r"--lr"), ("tune", "--clip", "positive", r"--clip"),
-    ("tune", "--variant-clip", "nonnegative", r"--variant-clip"),
     ("tune", "--cvar-fraction", "fraction", r"--cvar-fraction|cvar_fraction"), ("tune", "--patience", "nonnegative_int", "patience"),
     ("tune", "--eval-every", "positive_int", r"--eval-every|eval_every"), ("tune", "--seed", "seed", r"--seed|seed"),
     ("tune", "--dt", "positive", r"--dt|SimConfig\.dt"), ("tune", "--steps", "nonnegative_int", r"--steps|steps"),

@@ -260,7 +260,8 @@ def test_mission_objective_gradient_matches_central_finite_differences():
     base = short_mission()
     base = dataclasses.replace(base, gains=generic_gains(base.gains, seed=2))
     variants = tune.sample_pool(mission_spec(), base, 5, 4)  # masses and inertias drawn, every leaf batched
-    config = tune.mission_config(MISSION_CONFIG)
+    # the whole run's gradient: the tuner's cut at the window's start (checked on its own below) left out
+    config = dataclasses.replace(tune.mission_config(MISSION_CONFIG), gradient_start=0.0)
     ref, _ = tune.variant_metrics(variants, base, config)
     ref = jnp.asarray(ref)
     spec = tune.MissionLoss()  # the tuner's on this mission (the ADT term: test_adt_penalty_... checks its gradient)
@@ -286,6 +287,49 @@ def test_mission_objective_gradient_matches_central_finite_differences():
     assert max(errors.values()) < 1e-4, errors  # the issue's tolerance, relative error < 1e-4
 
 
+def test_the_tuners_gradient_is_cut_at_the_objectives_window():
+    """SimConfig.gradient_start, which the tuner's mission_config sets to the objective window's start (0.5 s
+    here: the transient window ends before the headroom hinge's 2 s): the run's values are the uncut run's bit
+    for bit; reverse mode passes nothing to what acts only before the cut (the initial height: exactly 0,
+    where the uncut gradient is not) and the whole gradient to what acts only after it (the yaw pulse's height,
+    on [1, 2) s), against central differences. Float64."""
+    base = short_mission()
+    cut = tune.mission_config(MISSION_CONFIG)
+    assert cut.gradient_start == 0.5
+    whole = dataclasses.replace(cut, gradient_start=0.0)
+
+    def loss(z0, pulse, config):
+        s = dataclasses.replace(
+            base, initial=dataclasses.replace(base.initial, position=base.initial.position.at[2].set(z0)),
+            disturbance=dataclasses.replace(base.disturbance, pulse_height=base.disturbance.pulse_height.at[3].set(pulse)))
+        return jnp.sum(qs.rollout(s, config).metrics.sum_sq_error)
+
+    value_and_grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)), static_argnums=2)
+    z0, pulse = base.initial.position[2], base.disturbance.pulse_height[3]
+    (v_cut, (dz0_cut, dpulse_cut)), (v_whole, (dz0_whole, dpulse_whole)) = (value_and_grad(z0, pulse, c) for c in (cut, whole))
+    assert float(v_cut) == float(v_whole)
+    assert float(dz0_cut) == 0.0 and abs(float(dz0_whole)) > 1e-6
+    h = 1e-4 * max(1.0, abs(float(pulse)))
+    fd = (float(jax.jit(loss, static_argnums=2)(z0, pulse + h, whole)) - float(jax.jit(loss, static_argnums=2)(z0, pulse - h, whole))) / (2 * h)
+    assert abs(fd) > 1e-8
+    assert float(dpulse_cut) == pytest.approx(float(dpulse_whole), rel=1e-12)
+    assert float(dpulse_cut) == pytest.approx(fd, rel=1e-6)
+
+def test_the_early_check_runs_what_the_gradient_does_not_see():
+    """TuneSettings.n_early: the early check's config is the run up to the gradient's start (0.5 s on the short
+    mission), every step counted, forward only; with no cut there is nothing to check. Its rows are the
+    sweep's over the same first 0.5 s (the early pool is the sweep's variants of seed + 3)."""
+    cut = tune.mission_config(MISSION_CONFIG)
+    early = tune.loop.early_config(cut)
+    assert (early.t_final, early.metrics_start, early.gradient_start, early.checkpoint) == (0.5, 0.0, 0.0, False)
+    assert tune.loop.early_config(dataclasses.replace(cut, gradient_start=0.0)) is None
+    base, spec = short_mission(), mission_spec()
+    pool = tune.sample_pool(spec, base, 0 + tune.loop.SEED_OFFSETS["early"], 4)
+    metrics, diverged = tune.variant_metrics(pool, base, early)
+    swept = sw.run_sweep(spec, 4, 3, dataclasses.replace(MISSION_CONFIG, t_final=0.5, metrics_start=0.0), base, progress=False)
+    np.testing.assert_allclose(metrics[:, 0], swept.columns["rms_e_z_m"], rtol=1e-12)
+    assert not diverged.any()
+
 def test_headroom_term_gradient_matches_central_finite_differences():
     """The rotor headroom hinge of the objective, isolated and checked against central differences in
     float64, through the tuner's own program (default objective, the mission config, a batch of 4). With
@@ -299,7 +343,7 @@ def test_headroom_term_gradient_matches_central_finite_differences():
     base = short_mission()
     base = dataclasses.replace(base, gains=generic_gains(base.gains, seed=3))
     weights = tune.MissionWeights()
-    spec, config = tune.MissionLoss(), tune.mission_config(MISSION_CONFIG)
+    spec, config = tune.MissionLoss(), dataclasses.replace(tune.mission_config(MISSION_CONFIG), gradient_start=0.0)
     pools = {}
     for limit in (10.0, 4.0):
         scn = dataclasses.replace(base, actuator=dataclasses.replace(base.actuator, rotor_thrust_max=jnp.asarray(limit)))
@@ -707,7 +751,7 @@ def test_resume_continues_exactly(tuned, tmp_path):
     (dict(learning_rate=float("nan")), "learning_rate"), (dict(cvar_fraction=0.0), "cvar_fraction"),
     (dict(patience=-1), "patience"), (dict(seed=-3), "seed"), (dict(risk="max"), "risk"),
     (dict(guards=("rms_e_q",)), "guards"), (dict(eval_every=0), "eval_every"), (dict(steps=2.5), "steps"),
-    (dict(margin=-1.0), "TuneSettings.margin"), (dict(noise_headroom=float("inf")), "noise_headroom"),
+    (dict(margin=-1.0), "TuneSettings.margin"), (dict(n_early=-1), "TuneSettings.n_early"), (dict(noise_headroom=float("inf")), "noise_headroom"),
     (dict(verdict_realism="yes"), "verdict_realism"),
     (dict(weights=dict(headroom_fraction=0.5)), "headroom_fraction"), (dict(weights=dict(headroom_weight=-1.0)), "headroom_weight"),
 ])

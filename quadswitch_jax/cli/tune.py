@@ -33,6 +33,8 @@ def on_off(text: str) -> bool:
 _SETTINGS = (
     ("n_train", "--n-train", int, "training pool of variants of the spec (seed --seed)"),
     ("n_val", "--n-val", int, "validation pool (seed --seed + 1): early stopping, guards, the choice of gains"),
+    ("n_early", "--n-early", int, "variants (seed --seed + 3) on which the run before the gradient's start (the "
+                                  "take-off) must not diverge more than the base gains', for each candidate chosen (0: off)"),
     ("n_test", "--n-test", int, "variants of the held-out verdict sweep (seed --seed + 2; 0: no verdict)"),
     ("steps", "--steps", int, "optimiser steps"),
     ("batch_size", "--batch-size", int, "variants per step, re-drawn from the training pool each step"),
@@ -131,10 +133,17 @@ def _settings(args):
     if args.leaves:
         given["leaves"] = tuple(args.leaves)
     weights = {field: getattr(args, field) for field, *_ in _WEIGHTS if getattr(args, field) is not None}
-    if weights:
-        given["weights"] = dataclasses.replace(TuneSettings().weights, **weights)
-    settings = dataclasses.replace(TuneSettings(), **given)
-    settings.validate()
+    try:
+        if weights:
+            given["weights"] = dataclasses.replace(TuneSettings().weights, **weights)
+        settings = dataclasses.replace(TuneSettings(), **given)
+        settings.validate()
+    except ValueError as err:  # name the option the user typed (--lr), then the setting it fills
+        message = str(err)
+        for owner, table in (("TuneSettings", _SETTINGS), ("MissionWeights", _WEIGHTS)):
+            for field, option, *_ in table:
+                message = message.replace(f"{owner}.{field} ", f"{option} ({owner}.{field}) ")
+        raise ValueError(message) from None
     return settings
 
 

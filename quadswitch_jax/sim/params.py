@@ -227,6 +227,10 @@ class SimConfig:
             flagged diverged and frozen at its last state.
         checkpoint: rematerialise each saved chunk of steps in reverse mode (``jax.checkpoint``),
             so gradient memory grows with the number of saves, not of steps.
+        gradient_start: s; reverse mode passes no gradient through the state before this time: the run
+            up to it counts as a given initial condition for what follows (a truncated backpropagation;
+            the values are unchanged). 0: the whole run. The tuner sets it to the start of its objective's
+            window (docs/tuning.md: the take-off's chattering made the pathwise gradient meaningless).
         unroll: ``lax.scan`` unroll factor of the inner (per-step) loop.
         controller: ``"switched_adaptive"`` (the paper's), ``"single_mode_adaptive"`` (the same law
             with subsystem 1's gains and adaptive state throughout, whatever the schedules say),
@@ -256,6 +260,7 @@ class SimConfig:
     metrics_start: float = 5.0
     divergence_bound: float = 1e3
     checkpoint: bool = False
+    gradient_start: float = 0.0
     unroll: int = 1
     controller: str = "switched_adaptive"
     plant: str = "paper"

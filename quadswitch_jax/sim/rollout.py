@@ -268,8 +268,14 @@ def rollout(scenario: Scenario, config: SimConfig, observer: Observer = STANDARD
     state0 = initial_state(scenario, config)
     carry = (state0, observer.init(scenario, config))
 
+    cut = round(config.gradient_start / config.dt)  # the step whose state passes no cotangent back
+
     def one(c, _):
-        return step(c, scenario, derived, config, observer), None
+        c = step(c, scenario, derived, config, observer)
+        if cut > 0:  # static: the default rollout has no select
+            at_cut = c[0].step == cut
+            c = jax.tree.map(lambda x: jnp.where(at_cut, lax.stop_gradient(x), x), c)
+        return c, None
 
     def chunk(c, _):
         c, _ = lax.scan(one, c, None, length=config.save_every, unroll=config.unroll)

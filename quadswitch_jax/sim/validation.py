@@ -157,6 +157,8 @@ def validate_config(config: SimConfig) -> None:
         raise ValueError(f"SimConfig.divergence_bound must be > 0; got {config.divergence_bound!r}")
     if not (math.isfinite(config.metrics_start) and config.metrics_start >= 0):
         raise ValueError(f"SimConfig.metrics_start must be >= 0 (seconds); got {config.metrics_start!r}")
+    if not (math.isfinite(config.gradient_start) and config.gradient_start >= 0):
+        raise ValueError(f"SimConfig.gradient_start must be a finite number >= 0 (seconds); got {config.gradient_start!r}")
 
 
 @functools.cache

@@ -68,7 +68,7 @@ from quadswitch_jax.tune.verdict import (
     write_verdict,
 )
 
-SEED_OFFSETS = {"train": 0, "validation": 1, "test": 2}
+SEED_OFFSETS = {"train": 0, "validation": 1, "test": 2, "early": 3}
 """The pools' seeds are ``seed + offset``: training, validation (selection) and the held-out verdict never share a variant."""
 
 
@@ -80,6 +80,10 @@ class TuneSettings:
         leaves: gain leaves to tune (None: the controller's default, :func:`~quadswitch_jax.tune.reparam.default_leaves`).
         n_train: training pool (variants of the spec, seed ``seed``).
         n_val: validation pool (seed ``seed + 1``): early stopping, guards and the choice of the gains.
+        n_early: the early check: each candidate the selection would choose must not diverge on more of these
+            variants (seed ``seed + 3``) than the base gains in the run before the gradient's start
+            (``SimConfig.gradient_start`` of :func:`mission_config`: the take-off, which the gradient does not
+            see; forward only, so many variants are cheap); 0: off.
         n_test: held-out sweep of the verdict (seed ``seed + 2``), base and tuned gains on the same variants; 0: none.
         batch_size: variants per optimiser step, drawn afresh from the training pool (<= n_train).
         steps: optimiser steps.
@@ -111,6 +115,7 @@ class TuneSettings:
     leaves: tuple | None = None
     n_train: int = 64
     n_val: int = 32
+    n_early: int = 1024
     n_test: int = 1000
     batch_size: int = 16
     steps: int = 100
@@ -140,7 +145,7 @@ class TuneSettings:
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
                 raise ValueError(f"TuneSettings.{name} must be an integer >= {low}; got {v!r}")
 
-        for name, low in (("n_train", 1), ("n_val", 1), ("n_test", 0), ("batch_size", 1), ("steps", 0),
+        for name, low in (("n_train", 1), ("n_val", 1), ("n_early", 0), ("n_test", 0), ("batch_size", 1), ("steps", 0),
                           ("warmup_steps", 0), ("eval_every", 1), ("patience", 0), ("seed", 0)):
             integer(name, low)
         if self.seed + max(SEED_OFFSETS.values()) >= SEED_LIMIT:
@@ -174,7 +179,8 @@ def check_pools(spec, base: Scenario, config: SimConfig, settings: TuneSettings)
     validated ``spec``, every variant checked at once (:func:`quadswitch_jax.sweep.check_variants`)."""
     from quadswitch_jax.sweep import check_variants
 
-    for pool, n in (("train", settings.n_train), ("validation", settings.n_val), ("test", settings.n_test)):
+    for pool, n in (("train", settings.n_train), ("validation", settings.n_val), ("early", settings.n_early),
+                    ("test", settings.n_test)):
         if n:
             check_variants(spec, base, config, n, settings.seed + SEED_OFFSETS[pool], what=f"variants of the tuner's {pool} pool")
 
@@ -189,13 +195,30 @@ def make_optimizer(settings: TuneSettings) -> optax.GradientTransformation:
     return optax.chain(optax.clip_by_global_norm(settings.clip_norm), optax.adam(schedule))
 
 
-def mission_config(config: SimConfig) -> SimConfig:
+def mission_config(config: SimConfig, weights: MissionWeights = MissionWeights()) -> SimConfig:
     """The config the tuner differentiates: the mission's own (horizon, dt, transient window, options),
-    with every saved chunk of ~sqrt(n) steps rematerialised in reverse mode (memory ~ sqrt(n)) and the
+    with every saved chunk of ~sqrt(n) steps rematerialised in reverse mode (memory ~ sqrt(n)), the
     low divergence bound :data:`~quadswitch_jax.tune.cost.TUNE_DIVERGENCE_BOUND` (a frozen diverging
-    variant stays finite, so its zero cotangent stays zero)."""
+    variant stays finite, so its zero cotangent stays zero), and no gradient through the run before the
+    objective's window opens (``SimConfig.gradient_start``: the earlier of the transient window's end and
+    the headroom hinge's start). Why the cut: during the paper scenario's take-off (the 2 m step at t = 0)
+    gains like the tuner's make the command chatter at the control rate (tau_z alternating 920 / 423 N
+    step to step), the linearised loop is unstable along that chatter, and the pathwise gradient grows
+    ~10x every 20 ms: 4.4e12 against a central difference of 2.7 for the whole 60 s loss; cut at 2 s it
+    is 2.741 against 2.741 (docs/tuning.md)."""
+    start = min(config.metrics_start, weights.headroom_start) if weights.headroom_weight else config.metrics_start
     return dataclasses.replace(config, save_every=sqrt_chunk(config.n_steps), checkpoint=True,
-                               divergence_bound=min(config.divergence_bound, TUNE_DIVERGENCE_BOUND))
+                               divergence_bound=min(config.divergence_bound, TUNE_DIVERGENCE_BOUND),
+                               gradient_start=min(start, config.t_final))
+
+
+def early_config(config: SimConfig) -> SimConfig | None:
+    """The config of the early check: the run up to ``config.gradient_start`` (a whole number of steps),
+    forward only, every step counted; None when the gradient starts at 0 (nothing the gradient misses)."""
+    steps = round(config.gradient_start / config.dt)
+    if steps < 1:
+        return None
+    return dataclasses.replace(config, t_final=steps * config.dt, metrics_start=0.0, gradient_start=0.0, checkpoint=False)
 
 
 def sample_pool(spec, base: Scenario, seed: int, n: int) -> Scenario:
@@ -344,7 +367,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
                            what="variants of the realistic verdict (sensors realistic, actuation rotors)")
         except ValueError as err:
             raise ValueError(f"{err} (TuneSettings.verdict_realism / --verdict-realism off skips that verdict)") from None
-    train_cfg = mission_config(config)
+    train_cfg = mission_config(config, s.weights)
     schedule_adt = _schedule_adt(base, spec, config, s.chatter_bound)
     switched = controller.switched and group == "gains"
     loss_spec = MissionLoss(s.weights, group, s.risk, s.cvar_fraction,
@@ -353,6 +376,9 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
 
     train = sample_pool(spec, base, s.seed + SEED_OFFSETS["train"], s.n_train)
     val = sample_pool(spec, base, s.seed + SEED_OFFSETS["validation"], s.n_val)
+    early_cfg = early_config(train_cfg)
+    early = sample_pool(spec, base, s.seed + SEED_OFFSETS["early"], s.n_early) if s.n_early and early_cfg else None
+    early_base_diverged = None if early is None else int(variant_metrics(early, base, early_cfg)[1].sum())
     ref_train, ref_train_div = variant_metrics(train, base, train_cfg, s.weights.growth_threshold)
     ref_val, ref_val_div = variant_metrics(val, base, train_cfg, s.weights.growth_threshold)
     for ref, div in ((ref_train, ref_train_div), (ref_val, ref_val_div)):  # a base variant that diverged has no reference
@@ -369,6 +395,12 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     def margin_ok(p) -> bool:
         """The stability margin of a candidate the selection would choose (TuneSettings.margin)."""
         return not s.margin or margin_holds(with_gains(p), config, s.margin)[0]
+
+    def early_ok(p) -> bool:
+        """The early check of a candidate the selection would choose (TuneSettings.n_early)."""
+        if early is None:
+            return True
+        return int(variant_metrics(with_tuned(p, early, base, group)[0], base, early_cfg)[1].sum()) <= early_base_diverged
 
     optimizer = make_optimizer(s)
     params = to_unconstrained(base_group, leaves)
@@ -431,6 +463,8 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
             val_loss, adt_now, failed, _ = evaluate(params)
             if not failed and val_loss < best["val"] and not margin_ok(params):
                 failed = [*failed, "stability_margin"]
+            if not failed and val_loss < best["val"] and not early_ok(params):
+                failed = [*failed, "early_divergence"]
             rec.update(validation_loss=val_loss, adt_threshold_s=adt_now, guards_failed=failed)
             if not failed and val_loss < best["val"]:
                 best, bad_evals = {"params": params, "val": val_loss, "step": k + 1}, 0

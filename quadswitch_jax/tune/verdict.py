@@ -224,7 +224,7 @@ class Verdict:
                              f"{'yes' if tuned >= m['required_s'] else 'NO'} |")
         text = "\n".join(lines) + "\n"
         if self.realistic is not None:
-            text += "\n" + self.realistic.to_markdown(title=f"## The same variants under realistic sensing and rotors")
+            text += "\n" + self.realistic.to_markdown(title="## The same variants under realistic sensing and rotors")
         return text
 
 
