@@ -309,7 +309,7 @@ def test_the_tuners_gradient_is_cut_at_the_objectives_window():
     (v_cut, (dz0_cut, dpulse_cut)), (v_whole, (dz0_whole, dpulse_whole)) = (value_and_grad(z0, pulse, c) for c in (cut, whole))
     assert float(v_cut) == float(v_whole)
     assert float(dz0_cut) == 0.0 and abs(float(dz0_whole)) > 1e-6
-    h = 1e-4 * max(1.0, abs(float(pulse)))
+    h = 1e-6  # the pulse is 2e-4 high; at h = 1e-5 the truncation error is 1.9e-6 of the derivative, at 1e-6 1.8e-8
     fd = (float(jax.jit(loss, static_argnums=2)(z0, pulse + h, whole)) - float(jax.jit(loss, static_argnums=2)(z0, pulse - h, whole))) / (2 * h)
     assert abs(fd) > 1e-8
     assert float(dpulse_cut) == pytest.approx(float(dpulse_whole), rel=1e-12)
@@ -320,11 +320,11 @@ def test_the_early_check_runs_what_the_gradient_does_not_see():
     mission), every step counted, forward only; with no cut there is nothing to check. Its rows are the
     sweep's over the same first 0.5 s (the early pool is the sweep's variants of seed + 3)."""
     cut = tune.mission_config(MISSION_CONFIG)
-    early = tune.loop.early_config(cut)
+    early = tune.early_config(cut)
     assert (early.t_final, early.metrics_start, early.gradient_start, early.checkpoint) == (0.5, 0.0, 0.0, False)
-    assert tune.loop.early_config(dataclasses.replace(cut, gradient_start=0.0)) is None
+    assert tune.early_config(dataclasses.replace(cut, gradient_start=0.0)) is None
     base, spec = short_mission(), mission_spec()
-    pool = tune.sample_pool(spec, base, 0 + tune.loop.SEED_OFFSETS["early"], 4)
+    pool = tune.sample_pool(spec, base, 0 + tune.SEED_OFFSETS["early"], 4)
     metrics, diverged = tune.variant_metrics(pool, base, early)
     swept = sw.run_sweep(spec, 4, 3, dataclasses.replace(MISSION_CONFIG, t_final=0.5, metrics_start=0.0), base, progress=False)
     np.testing.assert_allclose(metrics[:, 0], swept.columns["rms_e_z_m"], rtol=1e-12)

@@ -185,7 +185,7 @@ def tune_main(args, argv) -> dict:
         qs.validate_scenario(base)
         qs.validate_options(base, config)
         from quadswitch_jax.controllers import CONTROLLERS
-        from quadswitch_jax.tune.loop import check_pools
+        from quadswitch_jax.tune.pools import check_pools
         from quadswitch_jax.tune.reparam import TUNABLE_BY_GROUP, check_leaves
 
         if settings.leaves is not None:  # a typo refused before the pools are drawn

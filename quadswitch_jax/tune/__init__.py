@@ -57,16 +57,14 @@ from quadswitch_jax.tune.cost import (
 )
 from quadswitch_jax.tune.checkpoint import CHECKPOINT_NAME, StepCheck, step_size_check
 from quadswitch_jax.tune.loop import (
-    SEED_OFFSETS,
     TuneResult,
     TuneSettings,
     make_optimizer,
-    mission_config,
-    sample_pool,
     settings_to_dict,
     tune,
     validation_guards,
 )
+from quadswitch_jax.tune.pools import SEED_OFFSETS, check_pools, early_config, mission_config, sample_pool
 from quadswitch_jax.tune.mission import (
     DEFAULT_GUARDED,
     OBJECTIVE_METRICS,
