@@ -80,7 +80,7 @@ class GainParams:
 
 TABLE = {"table": True}
 """Field metadata of a profile table: a leaf whose leading axis counts its terms (knots, sinusoids,
-windows, gust sources), empty by default; a scenario file gives its rows (``io`` keeps the file's shape)."""
+windows, gust sources), empty by default; a scenario file gives its rows (``sim.scenario_files`` keeps the file's shape)."""
 
 
 def _table(*shape, dtype=None):
