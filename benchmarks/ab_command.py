@@ -14,6 +14,9 @@ is replaced by a fresh output directory per run.
   programs in its cache directory (``$XDG_CACHE_HOME/quadswitch_jax``, a temporary one here); a revision
   without that cache compiles again, which is what its users got.
 
+Where a run writes ``{out}/summary.json`` (a sweep), its ``variants_per_s``, ``compile_time_s`` and
+``wall_time_s`` (the sweep's own, inside the command) are recorded per run as well, with their medians.
+
 Prints a JSON object (every run's wall time, the medians, the ratio of medians and the median of the
 per-round ratios B/A, i.e. the speed-up) and a table::
 
@@ -24,6 +27,7 @@ per-round ratios B/A, i.e. the speed-up) and a table::
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
 import subprocess
@@ -37,8 +41,12 @@ from _common import emit_json, machine  # noqa: E402
 from ab import ROOT, export  # noqa: E402
 
 
-def run_once(tree: Path, command: list[str], work: Path, env: dict, tag: str) -> float:
-    """Wall seconds of one fresh process running ``command`` from ``tree`` (exit status 0 required)."""
+SUMMARY_KEYS = ("variants_per_s", "compile_time_s", "wall_time_s")
+
+
+def run_once(tree: Path, command: list[str], work: Path, env: dict, tag: str) -> tuple[float, dict]:
+    """Wall seconds of one fresh process running ``command`` from ``tree`` (exit status 0 required), and
+    :data:`SUMMARY_KEYS` of the ``summary.json`` it wrote in ``{out}``, if any."""
     out = work / f"out-{tag}"
     argv = [a.replace("{out}", str(out)) for a in command]
     t0 = time.perf_counter()
@@ -47,7 +55,12 @@ def run_once(tree: Path, command: list[str], work: Path, env: dict, tag: str) ->
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise SystemExit(f"`quadswitch {' '.join(argv)}` failed from {tree} (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
-    return wall
+    summary = out / "summary.json"
+    fields = {}
+    if summary.is_file():
+        recorded = json.loads(summary.read_text())
+        fields = {k: recorded[k] for k in SUMMARY_KEYS if isinstance(recorded.get(k), (int, float))}
+    return wall, fields
 
 
 def side_env(tree: Path, cache: str, cache_home: Path) -> dict:
@@ -89,11 +102,13 @@ def main(argv=None) -> dict:
                 raise SystemExit(f"side {s} imports the package from {where!r}, not from {trees[s]}")
             if args.cache == "warm":
                 run_once(trees[s], command, d / s, envs[s], "warmup")
-        walls = {"A": [], "B": []}
+        walls, fields = {"A": [], "B": []}, {"A": [], "B": []}
         order = [("A", "B") if r % 2 == 0 else ("B", "A") for r in range(args.rounds)]
         for r, pair in enumerate(order):
             for s in pair:
-                walls[s].append(run_once(trees[s], command, d / s, envs[s], f"{r}"))
+                wall, got = run_once(trees[s], command, d / s, envs[s], f"{r}")
+                walls[s].append(wall)
+                fields[s].append(got)
                 print(f"round {r + 1}/{args.rounds} {s}: {walls[s][-1]:.2f} s", file=sys.stderr)
     med = {s: statistics.median(w) for s, w in walls.items()}
     out = {"machine": machine(), "command": command, "baseline": args.baseline,
@@ -101,12 +116,18 @@ def main(argv=None) -> dict:
            "rounds": args.rounds, "order": order, "wall_s": walls, "median_wall_s": med,
            "speedup_ratio_of_medians": med["B"] / med["A"],
            "speedup_median_of_round_ratios": statistics.median(b / a for a, b in zip(walls["A"], walls["B"]))}
+    if any(fields["A"]) or any(fields["B"]):
+        out["summary_fields"] = fields
+        out["summary_medians"] = {s: {k: statistics.median(f[k] for f in fields[s] if k in f)
+                                      for k in SUMMARY_KEYS if any(k in f for f in fields[s])} for s in fields}
     emit_json(out, args.json)
     print(f"\n`quadswitch {' '.join(command)}`, cache {args.cache}, {args.rounds} rounds\n"
           f"| side | median wall |\n|---|---|\n| A ({out['candidate']}) | {med['A']:.2f} s |\n"
           f"| B ({args.baseline}) | {med['B']:.2f} s |\n"
           f"speed-up B/A: {out['speedup_ratio_of_medians']:.2f}x (ratio of medians), "
           f"{out['speedup_median_of_round_ratios']:.2f}x (median of round ratios)", file=sys.stderr)
+    for s, m in out.get("summary_medians", {}).items():
+        print(f"{s}: the sweep's own medians " + ", ".join(f"{k} {v:.3g}" for k, v in m.items()), file=sys.stderr)
     return out
 
 

@@ -172,11 +172,12 @@ def test_bad_shards_are_refused_before_anything_runs(tmp_path, shard, message):
     assert not (tmp_path / "x").exists()
 
 
-# Rows at the default block width (256 on CPU): a variant moved to another lane, among other block-mates, into
-# another shard or onto another device keeps its row bit for bit. 1200 variants run whole on one device are
-# blocks 0-255, ..., 1024-1199 (the last padded with copies of 1199); the shards, the permuted block and the
-# distributed run (one process on two devices) below put variants in other lanes, among other block-mates and
-# on device 1. The command line's runs share this sweep's compiled executable.
+# Rows at the default block width (512 on CPU, batch-last): a variant moved to another lane, among other
+# block-mates, into another shard, into a block of another width or onto another device keeps its row bit for
+# bit. 1200 variants run whole on one device are blocks 0-511, 512-1023, 1024-1199 (the last padded with copies
+# of 1199); the shards, the permuted block and the distributed run (one process on two devices) below put
+# variants in other lanes, among other block-mates and on device 1. The command line's runs share this sweep's
+# compiled executable.
 WIDE_N = 1200
 DEFAULT_WIDTH = sw.BLOCK_WIDTH["cpu"]
 
@@ -196,26 +197,28 @@ def wide():
     """The 1200-variant sweep whole on one device at the platform's default width and chunk (one block a chunk)."""
     res = sw.run_sweep(SPEC, WIDE_N, SEED, CONFIG, progress=False)
     assert (res.summary["block_width"], res.summary["block_width_source"]) == (DEFAULT_WIDTH, "platform default")
-    assert DEFAULT_WIDTH == 256 and res.summary["chunk_size"] == 256 and res.summary["chunk_size_requested"] is None
+    assert DEFAULT_WIDTH == 512 and res.summary["chunk_size"] == 512 and res.summary["chunk_size_requested"] is None
     return res
 
 
 def test_rows_at_the_default_width_do_not_depend_on_lane_block_mates_or_shard(wide):
-    """Three shards of 400 (variant 400 moves from lane 144 of block 1 to lane 0, variant 800 from lane 32 of
-    block 3 to lane 0, all among other block-mates, the last block of each shard padded), with chunk sizes 1,
-    37 and 640 rounded up to multiples of 256; and a block of 256 variants in random order from all 1200 through
-    the sweep's own compiled executable: every row bit-identical to the whole sweep's."""
-    for i, chunk in zip(range(3), (1, 37, 640)):
-        res = sw.run_sweep(SPEC, WIDE_N, SEED, CONFIG, progress=False, shard=(i, 3), chunk_size=chunk)
-        assert res.summary["block_width"] == DEFAULT_WIDTH and res.summary["chunk_size_requested"] == chunk
-        assert res.summary["chunk_size"] == -(-chunk // DEFAULT_WIDTH) * DEFAULT_WIDTH
+    """Three shards of 400 (variant 400 moves from lane 400 of block 0 to lane 0, variant 800 from lane 288 of
+    block 1 to lane 0, all among other block-mates, the last block of each shard padded), with chunk sizes 1,
+    37 and 640 rounded up to multiples of the width, the last shard in blocks of 128 (batch-last rows do not
+    depend on the block width); and a block of 512 variants in random order from all 1200 through the sweep's
+    own compiled executable: every row bit-identical to the whole sweep's."""
+    for i, chunk, width in zip(range(3), (1, 37, 640), (None, None, 128)):
+        res = sw.run_sweep(SPEC, WIDE_N, SEED, CONFIG, progress=False, shard=(i, 3), chunk_size=chunk, block_width=width)
+        width = width or DEFAULT_WIDTH
+        assert res.summary["block_width"] == width and res.summary["chunk_size_requested"] == chunk
+        assert res.summary["chunk_size"] == -(-chunk // width) * width
         lo, hi = sw.shard_range(WIDE_N, i, 3)
         assert (lo, hi) == (400 * i, 400 * (i + 1))
         _rows_match(res, wide, slice(lo, hi))
     base = qs.paper_scenario()
     compiled = len(runner._EXECUTABLES)
     exe = runner._executable(sw.resolve_spec(SPEC, base), runner.sweep_config(CONFIG), base, DEFAULT_WIDTH,
-                             jax.devices()[0])
+                             jax.local_devices())
     assert len(runner._EXECUTABLES) == compiled  # the sweep's own executable, not a new one
     index = np.random.default_rng(0).permutation(WIDE_N)[:DEFAULT_WIDTH].astype(np.int32)
     assert np.mean(index % DEFAULT_WIDTH != np.arange(DEFAULT_WIDTH)) > 0.9  # nearly every variant in another lane
@@ -239,13 +242,13 @@ SWEEP = [sys.executable, "-m", "quadswitch_jax", *SWEEP_ARGS]
 @pytest.fixture(scope="module")
 def cli_whole(tmp_path_factory, wide):
     """The sweep run whole by the command line (one process, one device, float64, chunks of 64 rounded up to
-    256): the reference of the CLI tests. Its rows are those of ``run_sweep`` (the same executable) bit for bit."""
+    512): the reference of the CLI tests. Its rows are those of ``run_sweep`` (the same executable) bit for bit."""
     out = tmp_path_factory.mktemp("cli") / "whole"
     code, stdout, err = cli_run(*SWEEP_ARGS, "--host-devices", "1", "--chunk-size", "64", "--out", str(out))
     assert code == 0, err[-2000:]
-    assert "--chunk-size 64 rounded up to a multiple of block width 256" in stdout
+    assert "--chunk-size 64 rounded up to a multiple of block width 512" in stdout
     s = json.loads((out / "summary.json").read_text())
-    assert (s["chunk_size_requested"], s["chunk_size"], s["block_width"], len(s["devices"])) == (64, 256, 256, 1)
+    assert (s["chunk_size_requested"], s["chunk_size"], s["block_width"], len(s["devices"])) == (64, 512, 512, 1)
     z = sw.load_metrics(out)
     np.testing.assert_array_equal(z.pop("variant"), np.arange(WIDE_N))
     _rows_match(z, wide, slice(None))
@@ -298,9 +301,9 @@ def _distributed(out, resume=False, timeout=300):
 
 
 def test_two_process_distributed_sweep_equals_one_process(tmp_path, cli_whole):
-    """jax.distributed, 2 processes at the default width: process 0 on two forced host devices runs shard 0 as a
-    chunk of two blocks (variants 256-511 on its device 1) and 512-599; process 1 on one device runs shard 1 from
-    variant 600 (lane 0 of its first block; lane 88 of block 2 in the one-process sweep) in chunks of 256;
+    """jax.distributed, 2 processes at the default width: process 0 on two forced host devices runs shard 0 as one
+    chunk of two blocks (variants 0-511 on its device 0, 512-599 on its device 1); process 1 on one device runs
+    shard 1 from variant 600 (lane 0 of its first block; lane 88 of block 1 in the one-process sweep) in chunks of 512;
     merged by process 0: the rows and metrics.csv of the one-process sweep bit for bit. Then a process killed
     before its last chunk: the job rerun with --resume recomputes that chunk only."""
     out = tmp_path / "dist"
@@ -314,12 +317,12 @@ def test_two_process_distributed_sweep_equals_one_process(tmp_path, cli_whole):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["n_shards"] == 2 and summary["n_variants"] == WIDE_N
     shards = [json.loads((sw.shard_dir(out, i, 2) / "summary.json").read_text()) for i in range(2)]
-    for s, (devices, chunk, chunks, start) in zip(shards, ((2, 512, 2, 0), (1, 256, 3, 600))):
+    for s, (devices, chunk, chunks, start) in zip(shards, ((2, 1024, 1, 0), (1, 512, 2, 600))):
         assert (len(s["devices"]), s["chunk_size"], s["n_chunks"], s["shard"]["start"]) == (devices, chunk, chunks, start), s
         assert s["block_width"] == DEFAULT_WIDTH
     assert not set(shards[0]["devices"]) & set(shards[1]["devices"])  # each process its own devices
     shard1 = sw.shard_dir(out, 1, 2)
-    (shard1 / "chunks" / "chunk_000002.npz").unlink()  # shard 1 holds variants 600-1199: chunks of 256, 256 and 88
+    (shard1 / "chunks" / "chunk_000001.npz").unlink()  # shard 1 holds variants 600-1199: chunks of 512 and 88
     before = (out / "metrics.csv").read_bytes()
     _distributed(out, resume=True)
     assert (out / "metrics.csv").read_bytes() == before

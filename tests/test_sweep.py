@@ -227,9 +227,9 @@ def test_absurd_variant_is_flagged_diverged_and_leaves_others_unchanged():
 
     good, width = np.flatnonzero(~bad), a.summary["block_width"]
     compiled = len(runner._EXECUTABLES)
-    exe = runner._executable(sw.resolve_spec(absurd, base), runner.sweep_config(config), base, width, jax.devices()[0])
+    exe = runner._executable(sw.resolve_spec(absurd, base), runner.sweep_config(config), base, width, jax.local_devices())
     assert len(runner._EXECUTABLES) == compiled  # the sweep's executable
-    alone = jax.tree.map(np.asarray, exe(base, jax.random.key(1), np.resize(good, width).astype(np.int32)))
+    alone = jax.tree.map(np.asarray, exe(base, jax.random.key(1), np.resize(good, width * jax.local_device_count()).astype(np.int32)))
     alone = {k: v[:good.size] for k, v in alone["columns"].items()}
     assert not alone["diverged"].any()
     for name in a.columns:
@@ -326,8 +326,12 @@ def test_wilson_interval_and_chunk_sizing():
     np.testing.assert_allclose(sw.wilson_interval(k, n), roots, rtol=1e-12)
     base, spec = qs.paper_scenario(), sw.spec_from_dict(sw.DEFAULT_SPEC)
     per = sw.bytes_per_variant(base, spec)
-    # the block width is the platform's, never the sweep's size; halved only when the budget cannot hold it
-    assert sw.block_width_for_budget(base, spec, 4, 24 << 30, "cpu") == sw.BLOCK_WIDTH["cpu"] == 256
+    # the block width is the platform's, halved only when the budget cannot hold it; a batch-last block of a
+    # smaller sweep is its size rounded up to the quantum (its rows do not depend on the width), a vmapped one never
+    assert sw.block_width_for_budget(base, spec, 4, 24 << 30, "cpu") == sw.BLOCK_WIDTH["cpu"] == 512
+    assert sw.block_width_for_budget(base, spec, 4, 24 << 30, "cpu", n=100) == 128
+    assert sw.block_width_for_budget(base, spec, 4, 24 << 30, "cpu", n=5000) == 512
+    assert sw.block_width_for_budget(base, spec, 4, 24 << 30, "cpu", n=100, layout="vmap") == 512
     assert sw.block_width_for_budget(base, spec, 4, 24 << 30, "gpu") == 8192
     assert sw.block_width_for_budget(base, spec, 4, 64 * per, "cpu") == 16  # 256 -> 16: 4 x 16 x per fits
     assert sw.chunk_size_for_budget(base, spec, 4, 64 * per, "cpu") == 64 and sw.chunk_size_for_budget(base, spec, 4, 1, "cpu") == 4
@@ -360,8 +364,10 @@ def test_cli_writes_metrics_summary_plots_and_refuses_bad_resume(tmp_path):
     assert s["n_variants"] == 4 and s["provenance"]["seed"] == 3
     devices = len(s["devices"])
     assert devices == len(os.sched_getaffinity(0))  # the CLI uses every usable core by default
-    assert (s["chunk_size_requested"], s["block_width"], s["chunk_size"]) == (2, 256, 256 * devices)  # one block per device
-    assert "--chunk-size 2 rounded up to a multiple of block width 256" in proc.stdout
+    # one block per device, 4 variants rounded up to the width quantum
+    assert (s["chunk_size_requested"], s["block_width"], s["chunk_size"]) == (2, 64, 64 * devices)
+    assert s["block_layout"] == "batch_last" and s["block_width_source"] == "the sweep's size"
+    assert "--chunk-size 2 rounded up to a multiple of block width 64" in proc.stdout
     assert s["provenance"]["spec"]["schedule"]["dwell_time"] > 6.7597 and s["provenance"]["dtype"] == "float32"
     assert set(s["metrics"]["max_e_z_m"]) >= {"q05", "q50", "q95", "q99"}
     rows = (out / "metrics.csv").read_text().splitlines()
@@ -388,3 +394,29 @@ def test_transient_window_longer_than_run_is_refused():
 
     with pytest.raises(ValueError, match="transient window"):
         sw.validate_spec(sw.spec_from_dict(sw.DEFAULT_SPEC), qs.paper_scenario(), qs.paper_config(t_final=3.0))
+
+
+def test_batch_last_blocks_agree_with_vmapped_blocks_and_the_layout_is_part_of_the_identity(tmp_path):
+    """The full spec (per-variant indexed draws, payload bodies, random schedules with a controller delay) under
+    realistic sensors and rotors: batch-last blocks (the CPU default) and vmapped blocks give the same rows to
+    float64 rounding (their sums are fused differently; the payload bodies' too, as the sampler's width differs),
+    the same direct draws exactly; a sweep recorded with one layout
+    is not resumed with the other."""
+    base, config = qs.paper_scenario(), _config(t_final=1.0, metrics_start=0.5, sensors="noisy", actuation="rotors")
+    spec = sw.spec_from_dict(FULL_SPEC)
+    fast = sw.run_sweep(spec, 8, 5, config, base, out=tmp_path / "bl", progress=False)
+    slow = sw.run_sweep(spec, 8, 5, config, base, progress=False, layout="vmap")
+    assert (fast.summary["block_layout"], slow.summary["block_layout"]) == ("batch_last", "vmap")
+    assert fast.summary["block_width"] == 64 and fast.summary["block_width_source"] == "the sweep's size"
+    assert fast.columns["saturation_fraction"].max() > 0 and fast.columns["n_switches"].max() > 0  # the realism acts
+    for k in slow.columns:
+        if k.startswith(("vehicle.", "disturbance.", "initial.", "gains.", "n_switches")):  # drawn, not computed
+            np.testing.assert_array_equal(fast.columns[k], slow.columns[k], err_msg=k)
+        else:
+            np.testing.assert_allclose(fast.columns[k], slow.columns[k], rtol=1e-9, atol=1e-12, err_msg=k)
+    for k in slow.arrays:
+        np.testing.assert_allclose(fast.arrays[k], slow.arrays[k], rtol=1e-9, atol=1e-12, err_msg=k)
+    with pytest.raises(ValueError, match="block_layout"):
+        sw.run_sweep(spec, 8, 5, config, base, out=tmp_path / "bl", resume=True, progress=False, layout="vmap")
+    with pytest.raises(ValueError, match="layout must be one of"):
+        sw.run_sweep(spec, 8, 5, config, base, progress=False, layout="soa")

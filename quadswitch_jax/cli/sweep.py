@@ -42,8 +42,12 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     ap.add_argument("--overwrite", action="store_true",
                     help="write into a non-empty --out, replacing a previous run's outputs there (default: refused)")
     ap.add_argument("--block-width", type=positive_int, default=None,
-                    help="variants per device per compiled call (default 256 on CPU, 8192 on accelerators); rows are "
-                         "bit-identical for one block width whatever --chunk-size and the device count")
+                    help="variants per device per compiled call (default on CPU 512, or the sweep's size rounded up to "
+                         "64 when smaller; 8192 on accelerators); rows are bit-identical whatever --chunk-size and the "
+                         "device count, and on batch-last blocks whatever the width")
+    ap.add_argument("--block-layout", choices=("batch_last", "vmap"), default=None,
+                    help="how a block is evaluated (default batch_last on CPU, vmap elsewhere): the variants on the minor "
+                         "axis, or jax.vmap; the two agree to rounding, not bit for bit (part of the sweep's identity)")
     ap.add_argument("--scenario", type=Path, default=None, help="JSON overriding the base scenario (as `simulate --scenario`)")
     ap.add_argument("--gains", type=Path, default=None, help="JSON of base controller gains (the tuner's format)")
     ap.add_argument("--x64", action="store_true", help="run in float64 (default float32)")
@@ -351,7 +355,8 @@ def _sweep_into(args, argv, out, base, config, spec, plots: bool = True) -> dict
         warnings.simplefilter("always", qs.PhysicalPlausibilityWarning)  # e.g. the paper's base: kept in the summary
         result = sweep.run_sweep(spec, args.n, args.seed, config, base, out=out, chunk_size=args.chunk_size,
                                  memory_budget=budget, resume=args.resume, progress=not args.no_progress,
-                                 block_width=args.block_width, invalid=args.invalid, shard=args.shard)
+                                 block_width=args.block_width, invalid=args.invalid, shard=args.shard,
+                                 layout=args.block_layout)
     summary = result.summary
     summary["provenance"]["command"] = [Path(sys.argv[0]).name] + list(argv)
     summary["warnings"] = sorted({str(w.message) for w in caught if issubclass(w.category, qs.PhysicalPlausibilityWarning)})

@@ -44,7 +44,7 @@ Where things are (every name below is also importable from this package):
   outputs), :func:`run_distributed` (one sweep over the processes of a ``jax.distributed`` job).
 - :mod:`~quadswitch_jax.sweep.stats`: :func:`wilson_interval`, :func:`summarize`.
 - :mod:`~quadswitch_jax.sweep.files`: :func:`write_outputs`, :func:`load_metrics`,
-  :func:`worst_variants`, :func:`resimulate`.
+  :func:`worst_variants`, :func:`resimulate`, :func:`resimulate_many`.
 - :mod:`~quadswitch_jax.sweep.compare`: the side-by-side table of several controllers' sweeps.
 - :mod:`~quadswitch_jax.sweep.plots`: Matplotlib figures; loaded on first use of ``sweep.plots``
   (it selects the Agg backend), not by ``import quadswitch_jax``.
@@ -59,6 +59,7 @@ from quadswitch_jax.sweep.files import (
     jsonable,  # noqa: F401 -- the JSON normaliser of the sweep's files, used by cli.sweep
     load_metrics,
     resimulate,
+    resimulate_many,
     worst_variants,
     write_outputs,
 )
@@ -77,6 +78,7 @@ from quadswitch_jax.sweep.observer import (
 )
 from quadswitch_jax.sweep.chunks import FORMAT_VERSION
 from quadswitch_jax.sweep.runner import (
+    BLOCK_LAYOUT,
     BLOCK_WIDTH,
     MANIFEST,
     SweepResult,
@@ -114,9 +116,9 @@ __all__ = [
     "COORDS", "DEFAULT_SETTLE_BAND", "DEFAULT_SPEC", "FLAG_COLUMNS", "FORMAT_VERSION", "GROUPS", "INVALID_MODES", "KINDS",
     "MANIFEST",
     "METRIC_COLUMNS", "QUANTILES", "SWEEP", "UNITS", "Dist", "Payload", "PayloadModel", "ScheduleSpec", "SweepMetrics",
-    "BLOCK_WIDTH", "SweepResult", "SweepSpec", "available_memory_bytes", "block_width_for_budget", "bytes_per_variant", "check_variants", "chunk_size_for_budget",
+    "BLOCK_LAYOUT", "BLOCK_WIDTH", "SweepResult", "SweepSpec", "available_memory_bytes", "block_width_for_budget", "bytes_per_variant", "check_variants", "chunk_size_for_budget",
     "column_names", "compare",
-    "finalize", "load_metrics", "load_spec", "make_observer", "payload_bodies", "resimulate", "resolve_spec",
+    "finalize", "load_metrics", "load_spec", "make_observer", "payload_bodies", "resimulate", "resimulate_many", "resolve_spec",
     "check_shard", "first_variant", "merge_shards", "run_distributed", "run_sweep", "sample_schedule", "sample_variant", "sample_variants", "settle_reference", "spec_from_dict",
     "shard_dir", "shard_range", "spec_to_dict", "summarize", "sweep_config", "variant_range", "validate_spec", "wilson_interval", "worst_variants", "write_outputs",
 ]

@@ -12,7 +12,7 @@ import numpy as np
 
 from quadswitch_jax import outdir
 
-FORMAT_VERSION = 2  # 2: block width, chunk identity headers and checksums
+FORMAT_VERSION = 3  # 2: block width, chunk identity headers and checksums; 3: block layout
 
 
 def json_roundtrip(x):
@@ -20,7 +20,8 @@ def json_roundtrip(x):
     return json.loads(json.dumps(x))
 
 
-IDENTITY_KEYS = ("spec", "seed", "n_variants", "config", "base_scenario", "dtype", "versions", "device_platform", "shard")
+IDENTITY_KEYS = ("spec", "seed", "n_variants", "config", "base_scenario", "dtype", "versions", "device_platform",
+                 "block_layout", "shard")
 
 
 def check_resume(recorded: dict, asked: dict, out: Path) -> None:
@@ -41,8 +42,8 @@ def identity_digest(x) -> str:
 def chunk_identity(manifest: dict) -> dict:
     """What every chunk file of a sweep carries in its header, and a resume checks: the seed, size, block
     width, chunk size, dtype and versions as they are, the spec, config and base scenario by digest."""
-    ident = {k: json_roundtrip(manifest.get(k)) for k in ("seed", "n_variants", "block_width", "chunk_size", "dtype",
-                                                            "versions", "device_platform", "shard")}
+    ident = {k: json_roundtrip(manifest.get(k)) for k in ("seed", "n_variants", "block_width", "block_layout", "chunk_size",
+                                                            "dtype", "versions", "device_platform", "shard")}
     ident.update({f"{k}_sha256": identity_digest(manifest[k]) for k in ("spec", "config", "base_scenario")})
     return ident
 

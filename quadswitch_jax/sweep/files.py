@@ -5,6 +5,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import json
 import math
 from pathlib import Path
@@ -107,6 +109,25 @@ def resimulate(spec: SweepSpec, seed: int, index: int, config: SimConfig, base: 
     batch = sample_variants(spec, base, jax.random.key(seed), jnp.asarray([index], jnp.int32))
     scn = jax.tree.map(lambda x: x[0], batch)
     return scn, rollout_jit(scn, config, observer or make_observer(spec.settle_band))
+
+
+@functools.partial(jax.jit, static_argnames=("config", "observer"))
+def _rollout_many(scenarios, config, observer):
+    from quadswitch_jax.sim.rollout import rollout
+
+    return jax.vmap(lambda s: rollout(s, config, observer))(scenarios)
+
+
+def resimulate_many(spec: SweepSpec, seed: int, indices, config: SimConfig, base: Scenario | None = None,
+                    observer=None):
+    """:func:`resimulate` of several variants in one vmapped call (one compile for all of them): returns
+    ``(scenarios, RolloutResult)``, every leaf with a leading axis over ``indices``."""
+    from quadswitch_jax.sim.scenarios import paper_scenario
+
+    base = paper_scenario() if base is None else base
+    spec = resolve_spec(spec, base)
+    batch = sample_variants(spec, base, jax.random.key(seed), jnp.asarray(indices, jnp.int32).reshape(-1))
+    return batch, _rollout_many(batch, config, observer or make_observer(spec.settle_band))
 
 
 def worst_variants(columns: dict, metric: str = "max_e_z_m", k: int = 3, include_diverged: bool = True) -> list[int]:

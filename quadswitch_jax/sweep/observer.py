@@ -149,7 +149,7 @@ def settle_reference(scenario: Scenario, plant_mode, controller_mode, controller
     (``Controller.static_error``: -m g / (D_z K1_z) for the adaptive law, g (1 - m / m_1) / Kp for the PD,
     0 or the clamped integral's remainder for the PID)."""
     ez = CONTROLLERS[controller].static_error(scenario, plant_mode, controller_mode)
-    return jnp.zeros(4, ez.dtype).at[0].set(ez)
+    return jnp.concatenate([ez[None], jnp.zeros(3, ez.dtype)])  # no scatter: batch-last has no rule for one
 
 
 @functools.lru_cache(maxsize=None)
@@ -165,7 +165,7 @@ def make_observer(settle_band: tuple = DEFAULT_SETTLE_BAND) -> Observer:
         use = live & (s.t >= config.metrics_start)
         e, ae = s.error, jnp.abs(s.error)
         times = scenario.plant_schedule.switch_times
-        seg = jnp.searchsorted(times, s.t, side="right")
+        seg = jnp.sum(times <= s.t)  # searchsorted(side="right") on the sorted times, as a compare and a sum
         # segment 0 (the initial transient) counts from t = 0, later segments only after the transient window
         here = (jnp.arange(times.shape[-1] + 1) == seg) & live & (use | (seg == 0))
         dev = jnp.abs(e - settle_reference(scenario, s.plant_mode, s.controller_mode, config.controller))

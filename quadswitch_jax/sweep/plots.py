@@ -14,6 +14,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from quadswitch_jax import plotting  # noqa: E402
@@ -95,14 +96,16 @@ def save_worst_cases(spec, seed, indices, config, base, out_dir, columns=None, f
     """Re-simulate the rows ``indices`` of ``columns`` (variant ``first + i``: a shard's rows start at its
     first variant) with a saved trajectory and write their error and switching figures
     (``worst_<rank>_variant<v>_errors.png``, ``..._switching.png``)."""
-    from quadswitch_jax.sweep.files import resimulate
+    from quadswitch_jax.sweep.files import resimulate_many
 
     out = Path(out_dir)
     paths = []
+    if not len(indices):
+        return paths
+    _, many = resimulate_many(spec, seed, [first + int(i) for i in indices], config, base)
     for rank, i in enumerate(indices, start=1):
         v = first + int(i)
-        _, res = resimulate(spec, seed, v, config, base)
-        traj = res.trajectory
+        traj = jax.tree.map(lambda x, r=rank: np.asarray(x[r - 1]), many.trajectory)
         tag = f"worst_{rank}_variant{v}"
         fig = plotting.fig_errors(traj)
         if columns is not None and bool(np.asarray(columns["diverged"])[i]):

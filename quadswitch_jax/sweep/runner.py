@@ -59,39 +59,95 @@ def _variant_outputs(spec, config, base, key, index):
     return finalize(res.metrics, scn, config, spec)
 
 
-_JITTED: dict = {}  # the jitted block function, by (spec, config)
-_EXECUTABLES: dict = {}  # compiled block executables, by spec, config, block width, base signature and device
+def varying_leaves(spec: SweepSpec, base: Scenario) -> list[bool]:
+    """Which leaves of a sampled variant depend on its index (the rest are the same in every variant):
+    read from ``sample_variant``'s jaxpr, nothing computed."""
+    from quadswitch_jax.batch_last.evaluator import batched_flags
 
-BLOCK_WIDTH = {"cpu": 256}
-"""Variants per device per compiled call, by platform (others: :data:`ACCELERATOR_BLOCK_WIDTH`). Every
-variant runs through an executable of this width whatever the sweep's size, chunk size or device count,
-so its row is bit-identical across those (a vmapped row's last bits depend on the batch width: XLA CPU
-vectorises and threads a width-640 kernel differently from a width-64 one, and an SPMD-partitioned program
-differently from a one-device one). 256 runs as fast per variant as any width below XLA's two-thread
-split on the 2-core CPU (docs/benchmarks.md)."""
+    closed = jax.make_jaxpr(lambda b, k, i: jax.tree.leaves(sample_variant(spec, b, k, i)))(
+        base, jax.random.key(0), jnp.int32(0))
+    n_in = len(jax.tree.leaves(base)) + 1
+    return batched_flags(closed.jaxpr, [False] * n_in + [True])
+
+
+def _block_batch_last(spec, config, base, key, indices):
+    """One block, batch-last: the variants drawn by ``jax.vmap`` (its gathers and scatters stay there), the
+    closed loop evaluated with the variants on the minor axis over only the leaves that vary
+    (:func:`~quadswitch_jax.batch_last.evaluator.vmap_batch_last`), the columns by ``jax.vmap``."""
+    from quadswitch_jax.batch_last.evaluator import vmap_batch_last
+
+    drawn = jax.vmap(lambda i: sample_variant(spec, base, key, i))(indices)
+    flags = varying_leaves(spec, base)
+    treedef = jax.tree.structure(base)
+    scenarios = jax.tree.unflatten(treedef, [x if f else x[0] for x, f in zip(jax.tree.leaves(drawn), flags)])
+    axes = jax.tree.unflatten(treedef, [0 if f else None for f in flags])
+    observer = make_observer(spec.settle_band)
+    metrics = vmap_batch_last(lambda s: rollout(s, config, observer).metrics, axes, indices.shape[0])(scenarios)
+    return jax.vmap(lambda m, s: finalize(m, s, config, spec), in_axes=(0, axes))(metrics, scenarios)
+
+
+_EXECUTABLES: dict = {}  # compiled block executables, by spec, config, layout, block width, base signature and devices
+
+BLOCK_WIDTH = {"cpu": 512}
+"""Variants per device per compiled call, by platform (others: :data:`ACCELERATOR_BLOCK_WIDTH`), at most:
+a sweep of fewer variants runs blocks of ``n`` rounded up to a multiple of :data:`WIDTH_QUANTUM`
+(:func:`block_width_for_budget`). On CPU the blocks run batch-last (:data:`BLOCK_LAYOUT`), whose rows are
+bit-identical across block widths that are multiples of the quantum (tested); 512 runs 1000 variants as two
+blocks on the 2-core CPU's two devices and is within ~10 % of the fastest width per variant (docs/benchmarks.md,
+"Sweeps on batch-last blocks")."""
 ACCELERATOR_BLOCK_WIDTH = 8192
+WIDTH_QUANTUM = 64
+"""Block widths are multiples of this (vector lanes x unroll on every CPU we run): no lane is a loop's tail."""
+
+BLOCK_LAYOUTS = ("batch_last", "vmap")
+BLOCK_LAYOUT = {"cpu": "batch_last"}
+"""How a block is evaluated, by platform (others ``"vmap"``): ``"batch_last"`` (the variants on the minor axis;
+4-6x faster on CPU, docs/benchmarks.md) or ``"vmap"`` (``jax.vmap``, row-major). The two agree to rounding
+(float32: ~1e-6 relative), not bit for bit, so the layout is part of a sweep's identity."""
 
 
-def _block_fn(spec: SweepSpec, config: SimConfig):
-    """The jitted block function for (spec, config): ``(base, key, indices) -> rows``, one device."""
-    key = (spec, config)
-    if key not in _JITTED:
-        def run(base, key_, indices):
-            return jax.vmap(lambda i: _variant_outputs(spec, config, base, key_, i))(indices)
-
-        _JITTED[key] = jax.jit(run)
-    return _JITTED[key]
+def default_layout(platform: str) -> str:
+    return BLOCK_LAYOUT.get(platform, "vmap")
 
 
-def _executable(spec, config, base, width: int, device):
-    """The block executable of ``width`` variants compiled for ``device`` (one per device: the same
-    one-device program everywhere, never an SPMD-partitioned one)."""
-    sig = (spec, config, width, jax.tree.structure(base),
-           tuple((np.shape(x), str(jnp.asarray(x).dtype)) for x in jax.tree.leaves(base)), device)
+def _block_fn(spec: SweepSpec, config: SimConfig, layout: str = "batch_last"):
+    """The block function for (spec, config, layout): ``(base, key, indices) -> rows`` on one device."""
+    if layout == "batch_last":
+        return lambda base, key, indices: _block_batch_last(spec, config, base, key, indices)
+    return lambda base, key, indices: jax.vmap(lambda i: _variant_outputs(spec, config, base, key, i))(indices)
+
+
+def _mesh(devices: tuple):
+    from jax.sharding import Mesh
+
+    return Mesh(np.array(devices, dtype=object), ("variants",))
+
+
+def place(devices: tuple, x, split: bool = False):
+    """``x`` placed for a block executable on ``devices``: whole on each device, or (``split``, the indices)
+    one block per device."""
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    return jax.device_put(x, NamedSharding(_mesh(devices), PartitionSpec("variants") if split else PartitionSpec()))
+
+
+def _executable(spec, config, base, width: int, devices, layout: str = "batch_last"):
+    """The executable of one block of ``width`` variants on each of ``devices`` (a device or a tuple of them):
+    ``(base, key, indices)`` with ``len(devices) x width`` indices, block j on device j. One compile for all the
+    devices: a ``shard_map`` of the one-device block, whose body is that block's program on every device (no
+    SPMD partitioning of the loop), so a row does not depend on the device count (tested)."""
+    from jax.sharding import PartitionSpec
+
+    devices = tuple(devices) if isinstance(devices, (tuple, list)) else (devices,)
+    sig = (spec, config, layout, width, jax.tree.structure(base),
+           tuple((np.shape(x), str(jnp.asarray(x).dtype)) for x in jax.tree.leaves(base)), devices)
     if sig not in _EXECUTABLES:
-        args = (jax.device_put(base, device), jax.device_put(jax.random.key(0), device),
-                jax.device_put(np.zeros(width, np.int32), device))
-        _EXECUTABLES[sig] = _block_fn(spec, config).lower(*args).compile()
+        shared, split = PartitionSpec(), PartitionSpec("variants")
+        block = jax.shard_map(_block_fn(spec, config, layout), mesh=_mesh(devices), in_specs=(shared, shared, split),
+                              out_specs=split, check_vma=False)
+        args = (place(devices, base), place(devices, jax.random.key(0)),
+                place(devices, np.zeros(width * len(devices), np.int32), split=True))
+        _EXECUTABLES[sig] = jax.jit(block).lower(*args).compile()
     return _EXECUTABLES[sig]
 
 
@@ -131,13 +187,18 @@ def available_memory_bytes(device=None) -> int:
 
 
 def block_width_for_budget(base: Scenario, spec: SweepSpec, n_devices: int, memory_budget: int | None = None,
-                           platform: str | None = None) -> int:
-    """Variants per device per compiled call: the platform's :data:`BLOCK_WIDTH` (never a function of
-    the sweep's size), halved while ``n_devices`` blocks in flight exceed the memory budget (bytes over
-    all devices; default half of the free memory) by :func:`bytes_per_variant`."""
+                           platform: str | None = None, n: int | None = None, layout: str | None = None) -> int:
+    """Variants per device per compiled call: the platform's :data:`BLOCK_WIDTH`, halved while ``n_devices``
+    blocks in flight exceed the memory budget (bytes over all devices; default half of the free memory) by
+    :func:`bytes_per_variant`. Batch-last blocks of a sweep of ``n`` < that width are ``n`` rounded up to a
+    multiple of :data:`WIDTH_QUANTUM` (their rows do not depend on the width); vmapped blocks never depend on
+    the sweep's size (their rows' last bits do depend on the width)."""
     platform = platform or jax.devices()[0].platform
+    layout = layout or default_layout(platform)
     budget = memory_budget if memory_budget is not None else available_memory_bytes() // 2
     width, per = BLOCK_WIDTH.get(platform, ACCELERATOR_BLOCK_WIDTH), bytes_per_variant(base, spec)
+    if layout == "batch_last" and n is not None:
+        width = min(width, -(-int(n) // WIDTH_QUANTUM) * WIDTH_QUANTUM)
     while width > 1 and width * n_devices * per > budget:
         width //= 2
     return width
@@ -180,7 +241,7 @@ def check_shard(shard, n: int) -> tuple[int, int] | None:
 
 
 def _manifest(spec, seed, n, config, base, chunk_size, block_width, shard=None, invalid="refuse",
-              platform_name="cpu") -> dict:
+              platform_name="cpu", layout="batch_last") -> dict:
     from quadswitch_jax.sim import scenario_files
 
     shard_info = None
@@ -190,7 +251,7 @@ def _manifest(spec, seed, n, config, base, chunk_size, block_width, shard=None, 
     return {"spec": spec_to_dict(spec), "seed": int(seed), "n_variants": int(n), "config": dataclasses.asdict(config),
             "base_scenario": scenario_files.scenario_to_dict(base), "dtype": str(jnp.asarray(base.vehicle.mass).dtype),
             "versions": _versions(), "device_platform": platform_name, "chunk_size": int(chunk_size),
-            "block_width": int(block_width), "shard": shard_info, "invalid": invalid}
+            "block_width": int(block_width), "block_layout": layout, "shard": shard_info, "invalid": invalid}
 
 
 class SweepResult(NamedTuple):
@@ -208,18 +269,15 @@ class SweepResult(NamedTuple):
     summary: dict
 
 
-def _run_chunk(on, devices: tuple, start: int, stop: int, width: int) -> dict:
-    """Rows ``start .. stop-1``: blocks of ``width`` variants, block j on ``devices[j % n]`` (dispatched
-    together, so the devices run at once; ``on(device)`` gives its executable and inputs), the last block
-    padded with copies of variant ``stop - 1``."""
-    nd = len(devices)
-    n_blocks = -(-(stop - start) // width)
+def _run_chunk(exe, inputs, devices: tuple, start: int, stop: int, width: int) -> dict:
+    """Rows ``start .. stop-1``: calls of one block of ``width`` variants per device (``exe`` on the placed
+    ``inputs``), dispatched together so the devices run at once, the last call padded with copies of variant
+    ``stop - 1``."""
+    unit = width * len(devices)
     pending = []
-    for j in range(n_blocks):
-        d = devices[j % nd]
-        idx = np.minimum(np.arange(start + j * width, start + (j + 1) * width, dtype=np.int32), stop - 1)
-        exe, base_d, key_d = on(d)
-        pending.append(exe(base_d, key_d, jax.device_put(idx, d)))
+    for j in range(-(-(stop - start) // unit)):
+        idx = np.minimum(np.arange(start + j * unit, start + (j + 1) * unit, dtype=np.int32), stop - 1)
+        pending.append(exe(*inputs, place(devices, idx, split=True)))
     blocks = [jax.tree.map(np.asarray, r) for r in pending]
     return jax.tree.map(lambda *x: np.concatenate(x)[: stop - start], *blocks)
 
@@ -227,7 +285,7 @@ def _run_chunk(on, devices: tuple, start: int, stop: int, width: int) -> dict:
 def run_sweep(spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scenario | None = None, *,
               out: str | os.PathLike | None = None, chunk_size: int | None = None, memory_budget: int | None = None,
               resume: bool = False, progress: bool = True, devices=None, block_width: int | None = None,
-              invalid: str = "refuse", shard: tuple[int, int] | None = None) -> SweepResult:
+              invalid: str = "refuse", shard: tuple[int, int] | None = None, layout: str | None = None) -> SweepResult:
     """Run ``n`` variants of ``base`` drawn from ``spec`` with ``seed``, chunked and spread over devices.
 
     Every variant runs through the same compiled block of ``block_width`` variants on one device, so a
@@ -253,6 +311,8 @@ def run_sweep(spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scena
         invalid: every sampled variant is validated before anything runs (:func:`~quadswitch_jax.sweep.spec.check_variants`);
             ``"refuse"`` (default): any invalid one refuses the sweep; ``"drop"``: they are left out of every
             statistic, counted as ``n_invalid`` and flagged in an ``invalid`` column.
+        layout: how a block is evaluated, ``"batch_last"`` or ``"vmap"`` (default :data:`BLOCK_LAYOUT` of the
+            platform); part of the sweep's identity (the two agree to rounding, not bit for bit).
         shard: ``(i, m)``: run only shard i of m (0 <= i < m <= n), the variants ``shard_range(n, i, m)`` of the
             same seeded set (same indices, same rows as in the whole sweep); the result holds those rows.
             Required when several JAX processes run (``jax.process_count() > 1``): each runs its own shard.
@@ -271,6 +331,8 @@ def run_sweep(spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scena
         if v is not None and not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 1):
             raise ValueError(f"{name} must be an integer >= 1; got {v!r}")
     shard = check_shard(shard, n)
+    if layout is not None and layout not in BLOCK_LAYOUTS:
+        raise ValueError(f"layout must be one of {BLOCK_LAYOUTS}; got {layout!r}")
     if shard is None and jax.process_count() > 1:
         raise ValueError(f"{jax.process_count()} JAX processes are running: give each its shard, "
                          "shard=(jax.process_index(), jax.process_count()) (or use sweep.run_distributed)")
@@ -285,8 +347,9 @@ def run_sweep(spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scena
     lo, hi = variant_range(n, shard)
     bad, broken = check_variants(spec, base, config, hi, seed, invalid=invalid, start=lo)
     out_dir = Path(out) if out is not None else None
+    layout = layout or default_layout(devices[0].platform)
     args = (spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume, progress, devices, block_width,
-            shard, invalid)
+            shard, invalid, layout)
     if out_dir is not None:
         with outdir.locked(out_dir):  # one writer per directory
             return mark_dropped(_run(*args), invalid, bad, broken, lo)
@@ -307,14 +370,18 @@ def mark_dropped(result: SweepResult, invalid: str, bad: np.ndarray, broken: lis
 
 
 def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume, progress, devices, block_width,
-         shard, invalid):
+         shard, invalid, layout):
     nd = len(devices)
-    width = block_width or block_width_for_budget(base, spec, nd, memory_budget, devices[0].platform)
-    width_source = "explicit" if block_width else ("platform default" if width == BLOCK_WIDTH.get(
-        devices[0].platform, ACCELERATOR_BLOCK_WIDTH) else "memory budget")
+    platform_name = devices[0].platform
+    width = block_width or block_width_for_budget(base, spec, nd, memory_budget, platform_name, n, layout)
+    at_most = BLOCK_WIDTH.get(platform_name, ACCELERATOR_BLOCK_WIDTH)
+    width_source = "explicit" if block_width else (
+        "platform default" if width == at_most else
+        "the sweep's size" if width == block_width_for_budget(base, spec, nd, 1 << 62, platform_name, n, layout)
+        else "memory budget")
     unit = width * nd
     cs = unit if chunk_size is None else -(-int(chunk_size) // unit) * unit
-    manifest = _manifest(spec, seed, n, config, base, cs, width, shard, invalid, devices[0].platform)
+    manifest = _manifest(spec, seed, n, config, base, cs, width, shard, invalid, platform_name, layout)
     mpath = out_dir / MANIFEST if out_dir is not None else None
     fresh = mpath is None or not mpath.exists()
     done: dict[int, dict] = {}
@@ -333,7 +400,7 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
                 raise ValueError(f"cannot resume {out_dir} with {name} {asked}: it was recorded with {have} "
                                  f"(leave --{name.replace('_', '-')} out to reuse it)")
         width, cs = int(recorded["block_width"]), int(recorded["chunk_size"])
-        manifest = _manifest(spec, seed, n, config, base, cs, width, shard, invalid, devices[0].platform)
+        manifest = _manifest(spec, seed, n, config, base, cs, width, shard, invalid, platform_name, layout)
     lo, hi = variant_range(n, shard)
     n_chunks = -(-(hi - lo) // cs)
     identity = chunk_identity(manifest)
@@ -345,22 +412,12 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
                                  "remove it or use a new --out")
             done[c] = read_chunk(p, identity, c, *chunk_range(lo, hi, cs, c), out_dir)
 
-    prepared: dict = {}
-    compile_s = 0.0
-
-    def on(d):
-        """The block executable for device ``d`` and the inputs placed there (compiled when first used)."""
-        nonlocal compile_s
-        if d not in prepared:
-            tc = time.perf_counter()
-            prepared[d] = (_executable(spec, config, base, width, d), jax.device_put(base, d),
-                           jax.device_put(jax.random.key(seed), d))
-            compile_s += time.perf_counter() - tc
-        return prepared[d]
-
     t0 = time.perf_counter()
+    exe = None
     if len(done) < n_chunks:  # compiled before the manifest is written: a failure here leaves none
-        on(devices[0])
+        exe = _executable(spec, config, base, width, devices, layout)
+    compile_s = time.perf_counter() - t0
+    inputs = (place(devices, base), place(devices, jax.random.key(seed)))
     if fresh and out_dir is not None:  # the inputs are good: now the sweep is recorded
         (out_dir / "chunks").mkdir(parents=True, exist_ok=True)
         outdir.write_text(mpath, json.dumps(manifest, indent=1))
@@ -376,7 +433,7 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
             if results[c] is not None:
                 continue
             start, stop = chunk_range(lo, hi, cs, c)
-            res = _run_chunk(on, devices, start, stop, width)
+            res = _run_chunk(exe, inputs, devices, start, stop, width)
             if out_dir is not None:
                 write_chunk(out_dir / "chunks" / f"chunk_{c:06d}.npz", res, identity, c, start, stop)
             results[c] = res
@@ -401,7 +458,7 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
         "chunk_size_source": "explicit, rounded up to a multiple of block_width x devices" if chunk_size is not None
         else "one block per device", "block_width_source": width_source, "n_chunks": n_chunks,
         "devices": [str(d) for d in devices], "process_count": jax.process_count(),
-        **sweep_description(spec, config, base, width), "provenance": provenance(manifest),
+        **sweep_description(spec, config, base, width), "block_layout": layout, "provenance": provenance(manifest),
     })
     return SweepResult(columns, arrays, summary)
 
