@@ -50,8 +50,9 @@ def fig_disturbance(traj, disturbance_params):
     return fig
 
 
-def fig_errors(traj, transient: float = 5.0):
-    """Fig. 5: tracking errors, z in m, attitudes in degrees; the right column zooms on t >= transient."""
+def fig_errors(traj, transient: float = 5.0, title: str | None = None):
+    """Fig. 5: tracking errors, z in m, attitudes in degrees; the right column zooms on t >= transient;
+    ``title`` above both (laid out once)."""
     t, e = _np(traj.t), _np(traj.error).copy()
     e[:, 1:] = np.degrees(e[:, 1:])
     late = t >= transient
@@ -66,6 +67,8 @@ def fig_errors(traj, transient: float = 5.0):
     axes[0, 1].set_title(f"after the transient (t >= {transient:g} s)")
     for ax in axes[-1]:
         ax.set_xlabel("t (s)")
+    if title is not None:
+        fig.suptitle(title)
     fig.tight_layout()
     return fig
 

@@ -164,7 +164,7 @@ def test_a_failed_start_leaves_no_manifest(tmp_path, monkeypatch, reference):
     def fail(*a, **k):
         raise ValueError("the executable did not compile")
 
-    monkeypatch.setattr(runner, "_executable", fail)
+    monkeypatch.setattr(runner, "executable", fail)
     with pytest.raises(ValueError, match="did not compile"):
         sw.run_sweep(SPEC, N, SEED, CONFIG, out=d, block_width=WIDTH, progress=False)
     assert not d.exists()

@@ -299,3 +299,23 @@ def test_sweeps_sample_the_realism_parameters_and_give_each_variant_its_noise(pa
     other = dataclasses.replace(paper, sensor=dataclasses.replace(paper.sensor, seed=jnp.asarray(5, jnp.int32)))
     seeds_other = sw.sample_variants(spec, other, jax.random.key(0), jnp.arange(6)).sensor.seed
     assert not np.any(np.asarray(seeds_other) == np.asarray(variants.sensor.seed))
+
+
+def test_sensor_noise_draws_are_jax_random_normal_bit_for_bit():
+    """core.threefry writes Threefry-2x32 out as integer operations (XLA CPU lowers jax.random's to a loop in
+    every step): its draws equal jax.random.normal's with the keys split(fold_in(key(seed), step)) bit for bit,
+    jitted and vmapped over seeds at the int32 extremes and steps up to 10**6, in float32 and float64."""
+    from quadswitch_jax.core.threefry import step_normals
+
+    def reference(seed, step, dtype):
+        a, b = jax.random.split(jax.random.fold_in(jax.random.key(seed), step))
+        return jax.random.normal(a, (12,), dtype), jax.random.normal(b, (4,), dtype)
+
+    seeds, steps = np.meshgrid(np.array([0, 1, 7, 123456, 2**31 - 1], np.int32), np.array([0, 1, 2, 999, 59999, 10**6], np.int32))
+    for dtype in (jnp.float32, jnp.float64):
+        want = jax.jit(jax.vmap(lambda s, t, d=dtype: reference(s, t, d)))(seeds.ravel(), steps.ravel())
+        got = jax.jit(jax.vmap(lambda s, t, d=dtype: step_normals(s, t, (12, 4), d)))(seeds.ravel(), steps.ravel())
+        for w, g in zip(want, got):
+            assert g.dtype == dtype
+            np.testing.assert_array_equal(np.asarray(g), np.asarray(w))
+        assert 0.5 < float(jnp.std(got[0])) < 1.5  # the draws are noise, not a constant

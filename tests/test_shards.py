@@ -23,7 +23,7 @@ import pytest
 
 import quadswitch_jax as qs
 from quadswitch_jax import sweep as sw
-from quadswitch_jax.sweep import runner
+from quadswitch_jax.sweep import blocks, runner
 from tests.test_cli_io import cli_run
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -216,10 +216,10 @@ def test_rows_at_the_default_width_do_not_depend_on_lane_block_mates_or_shard(wi
         assert (lo, hi) == (400 * i, 400 * (i + 1))
         _rows_match(res, wide, slice(lo, hi))
     base = qs.paper_scenario()
-    compiled = len(runner._EXECUTABLES)
-    exe = runner._executable(sw.resolve_spec(SPEC, base), runner.sweep_config(CONFIG), base, DEFAULT_WIDTH,
+    compiled = len(blocks.EXECUTABLES)
+    exe = blocks.executable(sw.resolve_spec(SPEC, base), runner.sweep_config(CONFIG), base, DEFAULT_WIDTH,
                              jax.local_devices())
-    assert len(runner._EXECUTABLES) == compiled  # the sweep's own executable, not a new one
+    assert len(blocks.EXECUTABLES) == compiled  # the sweep's own executable, not a new one
     index = np.random.default_rng(0).permutation(WIDE_N)[:DEFAULT_WIDTH].astype(np.int32)
     assert np.mean(index % DEFAULT_WIDTH != np.arange(DEFAULT_WIDTH)) > 0.9  # nearly every variant in another lane
     rows = jax.tree.map(np.asarray, exe(base, jax.random.key(SEED), index))

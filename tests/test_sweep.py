@@ -223,12 +223,12 @@ def test_absurd_variant_is_flagged_diverged_and_leaves_others_unchanged():
     assert np.all(np.isfinite(a.columns["diverged_time_s"][bad]))
     # the good variants alone in a block (no diverging block-mate), through the sweep's own executable: their
     # rows bit for bit, none diverged
-    from quadswitch_jax.sweep import runner
+    from quadswitch_jax.sweep import blocks, runner
 
     good, width = np.flatnonzero(~bad), a.summary["block_width"]
-    compiled = len(runner._EXECUTABLES)
-    exe = runner._executable(sw.resolve_spec(absurd, base), runner.sweep_config(config), base, width, jax.local_devices())
-    assert len(runner._EXECUTABLES) == compiled  # the sweep's executable
+    compiled = len(blocks.EXECUTABLES)
+    exe = blocks.executable(sw.resolve_spec(absurd, base), runner.sweep_config(config), base, width, jax.local_devices())
+    assert len(blocks.EXECUTABLES) == compiled  # the sweep's executable
     alone = jax.tree.map(np.asarray, exe(base, jax.random.key(1), np.resize(good, width * jax.local_device_count()).astype(np.int32)))
     alone = {k: v[:good.size] for k, v in alone["columns"].items()}
     assert not alone["diverged"].any()
@@ -306,6 +306,15 @@ def test_resume_skips_finished_chunks_and_refuses_a_different_sweep(tmp_path):
         sw.run_sweep(spec, 6, 0, config, base, out=tmp_path, resume=True, block_width=4, progress=False)
     with pytest.raises(ValueError, match=r"cannot resume .* seed"):
         sw.run_sweep(spec, 6, 1, config, base, out=tmp_path, resume=True, progress=False)
+    compiled = []  # another size is refused from the manifest alone, before its variants are drawn and checked
+    listen = lambda event, duration, **kw: compiled.append(kw.get("fun_name")) if "compil" in event else None  # noqa: E731
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        with pytest.raises(ValueError, match=r"cannot resume .* n_variants"):
+            sw.run_sweep(spec, 7, 0, config, base, out=tmp_path, resume=True, progress=False)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert compiled == []
     with pytest.raises(ValueError, match=r"cannot resume .* spec"):
         sw.run_sweep(sw.spec_from_dict({"params": {"vehicle.arm": 0.25}}), 6, 0, config, base, out=tmp_path, resume=True,
                      progress=False)

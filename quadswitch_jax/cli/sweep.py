@@ -211,7 +211,7 @@ def _compare(args, argv, names, prepared, out) -> dict:
     return {"comparison": rows, "summaries": summaries}
 
 
-def _prepare(args, controller):
+def _prepare(args, controller, out=None):
     import quadswitch_jax as qs
     from quadswitch_jax import sweep
     from quadswitch_jax.sim import scenario_files
@@ -232,6 +232,9 @@ def _prepare(args, controller):
         lo, hi = sweep.variant_range(args.n, sweep.check_shard(args.shard, args.n))
     except ValueError as err:
         raise ValueError(f"--shard {args.shard[0]}/{args.shard[1]}: {err}") from None
+    if args.resume and out is not None:  # the recorded sweep's identity first: nothing compiled yet
+        sweep.check_resumable(out, spec, args.n, args.seed, config, base, shard=args.shard, invalid=args.invalid,
+                              layout=args.block_layout)
     sweep.check_variants(spec, base, config, hi, args.seed, invalid=args.invalid, start=lo)  # every variant, before any work
     columns = sweep.column_names(spec, base, config)
     if args.worst_metric not in columns:
@@ -333,7 +336,7 @@ def _write_results(args, result, out, spec, seed, config, base, plots: bool = Tr
 
 
 def _one_sweep(args, argv, controller, out, prepared=None) -> dict:
-    base, config, spec = prepared if prepared is not None else _prepare(args, controller)
+    base, config, spec = prepared if prepared is not None else _prepare(args, controller, out)
     with _claim(args, out):  # after every check: refused inputs write nothing
         return _sweep_into(args, argv, out, base, config, spec)
 

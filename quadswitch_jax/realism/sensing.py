@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from quadswitch_jax.core.threefry import step_normals
 from quadswitch_jax.core.checks import check_shape, pytree_dataclass, require, zeros
 from quadswitch_jax.core.state import PlantState
 
@@ -60,10 +61,11 @@ def validate_sensor(sensor: SensorParams) -> tuple[np.ndarray, np.ndarray]:
 
 
 def step_noise(sensor: SensorParams, step, dtype):
-    """Standard-normal draws of step ``step``: ``(12,)`` for the state and ``(4,)`` for q''."""
-    key = jax.random.fold_in(jax.random.key(sensor.seed), step)
-    state_key, accel_key = jax.random.split(key)
-    return jax.random.normal(state_key, (12,), dtype), jax.random.normal(accel_key, (4,), dtype)
+    """Standard-normal draws of step ``step``: ``(12,)`` for the state and ``(4,)`` for q''; those of
+    ``jax.random.normal`` with the keys ``split(fold_in(key(sensor.seed), step))``, bit for bit, computed by
+    :func:`~quadswitch_jax.core.threefry.step_normals` (no loop in the step)."""
+    state_n, accel_n = step_normals(sensor.seed, step, (12, 4), dtype)
+    return state_n, accel_n
 
 
 def measure(plant: PlantState, accel, sensor: SensorParams, step) -> tuple[PlantState, jax.Array]:

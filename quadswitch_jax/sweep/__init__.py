@@ -38,6 +38,8 @@ Where things are (every name below is also importable from this package):
 - :mod:`~quadswitch_jax.sweep.observer`: :class:`SweepMetrics`, the :data:`SWEEP` observer
   (:func:`make_observer`), :func:`settle_reference`, :func:`finalize`, the column table
   :data:`METRIC_COLUMNS`.
+- :mod:`~quadswitch_jax.sweep.blocks`: a block's computation (batch-last or vmapped) and its one executable
+  for all devices.
 - :mod:`~quadswitch_jax.sweep.runner`: :func:`run_sweep`, :class:`SweepResult`, chunk sizing, the
   manifest and resume, :func:`shard_range`.
 - :mod:`~quadswitch_jax.sweep.shards`: :func:`merge_shards` (the shards of one sweep back into its
@@ -77,8 +79,8 @@ from quadswitch_jax.sweep.observer import (
     settle_reference,
 )
 from quadswitch_jax.sweep.chunks import FORMAT_VERSION
+from quadswitch_jax.sweep.blocks import BLOCK_LAYOUT
 from quadswitch_jax.sweep.runner import (
-    BLOCK_LAYOUT,
     BLOCK_WIDTH,
     MANIFEST,
     SweepResult,
@@ -86,6 +88,7 @@ from quadswitch_jax.sweep.runner import (
     block_width_for_budget,
     bytes_per_variant,
     chunk_size_for_budget,
+    check_resumable,
     check_shard,
     run_sweep,
     shard_range,
@@ -119,7 +122,7 @@ __all__ = [
     "BLOCK_LAYOUT", "BLOCK_WIDTH", "SweepResult", "SweepSpec", "available_memory_bytes", "block_width_for_budget", "bytes_per_variant", "check_variants", "chunk_size_for_budget",
     "column_names", "compare",
     "finalize", "load_metrics", "load_spec", "make_observer", "payload_bodies", "resimulate", "resimulate_many", "resolve_spec",
-    "check_shard", "first_variant", "merge_shards", "run_distributed", "run_sweep", "sample_schedule", "sample_variant", "sample_variants", "settle_reference", "spec_from_dict",
+    "check_resumable", "check_shard", "first_variant", "merge_shards", "run_distributed", "run_sweep", "sample_schedule", "sample_variant", "sample_variants", "settle_reference", "spec_from_dict",
     "shard_dir", "shard_range", "spec_to_dict", "summarize", "sweep_config", "variant_range", "validate_spec", "wilson_interval", "worst_variants", "write_outputs",
 ]
 

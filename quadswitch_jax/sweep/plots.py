@@ -107,12 +107,10 @@ def save_worst_cases(spec, seed, indices, config, base, out_dir, columns=None, f
         v = first + int(i)
         traj = jax.tree.map(lambda x, r=rank: np.asarray(x[r - 1]), many.trajectory)
         tag = f"worst_{rank}_variant{v}"
-        fig = plotting.fig_errors(traj)
+        title = f"variant {v}"
         if columns is not None and bool(np.asarray(columns["diverged"])[i]):
-            fig.suptitle(f"variant {v}: diverged at t = {float(np.asarray(columns['diverged_time_s'])[i]):.3f} s")
-        else:
-            fig.suptitle(f"variant {v}")
-        fig.tight_layout()
+            title += f": diverged at t = {float(np.asarray(columns['diverged_time_s'])[i]):.3f} s"
+        fig = plotting.fig_errors(traj, title=title)
         for name, f in ((f"{tag}_errors.png", fig), (f"{tag}_switching.png", plotting.fig_switching(traj))):
             f.savefig(out / name, dpi=100)
             plt.close(f)

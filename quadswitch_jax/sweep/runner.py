@@ -36,12 +36,10 @@ import numpy as np
 from quadswitch_jax import outdir
 from quadswitch_jax.core.checks import SEED_LIMIT
 from quadswitch_jax.sim.params import Scenario, SimConfig
-from quadswitch_jax.sim.rollout import rollout
 from quadswitch_jax.core.switching import adt_threshold
 from quadswitch_jax.progress import Progress
 from quadswitch_jax.sweep.chunks import FORMAT_VERSION, chunk_identity, check_resume, read_chunk, write_chunk
-from quadswitch_jax.sweep.observer import finalize, make_observer
-from quadswitch_jax.sweep.sampling import sample_variant
+from quadswitch_jax.sweep.blocks import BLOCK_LAYOUTS, default_layout, executable, place
 from quadswitch_jax.sweep.spec import SweepSpec, check_variants, spec_to_dict, validate_spec
 from quadswitch_jax.sweep.stats import summarize
 
@@ -53,41 +51,6 @@ def sweep_config(config: SimConfig) -> SimConfig:
     return dataclasses.replace(config, save_every=config.n_steps)
 
 
-def _variant_outputs(spec, config, base, key, index):
-    scn = sample_variant(spec, base, key, index)
-    res = rollout(scn, config, make_observer(spec.settle_band))
-    return finalize(res.metrics, scn, config, spec)
-
-
-def varying_leaves(spec: SweepSpec, base: Scenario) -> list[bool]:
-    """Which leaves of a sampled variant depend on its index (the rest are the same in every variant):
-    read from ``sample_variant``'s jaxpr, nothing computed."""
-    from quadswitch_jax.batch_last.evaluator import batched_flags
-
-    closed = jax.make_jaxpr(lambda b, k, i: jax.tree.leaves(sample_variant(spec, b, k, i)))(
-        base, jax.random.key(0), jnp.int32(0))
-    n_in = len(jax.tree.leaves(base)) + 1
-    return batched_flags(closed.jaxpr, [False] * n_in + [True])
-
-
-def _block_batch_last(spec, config, base, key, indices):
-    """One block, batch-last: the variants drawn by ``jax.vmap`` (its gathers and scatters stay there), the
-    closed loop evaluated with the variants on the minor axis over only the leaves that vary
-    (:func:`~quadswitch_jax.batch_last.evaluator.vmap_batch_last`), the columns by ``jax.vmap``."""
-    from quadswitch_jax.batch_last.evaluator import vmap_batch_last
-
-    drawn = jax.vmap(lambda i: sample_variant(spec, base, key, i))(indices)
-    flags = varying_leaves(spec, base)
-    treedef = jax.tree.structure(base)
-    scenarios = jax.tree.unflatten(treedef, [x if f else x[0] for x, f in zip(jax.tree.leaves(drawn), flags)])
-    axes = jax.tree.unflatten(treedef, [0 if f else None for f in flags])
-    observer = make_observer(spec.settle_band)
-    metrics = vmap_batch_last(lambda s: rollout(s, config, observer).metrics, axes, indices.shape[0])(scenarios)
-    return jax.vmap(lambda m, s: finalize(m, s, config, spec), in_axes=(0, axes))(metrics, scenarios)
-
-
-_EXECUTABLES: dict = {}  # compiled block executables, by spec, config, layout, block width, base signature and devices
-
 BLOCK_WIDTH = {"cpu": 512}
 """Variants per device per compiled call, by platform (others: :data:`ACCELERATOR_BLOCK_WIDTH`), at most:
 a sweep of fewer variants runs blocks of ``n`` rounded up to a multiple of :data:`WIDTH_QUANTUM`
@@ -98,58 +61,6 @@ blocks on the 2-core CPU's two devices and is within ~10 % of the fastest width 
 ACCELERATOR_BLOCK_WIDTH = 8192
 WIDTH_QUANTUM = 64
 """Block widths are multiples of this (vector lanes x unroll on every CPU we run): no lane is a loop's tail."""
-
-BLOCK_LAYOUTS = ("batch_last", "vmap")
-BLOCK_LAYOUT = {"cpu": "batch_last"}
-"""How a block is evaluated, by platform (others ``"vmap"``): ``"batch_last"`` (the variants on the minor axis;
-4-6x faster on CPU, docs/benchmarks.md) or ``"vmap"`` (``jax.vmap``, row-major). The two agree to rounding
-(float32: ~1e-6 relative), not bit for bit, so the layout is part of a sweep's identity."""
-
-
-def default_layout(platform: str) -> str:
-    return BLOCK_LAYOUT.get(platform, "vmap")
-
-
-def _block_fn(spec: SweepSpec, config: SimConfig, layout: str = "batch_last"):
-    """The block function for (spec, config, layout): ``(base, key, indices) -> rows`` on one device."""
-    if layout == "batch_last":
-        return lambda base, key, indices: _block_batch_last(spec, config, base, key, indices)
-    return lambda base, key, indices: jax.vmap(lambda i: _variant_outputs(spec, config, base, key, i))(indices)
-
-
-def _mesh(devices: tuple):
-    from jax.sharding import Mesh
-
-    return Mesh(np.array(devices, dtype=object), ("variants",))
-
-
-def place(devices: tuple, x, split: bool = False):
-    """``x`` placed for a block executable on ``devices``: whole on each device, or (``split``, the indices)
-    one block per device."""
-    from jax.sharding import NamedSharding, PartitionSpec
-
-    return jax.device_put(x, NamedSharding(_mesh(devices), PartitionSpec("variants") if split else PartitionSpec()))
-
-
-def _executable(spec, config, base, width: int, devices, layout: str = "batch_last"):
-    """The executable of one block of ``width`` variants on each of ``devices`` (a device or a tuple of them):
-    ``(base, key, indices)`` with ``len(devices) x width`` indices, block j on device j. One compile for all the
-    devices: a ``shard_map`` of the one-device block, whose body is that block's program on every device (no
-    SPMD partitioning of the loop), so a row does not depend on the device count (tested)."""
-    from jax.sharding import PartitionSpec
-
-    devices = tuple(devices) if isinstance(devices, (tuple, list)) else (devices,)
-    sig = (spec, config, layout, width, jax.tree.structure(base),
-           tuple((np.shape(x), str(jnp.asarray(x).dtype)) for x in jax.tree.leaves(base)), devices)
-    if sig not in _EXECUTABLES:
-        shared, split = PartitionSpec(), PartitionSpec("variants")
-        block = jax.shard_map(_block_fn(spec, config, layout), mesh=_mesh(devices), in_specs=(shared, shared, split),
-                              out_specs=split, check_vma=False)
-        args = (place(devices, base), place(devices, jax.random.key(0)),
-                place(devices, np.zeros(width * len(devices), np.int32), split=True))
-        _EXECUTABLES[sig] = jax.jit(block).lower(*args).compile()
-    return _EXECUTABLES[sig]
-
 
 def _floats_in(tree) -> int:
     return sum(int(np.prod(np.shape(x))) for x in jax.tree.leaves(tree))
@@ -254,6 +165,24 @@ def _manifest(spec, seed, n, config, base, chunk_size, block_width, shard=None, 
             "block_width": int(block_width), "block_layout": layout, "shard": shard_info, "invalid": invalid}
 
 
+def check_resumable(out, spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scenario, *, shard=None,
+                    invalid: str = "refuse", layout: str | None = None, platform_name: str | None = None) -> None:
+    """When ``out`` holds a sweep's manifest: refuse (``ValueError``) unless it records this sweep's identity
+    (:func:`~quadswitch_jax.sweep.chunks.check_resume`). Compiles nothing: a resume of the wrong sweep is
+    refused before the variants are checked, the stability warning computed or a block compiled."""
+    mpath = Path(out) / MANIFEST
+    if not mpath.exists():
+        return
+    try:
+        recorded = json.loads(mpath.read_text())
+    except (OSError, ValueError) as err:
+        raise ValueError(f"cannot resume {out}: {mpath} is unreadable ({err})") from None
+    platform_name = platform_name or jax.local_devices()[0].platform
+    asked = _manifest(spec, seed, n, sweep_config(config), base, 0, 0, check_shard(shard, n), invalid, platform_name,
+                      layout or default_layout(platform_name))
+    check_resume(recorded, asked, Path(out))
+
+
 class SweepResult(NamedTuple):
     """Outputs of :func:`run_sweep`.
 
@@ -344,10 +273,13 @@ def run_sweep(spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scena
     base = paper_scenario() if base is None else base
     config = sweep_config(config)
     spec = validate_spec(spec, base, config, probe=0)  # the variants themselves: check_variants, every one
+    layout = layout or default_layout(devices[0].platform)
+    if resume and out is not None:  # the recorded sweep's identity before anything compiles
+        check_resumable(out, spec, n, seed, config, base, shard=shard, invalid=invalid, layout=layout,
+                        platform_name=devices[0].platform)
     lo, hi = variant_range(n, shard)
     bad, broken = check_variants(spec, base, config, hi, seed, invalid=invalid, start=lo)
     out_dir = Path(out) if out is not None else None
-    layout = layout or default_layout(devices[0].platform)
     args = (spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume, progress, devices, block_width,
             shard, invalid, layout)
     if out_dir is not None:
@@ -415,7 +347,7 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
     t0 = time.perf_counter()
     exe = None
     if len(done) < n_chunks:  # compiled before the manifest is written: a failure here leaves none
-        exe = _executable(spec, config, base, width, devices, layout)
+        exe = executable(spec, config, base, width, devices, layout)
     compile_s = time.perf_counter() - t0
     inputs = (place(devices, base), place(devices, jax.random.key(seed)))
     if fresh and out_dir is not None:  # the inputs are good: now the sweep is recorded

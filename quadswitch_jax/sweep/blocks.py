@@ -1,0 +1,109 @@
+"""A sweep's block: what one compiled call computes for a block of variants on each device, and how it is
+compiled and fed (docs/sweeps.md, "Scale" and "Determinism").
+
+A block draws its variants with ``jax.vmap`` of the sampler, then evaluates the closed loop either
+batch-last (:func:`~quadswitch_jax.batch_last.evaluator.vmap_batch_last` over only the scenario leaves that
+vary; the CPU default) or with ``jax.vmap``, and its columns with ``jax.vmap`` of ``finalize``. One
+executable serves all of a process's devices: a ``shard_map`` of the one-device block (:func:`executable`).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from quadswitch_jax.sim.params import Scenario, SimConfig
+from quadswitch_jax.sim.rollout import rollout
+from quadswitch_jax.sweep.observer import finalize, make_observer
+from quadswitch_jax.sweep.sampling import sample_variant
+from quadswitch_jax.sweep.spec import SweepSpec
+
+EXECUTABLES: dict = {}  # compiled block executables, by spec, config, layout, block width, base signature and devices
+
+
+def _variant_outputs(spec, config, base, key, index):
+    """One variant's rows (the vmapped block's body)."""
+    scn = sample_variant(spec, base, key, index)
+    res = rollout(scn, config, make_observer(spec.settle_band))
+    return finalize(res.metrics, scn, config, spec)
+
+
+def varying_leaves(spec: SweepSpec, base: Scenario) -> list[bool]:
+    """Which leaves of a sampled variant depend on its index (the rest are the same in every variant):
+    read from ``sample_variant``'s jaxpr, nothing computed."""
+    from quadswitch_jax.batch_last.evaluator import batched_flags
+
+    closed = jax.make_jaxpr(lambda b, k, i: jax.tree.leaves(sample_variant(spec, b, k, i)))(
+        base, jax.random.key(0), jnp.int32(0))
+    n_in = len(jax.tree.leaves(base)) + 1
+    return batched_flags(closed.jaxpr, [False] * n_in + [True])
+
+
+def block_batch_last(spec, config, base, key, indices):
+    """One block, batch-last: the variants drawn by ``jax.vmap`` (its gathers and scatters stay there), the
+    closed loop evaluated with the variants on the minor axis over only the leaves that vary
+    (:func:`~quadswitch_jax.batch_last.evaluator.vmap_batch_last`), the columns by ``jax.vmap``."""
+    from quadswitch_jax.batch_last.evaluator import vmap_batch_last
+
+    drawn = jax.vmap(lambda i: sample_variant(spec, base, key, i))(indices)
+    flags = varying_leaves(spec, base)
+    treedef = jax.tree.structure(base)
+    scenarios = jax.tree.unflatten(treedef, [x if f else x[0] for x, f in zip(jax.tree.leaves(drawn), flags)])
+    axes = jax.tree.unflatten(treedef, [0 if f else None for f in flags])
+    observer = make_observer(spec.settle_band)
+    metrics = vmap_batch_last(lambda s: rollout(s, config, observer).metrics, axes, indices.shape[0])(scenarios)
+    return jax.vmap(lambda m, s: finalize(m, s, config, spec), in_axes=(0, axes))(metrics, scenarios)
+
+
+BLOCK_LAYOUTS = ("batch_last", "vmap")
+BLOCK_LAYOUT = {"cpu": "batch_last"}
+"""How a block is evaluated, by platform (others ``"vmap"``): ``"batch_last"`` (the variants on the minor axis;
+the faster on CPU, docs/benchmarks.md) or ``"vmap"`` (``jax.vmap``, row-major). The two agree to rounding
+(float32: ~1e-6 relative), not bit for bit, so the layout is part of a sweep's identity."""
+
+
+def default_layout(platform: str) -> str:
+    """The block layout of ``platform`` (:data:`BLOCK_LAYOUT`)."""
+    return BLOCK_LAYOUT.get(platform, "vmap")
+
+
+def block_function(spec: SweepSpec, config: SimConfig, layout: str = "batch_last"):
+    """The block function for (spec, config, layout): ``(base, key, indices) -> rows`` on one device."""
+    if layout == "batch_last":
+        return lambda base, key, indices: block_batch_last(spec, config, base, key, indices)
+    return lambda base, key, indices: jax.vmap(lambda i: _variant_outputs(spec, config, base, key, i))(indices)
+
+
+def _mesh(devices: tuple):
+    from jax.sharding import Mesh
+
+    return Mesh(np.array(devices, dtype=object), ("variants",))
+
+
+def place(devices: tuple, x, split: bool = False):
+    """``x`` placed for a block executable on ``devices``: whole on each device, or (``split``, the indices)
+    one block per device."""
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    return jax.device_put(x, NamedSharding(_mesh(devices), PartitionSpec("variants") if split else PartitionSpec()))
+
+
+def executable(spec, config, base, width: int, devices, layout: str = "batch_last"):
+    """The executable of one block of ``width`` variants on each of ``devices`` (a device or a tuple of them):
+    ``(base, key, indices)`` with ``len(devices) x width`` indices, block j on device j. One compile for all the
+    devices: a ``shard_map`` of the one-device block, whose body is that block's program on every device (no
+    SPMD partitioning of the loop), so a row does not depend on the device count (tested)."""
+    from jax.sharding import PartitionSpec
+
+    devices = tuple(devices) if isinstance(devices, (tuple, list)) else (devices,)
+    sig = (spec, config, layout, width, jax.tree.structure(base),
+           tuple((np.shape(x), str(jnp.asarray(x).dtype)) for x in jax.tree.leaves(base)), devices)
+    if sig not in EXECUTABLES:
+        shared, split = PartitionSpec(), PartitionSpec("variants")
+        block = jax.shard_map(block_function(spec, config, layout), mesh=_mesh(devices), in_specs=(shared, shared, split),
+                              out_specs=split, check_vma=False)
+        args = (place(devices, base), place(devices, jax.random.key(0)),
+                place(devices, np.zeros(width * len(devices), np.int32), split=True))
+        EXECUTABLES[sig] = jax.jit(block).lower(*args).compile()
+    return EXECUTABLES[sig]
