@@ -69,6 +69,7 @@ def test_bad_model_options_exit_2_with_a_named_error(tmp_path):
         (("simulate", "--control-rate", "300"), "--control-rate 300 Hz"),
         (("simulate", "--accel-delay", "-1"), "SimConfig.accel_delay"),
         (("tune", "--steps", "1", "--controller", "pd", "--leaves", "k1"), "tuned leaves must be a non-empty set of distinct names from ('kp', 'kd', 'ki')"),
+        (("sweep", "--n", "4", "--worst=--"), "--worst=--: an option's value cannot be '--'"),  # argparse passed it on as []
     ]
     for args, match in cases:
         code, stderr = cli_in_process(*args, "--out", str(tmp_path / "o"), "--no-plots")

@@ -38,7 +38,11 @@ def _parser(command: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    args = _parser(argv[0] if argv and argv[0] in COMMANDS else None).parse_args(argv)
+    parser = _parser(argv[0] if argv and argv[0] in COMMANDS else None)
+    for token in argv:  # argparse drops a value of "--" given as --opt=-- and passes the option on unconverted
+        if token.startswith("--") and token.endswith("=--"):
+            parser.error(f"{token}: an option's value cannot be '--'")
+    args = parser.parse_args(argv)
     module = importlib.import_module(COMMANDS[args.command])
     configure_compile_cache(args.compile_cache)
     return run_command(getattr(module, f"{args.command}_main"), args, argv, f"quadswitch {args.command}")

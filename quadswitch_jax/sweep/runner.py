@@ -1,12 +1,13 @@
 """Running a sweep: blocks, chunks, devices, resume, shards.
 
-Determinism: every variant runs through one compiled executable of :data:`BLOCK_WIDTH` variants on
-one device (:func:`block_width_for_budget`; the last block of a sweep padded with copies of its last
-variant), so a variant's row is bit-identical whatever the sweep's size, chunk size or device count
-(docs/sweeps.md#determinism). A chunk (``chunk_size``, a multiple of block width x devices) is the unit
-written to ``out/chunks/``: its blocks are dispatched to the devices round robin and run at once.
+Determinism: every variant runs in a block of :func:`block_width_for_budget` variants on one device, the
+block's one-device program (:mod:`quadswitch_jax.sweep.blocks`; the last block of a sweep padded with
+copies of its last variant), so a variant's row is bit-identical whatever the chunk size, device count or
+shard, and for batch-last blocks (the CPU default) whatever the width (docs/sweeps.md#determinism). A chunk
+(``chunk_size``, a multiple of block width x devices) is the unit written to ``out/chunks/``: its calls run
+one block on each device at once.
 
-Resume: the manifest (spec, seed, n, config, base scenario, dtype, versions, block width, chunk size)
+Resume: the manifest (spec, seed, n, config, base scenario, dtype, versions, block layout and width, chunk size)
 is written once the inputs are validated and the executables compiled; each chunk file carries a
 header with the sweep's identity, its variant range and a CRC-32 per column, and a ``resume=True`` run
 checks every finished chunk before any work, refusing one that is not this sweep's, is truncated or
@@ -217,9 +218,9 @@ def run_sweep(spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scena
               invalid: str = "refuse", shard: tuple[int, int] | None = None, layout: str | None = None) -> SweepResult:
     """Run ``n`` variants of ``base`` drawn from ``spec`` with ``seed``, chunked and spread over devices.
 
-    Every variant runs through the same compiled block of ``block_width`` variants on one device, so a
-    variant's row is bit-identical whatever ``n``, ``chunk_size`` or the number of devices (for one
-    block width, backend and XLA version; docs/sweeps.md#determinism).
+    Every variant runs in a compiled block of ``block_width`` variants on one device, so a variant's row is
+    bit-identical whatever ``chunk_size``, the number of devices or the shard (for one layout, backend and XLA
+    version; batch-last blocks also whatever the width and ``n``: docs/sweeps.md#determinism).
 
     Args:
         spec: what varies (validated here, before anything runs).
