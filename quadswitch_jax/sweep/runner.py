@@ -326,7 +326,7 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
             recorded = json.loads(mpath.read_text())
         except (OSError, ValueError) as err:
             raise ValueError(f"cannot resume {out_dir}: {mpath} is unreadable ({err})") from None
-        check_resume(recorded, manifest, out_dir)
+        # its identity was checked by run_sweep (check_resumable) before anything compiled
         for name, asked, have, rounded in (("block_width", block_width, recorded.get("block_width"), block_width),
                                            ("chunk_size", chunk_size, recorded.get("chunk_size"), cs)):
             if asked is not None and rounded != have:
