@@ -13,7 +13,9 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
+import math
 import os
 import shutil
 import socket
@@ -243,6 +245,44 @@ def write_text(path, text: str) -> None:
     """Write ``text`` to ``path`` atomically."""
     with atomic_path(path) as tmp:
         tmp.write_text(text)
+
+
+def jsonable(obj, *, infinity_as_null: bool = False):
+    """``obj`` as strict JSON holds it (no ``NaN`` or ``Infinity`` tokens), the one normaliser of every file
+    the package writes: dicts (keys as strings), lists and tuples as lists, NumPy (or JAX) scalars and arrays
+    as Python numbers and nested lists, dataclasses and named tuples as dicts (an object's ``json_record()``
+    where it has one), complex numbers as ``[re, im]``; NaN as null, +-inf as ``"inf"``/``"-inf"`` (or null
+    with ``infinity_as_null``)."""
+    def each(x):
+        return jsonable(x, infinity_as_null=infinity_as_null)
+
+    if obj is None or isinstance(obj, (bool, str, int)):
+        return obj
+    if isinstance(obj, float):
+        if math.isfinite(obj):
+            return float(obj)
+        return None if math.isnan(obj) or infinity_as_null else ("inf" if obj > 0 else "-inf")
+    if isinstance(obj, complex):
+        return [each(obj.real), each(obj.imag)]
+    if isinstance(obj, dict):
+        return {str(k): each(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)) and not hasattr(obj, "_asdict"):
+        return [each(x) for x in obj]
+    if hasattr(obj, "json_record"):
+        return each(obj.json_record())
+    if hasattr(obj, "_asdict"):
+        return each(obj._asdict())
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: each(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if hasattr(obj, "dtype") and hasattr(obj, "tolist"):  # NumPy/JAX scalars and arrays
+        return each(obj.tolist())
+    return obj
+
+
+def write_json(path, obj, **options) -> None:
+    """Write :func:`jsonable` of ``obj`` to ``path`` atomically, indented by one space (``options``: those of
+    :func:`jsonable`)."""
+    write_text(path, json.dumps(jsonable(obj, **options), indent=1))
 
 
 def read_npz(path, what: str = "file") -> dict:

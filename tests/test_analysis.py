@@ -241,7 +241,12 @@ def test_quadswitch_analyze_sub_command(tmp_path, capsys):
 
     out = tmp_path / "a"
     assert main(["analyze", "--phase", "1", "--x64", "--no-plots", "--controller", "pd", "--out", str(out)]) == 0
-    assert json.loads((out / "report.json").read_text())["phases"][0]["phase"] == 1
+    report = json.loads((out / "report.json").read_text())
+    assert report["phases"][0]["phase"] == 1
+    from tests.test_cli_io import PROVENANCE_KEYS
+
+    assert set(report["provenance"]) >= PROVENANCE_KEYS | {"scenario"} and report["provenance"]["dtype"] == "float64"
+    assert report["provenance"]["scenario"]["config"]["controller"] == "pd"
     assert "# Design report" in capsys.readouterr().out
     assert main(["analyze", "--phase", "7", "--no-plots", "--out", str(tmp_path / "bad")]) == 2
     assert "phase" in capsys.readouterr().err and not (tmp_path / "bad").exists()

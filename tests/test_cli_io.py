@@ -14,6 +14,10 @@ from quadswitch_jax.sim import scenario_files
 from tests.conftest import tree_allclose
 
 
+PROVENANCE_KEYS = {"command", "quadswitch_jax", "jax", "numpy", "python", "platform", "backend", "devices", "dtype"}
+"""The one provenance record (``sim.provenance.provenance``) every command writes."""
+
+
 def _cli(*args, cwd=None):
     """The CLI in a fresh process (float32 by default, as a user runs it)."""
     env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
@@ -57,6 +61,8 @@ def test_simulate_cli_writes_figures_trajectory_and_summary(tmp_path):
     assert 0.03 < s["rms_error"]["z_m"] < 0.08  # the PD gravity offset (5-6 cm)
     assert set(s["final_gains"]) == {"subsystem_1", "subsystem_2", "subsystem_3"}
     assert s["provenance"]["scenario"]["plant_schedule"]["subsystems"] == [1, 2, 3, 2, 1]
+    assert s["provenance"]["command"] == ["quadswitch", "simulate", "--t-final", "12", "--out", str(out)]
+    assert set(s["provenance"]) >= PROVENANCE_KEYS and s["provenance"]["devices"] >= 1
     for name in ["fig3_switching.png", "fig4_disturbance.png", "fig5_tracking_errors.png", "fig6_gains_subsystem1.png",
                  "fig7_gains_subsystem2.png", "fig8_gains_subsystem3.png"]:
         img = matplotlib.image.imread(out / name)

@@ -243,3 +243,41 @@ def test_cli_one_writer_and_kill_9_then_resume_on_two_host_devices(tmp_path):
     assert list(a) == list(b)
     for k in a:
         assert np.array_equal(a[k], b[k], equal_nan=True), k
+
+
+def test_jsonable_writes_strict_json_of_every_kind_the_package_records(tmp_path):
+    """The one JSON normaliser (``outdir.jsonable``, behind ``outdir.write_json``): NumPy and JAX values as Python
+    numbers, containers and records as lists and dicts, no NaN/Infinity tokens; hand-written expectations."""
+    import dataclasses
+    import json
+    from typing import NamedTuple
+
+    import jax.numpy as jnp
+
+    from quadswitch_jax import outdir
+
+    class Pair(NamedTuple):
+        a: float
+        b: tuple
+
+    @dataclasses.dataclass
+    class Record:
+        x: object
+        y: object = None
+
+    class Custom:
+        def json_record(self):
+            return {"kind": "custom", "value": np.float32(0.5)}
+
+    obj = {1: np.float64(1.5), "i": np.int32(-3), "b": np.bool_(True), "arr": np.arange(3.0).reshape(3, 1),
+           "jax": jnp.asarray([2.0, float("nan")]), "nan": float("nan"), "inf": float("inf"), "-inf": -np.inf,
+           "c": complex(1.0, float("inf")), "tup": (Pair(1.0, (2, 3)), Record(np.float32(0.25))), "custom": Custom()}
+    expected = {"1": 1.5, "i": -3, "b": True, "arr": [[0.0], [1.0], [2.0]], "jax": [2.0, None], "nan": None,
+                "inf": "inf", "-inf": "-inf", "c": [1.0, "inf"], "tup": [{"a": 1.0, "b": [2, 3]}, {"x": 0.25, "y": None}],
+                "custom": {"kind": "custom", "value": 0.5}}
+    assert outdir.jsonable(obj) == expected
+    assert outdir.jsonable([np.inf, complex(0, -np.inf)], infinity_as_null=True) == [None, [0.0, None]]
+    outdir.write_json(tmp_path / "x.json", obj)
+    text = (tmp_path / "x.json").read_text()
+    assert json.loads(text) == expected and "NaN" not in text and "Infinity" not in text
+    assert text == json.dumps(expected, indent=1)  # the same text as json.dumps of plain values

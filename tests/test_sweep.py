@@ -371,6 +371,9 @@ def test_cli_writes_metrics_summary_plots_and_refuses_bad_resume(tmp_path):
                 "provenance", "chunk_size"):
         assert key in s
     assert s["n_variants"] == 4 and s["provenance"]["seed"] == 3
+    from tests.test_cli_io import PROVENANCE_KEYS
+
+    assert set(s["provenance"]) >= PROVENANCE_KEYS and s["provenance"]["command"][:2] == ["quadswitch", "sweep"]
     devices = len(s["devices"])
     assert devices == len(os.sched_getaffinity(0))  # the CLI uses every usable core by default
     # one block per device, 4 variants rounded up to the width quantum

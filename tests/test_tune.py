@@ -557,6 +557,10 @@ def test_cli_tune_on_the_mission_writes_the_verdict(tuned):
     out, stdout = tuned
     last = stdout.strip().splitlines()[-1]
     data = json.loads((out / "tuned_gains.json").read_text())
+    from tests.test_cli_io import PROVENANCE_KEYS
+
+    assert set(data["provenance"]) >= PROVENANCE_KEYS | {"config", "settings"}
+    assert data["provenance"]["command"][:2] == ["quadswitch", "tune"]  # the sub-command once
     summary = data["tune"]
     ev = json.loads((out / "evaluation.json").read_text())
     assert ev == summary["verdict"] and ev["n_variants"] == 8 and ev["seed"] == 2  # held out: seed + 2

@@ -246,6 +246,14 @@ class Mode:
     def stable(self) -> bool:
         return self.magnitude < 1.0
 
+    def json_record(self) -> dict:
+        """The mode as a report's JSON holds it (:func:`quadswitch_jax.outdir.jsonable`): its fields, with
+        ``coordinates`` and ``axes`` as named records."""
+        record = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        record["coordinates"] = [{"coordinate": name, "share": share} for name, share in self.coordinates]
+        record["axes"] = [{"axis": name, "share": share} for name, share in self.axes]
+        return record
+
     @property
     def deadbeat(self) -> bool:
         return self.magnitude <= DEADBEAT

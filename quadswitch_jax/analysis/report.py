@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from quadswitch_jax import outdir
 from quadswitch_jax.analysis.jacobian import Mode, linearize, modes, radius_function, slowest_fastest
 from quadswitch_jax.analysis.stability import (
     DEFAULT_DT_BOUNDS,
@@ -64,35 +65,6 @@ ASSUMPTIONS = (
     "Largest stable dt: the first crossing of spectral radius 1 on a log grid over the stated bounds, refined "
     "by bisection, with the trim (and any adaptive values found at config.dt) held for every dt.",
 )
-
-
-def _finite(x):
-    return None if x is None or not math.isfinite(x) else float(x)
-
-
-def _jsonable(obj):
-    if isinstance(obj, complex):
-        return [_finite(obj.real), _finite(obj.imag)]
-    if isinstance(obj, float):
-        return _finite(obj)
-    if isinstance(obj, (np.floating, np.integer)):
-        return _jsonable(obj.item())
-    if isinstance(obj, np.ndarray):
-        return [_jsonable(x) for x in obj.tolist()]
-    if isinstance(obj, Mode):
-        d = {f.name: _jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-        d["coordinates"] = [{"coordinate": name, "share": _finite(share)} for name, share in obj.coordinates]
-        d["axes"] = [{"axis": name, "share": _finite(share)} for name, share in obj.axes]
-        return d
-    if dataclasses.is_dataclass(obj):
-        return {f.name: _jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-    if hasattr(obj, "_asdict"):
-        return {k: _jsonable(v) for k, v in obj._asdict().items()}
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(x) for x in obj]
-    return obj
 
 
 @dataclasses.dataclass
@@ -184,7 +156,7 @@ class DesignReport:
     notes: list
 
     def to_dict(self) -> dict:
-        return _jsonable(self)
+        return outdir.jsonable(self, infinity_as_null=True)
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=1)

@@ -5,7 +5,6 @@ the hover trim (docs/analysis.md); and the checks and helpers the design report 
 from __future__ import annotations
 
 import math
-import warnings
 
 import numpy as np
 
@@ -13,8 +12,8 @@ from quadswitch_jax.analysis.jacobian import checked_layout, radius_function
 from quadswitch_jax.analysis.stability import DEFAULT_DT_BOUNDS, search_edge
 from quadswitch_jax.analysis.trim import check_sigma, trim_point
 from quadswitch_jax.core.switching import finite_switch_times
-from quadswitch_jax.sim.params import PhysicalPlausibilityWarning, Scenario, SimConfig
-from quadswitch_jax.sim.validation import validate_config, validate_options, validate_scenario
+from quadswitch_jax.sim.params import Scenario, SimConfig
+from quadswitch_jax.sim.validation import validate
 
 
 def format_ms(t) -> str:
@@ -29,12 +28,9 @@ WARNING_MARGIN = 0.2
 
 def check_concrete(scenario: Scenario, config: SimConfig) -> list[str]:
     """Validate a concrete scenario and config (ValueError); non-physical inertias come back as notes."""
-    validate_config(config)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", PhysicalPlausibilityWarning)
-        validate_scenario(scenario)
-    validate_options(scenario, config)
-    return [str(w.message) for w in caught if issubclass(w.category, PhysicalPlausibilityWarning)]
+    notes = []
+    validate(scenario, config, notes=notes)
+    return notes
 
 
 def visited_phases(scenario: Scenario, config: SimConfig) -> list[int]:

@@ -14,6 +14,8 @@ import sys
 from pathlib import Path
 
 from quadswitch_jax import outdir
+from quadswitch_jax.cli.common import output_dir, positive_float
+from quadswitch_jax.cli.inputs import load_model, start_jax, vacant_out
 from quadswitch_jax.cli.options import add_model_arguments
 
 ANALYZE_OUTPUTS = ("report.json", "report.md", "eigenvalues_phase*.png", ".*.tmp*")
@@ -39,14 +41,14 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
     ap.add_argument("--scenario", type=Path, default=None, help="JSON overriding any scenario/config parameter")
     ap.add_argument("--gains", type=Path, default=None, help="JSON of controller gains (the tuner's format)")
-    ap.add_argument("--out", type=Path, default=None, help="output directory (default runs/analysis-<timestamp>/)")
+    ap.add_argument("--out", type=output_dir, default=None, help="output directory (default runs/analysis-<timestamp>/)")
     ap.add_argument("--adaptive", default="initial", choices=ADAPTIVE_OPTIONS,
                     help="adaptive states at the trim: initial (9f), settled (end of a constant-phase run from the "
                          "trim) or run_end (end of the scenario's own run)")
     ap.add_argument("--include-adaptive", action="store_true",
                     help="make the moving adaptive gains states of the map (default: frozen)")
     ap.add_argument("--phase", type=int, default=None, help="analyse only this payload phase (1-based)")
-    ap.add_argument("--dt", type=float, default=None, help="control period in s (default: the scenario's, 1e-3)")
+    ap.add_argument("--dt", type=positive_float, default=None, help="control period in s (default: the scenario's, 1e-3)")
     ap.add_argument("--t-trim", type=float, default=0.0, help="time at which the reference is frozen (s, default 0)")
     ap.add_argument("--disturbance", default="off", choices=DISTURBANCE_OPTIONS,
                     help="disturbance at the trim: off, or held at its value at --t-trim")
@@ -64,27 +66,14 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 def analyze_main(args, argv) -> dict:
     """Run the analysis for parsed ``args``; print the markdown report, write the files; return the JSON dict."""
-    import datetime as _dt
-
-    out = args.out or Path("runs") / _dt.datetime.now().strftime("analysis-%Y%m%d-%H%M%S")
-    outdir.check_vacant(out, overwrite=args.overwrite, resumable=False)  # first: before JAX starts or anything compiles
-    import jax
-
-    if args.x64:
-        jax.config.update("jax_enable_x64", True)
-    import dataclasses
-    import json
+    out = vacant_out(args.out, "analysis-%Y%m%d-%H%M%S", overwrite=args.overwrite, resumable=False)
+    start_jax(args.x64)
 
     from quadswitch_jax.analysis.report import design_report, save_figures
-    from quadswitch_jax.cli.options import apply_model_arguments
     from quadswitch_jax.sim import scenario_files
+    from quadswitch_jax.sim.provenance import provenance
 
-    scenario, config = scenario_files.load_scenario(args.scenario, args.gains, args.scenario_preset)
-    if args.dt is not None:
-        if not args.dt > 0:
-            raise ValueError(f"--dt must be > 0 (s); got {args.dt}")
-        config = dataclasses.replace(config, dt=args.dt, t_final=round(config.t_final / args.dt) * args.dt)
-    scenario, config = apply_model_arguments(args, scenario, config)
+    scenario, config = load_model(args, {"dt": args.dt}, round_horizon=True)
     n = scenario.n_subsystems
     sigmas = None
     if args.phase is not None:
@@ -95,10 +84,10 @@ def analyze_main(args, argv) -> dict:
                            include_adaptive=args.include_adaptive, t_trim=args.t_trim, disturbance=args.disturbance,
                            settle_time=args.settle_time, simulate_edges=args.simulate_edges)
     data = report.to_dict()
-    data["provenance"] = {"command": [Path(sys.argv[0]).name] + list(argv), "scenario": scenario_files.scenario_to_dict(scenario, config)}
+    data["provenance"] = provenance(argv, scenario=scenario_files.scenario_to_dict(scenario, config))
     markdown = report.to_markdown()
     with outdir.claim(out, ANALYZE_OUTPUTS, overwrite=args.overwrite, resumable=False):  # refused inputs write nothing
-        outdir.write_text(out / "report.json", json.dumps(data, indent=1))
+        outdir.write_json(out / "report.json", data)
         outdir.write_text(out / "report.md", markdown)
         figures = [] if args.no_plots else save_figures(report, out)
     print(markdown)

@@ -91,18 +91,6 @@ def per_coordinate(values, valid: bool = True) -> dict:
     return {k: (float(x) if valid and np.isfinite(x) else None) for k, x in out.items()}
 
 
-def warn_if_near_stability_edge(scenario, config) -> str | None:
-    """Print a one-line warning when ``config.dt`` is beyond, or within 20 % of, the largest stable
-    control period the linearised sampled loop predicts for a payload phase the schedule visits
-    (:func:`quadswitch_jax.analysis.stability_warning`); returns the message (None when clear)."""
-    from quadswitch_jax.analysis import stability_warning
-
-    message = stability_warning(scenario, config)
-    if message:
-        print(f"warning: {message}", file=sys.stderr)
-    return message
-
-
 # ---------------------------------------------------------------- argparse types: checked while parsing (exit 2)
 
 

@@ -4,18 +4,14 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import datetime as _dt
-import json
 import math
-import platform
 import sys
 import time
-import warnings
 from pathlib import Path
 
 from quadswitch_jax import outdir
-from quadswitch_jax.cli.common import PAPER_ADT_S, output_dir, per_coordinate, warn_if_near_stability_edge
+from quadswitch_jax.cli.common import PAPER_ADT_S, output_dir, per_coordinate
+from quadswitch_jax.cli.inputs import load_model, print_warnings, stability_note, start_jax, vacant_out
 
 SIMULATE_OUTPUTS = ("summary.json", "trajectory.npz", "*.png", ".*.tmp*")
 """What ``simulate`` writes into ``--out`` (what ``--overwrite`` removes first)."""
@@ -45,38 +41,21 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def simulate_main(args, argv) -> dict:
-    out = args.out or Path("runs") / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    outdir.check_vacant(out, overwrite=args.overwrite, resumable=False)  # first: before JAX starts or anything compiles
-    import jax
-
-    if args.x64:
-        jax.config.update("jax_enable_x64", True)
+    out = vacant_out(args.out, "%Y%m%d-%H%M%S", overwrite=args.overwrite, resumable=False)
+    start_jax(args.x64)
     import quadswitch_jax as qs
-    from quadswitch_jax.sim import scenario_files
-    from quadswitch_jax.cli import options as cli_options
 
-    scenario, config = scenario_files.load_scenario(args.scenario, args.gains, args.scenario_preset)
-    overrides = {k: v for k, v in (("t_final", args.t_final), ("dt", args.dt), ("save_every", args.save_every)) if v is not None}
-    config = dataclasses.replace(config, **overrides)
-    scenario, config = cli_options.apply_model_arguments(args, scenario, config)
-    if args.gains is not None:
-        scenario_files.check_gains_file_controller(args.gains, config.controller)
+    scenario, config = load_model(args, {"t_final": args.t_final, "dt": args.dt, "save_every": args.save_every})
     chatter = qs.DEFAULT_CHATTER_BOUND if args.chatter_bound is None else args.chatter_bound
-
-    qs.validate_config(config)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", qs.PhysicalPlausibilityWarning)
-        qs.validate_scenario(scenario)
-    qs.validate_options(scenario, config)
-    notes = [str(w.message) for w in caught if issubclass(w.category, qs.PhysicalPlausibilityWarning)]
+    notes = []
+    qs.validate(scenario, config, notes=notes)
     if config.metrics_start >= config.t_final:
         notes.append(f"the transient window ({config.metrics_start:g} s) covers the whole run ({config.t_final:g} s): "
                      "RMS and max errors are empty (null); set config.metrics_start in --scenario to score a short run")
-    for n in notes:
-        print(f"warning: {n}", file=sys.stderr)
-    stability_note = warn_if_near_stability_edge(scenario, config)
-    if stability_note:
-        notes.append(stability_note)
+    print_warnings(notes)
+    note = stability_note(scenario, config)
+    if note:
+        notes.append(note)
     sched_adt = qs.schedule_average_dwell_time(qs.finite_switch_times(scenario.plant_schedule, config.t_final), chatter)
 
     with outdir.claim(out, SIMULATE_OUTPUTS, overwrite=args.overwrite, resumable=False):  # after every check: refused inputs write nothing
@@ -90,6 +69,7 @@ def _simulate_into(out: Path, args, argv, scenario, config, chatter, notes, sche
     import quadswitch_jax as qs
     from quadswitch_jax import plotting
     from quadswitch_jax.sim import scenario_files
+    from quadswitch_jax.sim.provenance import provenance
 
     print(f"quadswitch simulate: {config.controller} controller, {config.plant} plant, {config.actuation} actuation, "
           f"{config.sensors} sensors{', lateral loop' if config.lateral else ''}; "
@@ -132,18 +112,9 @@ def _simulate_into(out: Path, args, argv, scenario, config, chatter, notes, sche
         "wall_time_s": wall_s,
         "compile_time_s": compile_s,
         "warnings": notes,
-        "provenance": {
-            "command": [Path(sys.argv[0]).name] + list(argv),
-            "package_version": qs.__version__,
-            "jax_version": jax.__version__,
-            "numpy_version": np.__version__,
-            "python": platform.python_version(),
-            "platform": platform.platform(),
-            "dtype": "float64" if args.x64 else "float32",
-            "scenario": scenario_files.scenario_to_dict(scenario, config),
-        },
+        "provenance": provenance(argv, scenario=scenario_files.scenario_to_dict(scenario, config)),
     }
-    outdir.write_text(out / "summary.json", json.dumps(summary, indent=1))
+    outdir.write_json(out / "summary.json", summary)
     with outdir.atomic_path(out / "trajectory.npz") as tmp:
         scenario_files.save_trajectory(tmp, result.trajectory)
     if not args.no_plots:

@@ -14,13 +14,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime as _dt
-import json
 import sys
 import warnings
 from pathlib import Path
 
 from quadswitch_jax.cli.common import nonnegative_int, output_dir, positive_float, positive_int, seed_int
+from quadswitch_jax.cli.inputs import load_model, print_warnings, stability_note, start_jax, vacant_out
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -145,7 +144,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def sweep_main(args, argv) -> dict:
     """Run the sweep; with several ``--controller`` names, one sweep each (same variants, same seed)
     into ``--out/<name>/`` and a comparison table (``comparison.md``, ``comparison.json``) and figure."""
-    from quadswitch_jax import outdir
     from quadswitch_jax.cli.options import controller_names
 
     names = controller_names(args.controller)
@@ -154,17 +152,12 @@ def sweep_main(args, argv) -> dict:
         raise ValueError("--shard and distributed sweeps run one --controller at a time (one job per controller)")
     if distributed is not None and args.out is None:
         raise ValueError("a distributed sweep needs --out (a directory every process can reach)")
-    out = args.out or Path("runs") / _dt.datetime.now().strftime("sweep-%Y%m%d-%H%M%S")
     if distributed is None:  # before JAX starts or anything compiles (a distributed sweep checks its shard's)
-        outdir.check_vacant(out, overwrite=args.overwrite, resume=args.resume,
-                            marker="sweep_manifest.json" if len(names) == 1 else None)
-    import jax
-
-    if args.x64:
-        jax.config.update("jax_enable_x64", True)
-    from quadswitch_jax.cli.common import configure_host_devices
-
-    configure_host_devices(args.host_devices)  # before any computation creates the backend
+        out = vacant_out(args.out, "sweep-%Y%m%d-%H%M%S", overwrite=args.overwrite, resume=args.resume,
+                         marker="sweep_manifest.json" if len(names) == 1 else None)
+    else:
+        out = args.out
+    start_jax(args.x64, args.host_devices)
     if distributed is not None:
         initialize_distributed(distributed, args.init_timeout, args.heartbeat_timeout)
         return _distributed_sweep(args, argv, names[0], args.out)
@@ -198,7 +191,7 @@ def _compare(args, argv, names, prepared, out) -> dict:
 
     rows = compare.comparison_rows(summaries)
     table = compare.markdown_table(rows)
-    outdir.write_text(out / "comparison.json", json.dumps(rows, indent=1))
+    outdir.write_json(out / "comparison.json", rows)
     outdir.write_text(out / "comparison.md", table)
     if not args.no_plots:
         import numpy as np
@@ -214,16 +207,9 @@ def _compare(args, argv, names, prepared, out) -> dict:
 def _prepare(args, controller, out=None):
     import quadswitch_jax as qs
     from quadswitch_jax import sweep
-    from quadswitch_jax.sim import scenario_files
-    from quadswitch_jax.cli.options import apply_model_arguments
 
-    base, config = scenario_files.load_scenario(args.scenario, args.gains, args.scenario_preset)
-    over = {k: v for k, v in (("t_final", args.t_final), ("dt", args.dt), ("metrics_start", args.transient),
-                              ("divergence_bound", args.divergence_bound)) if v is not None}
-    config = dataclasses.replace(config, **over)
-    base, config = apply_model_arguments(args, base, config, controller)
-    if args.gains is not None:
-        scenario_files.check_gains_file_controller(args.gains, config.controller)
+    base, config = load_model(args, {"t_final": args.t_final, "dt": args.dt, "metrics_start": args.transient,
+                                     "divergence_bound": args.divergence_bound}, controller)
     spec = sweep.load_spec(args.spec) if args.spec is not None else sweep.spec_from_dict(sweep.DEFAULT_SPEC)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)  # warned once, and kept, by the sweep itself
@@ -239,9 +225,7 @@ def _prepare(args, controller, out=None):
     columns = sweep.column_names(spec, base, config)
     if args.worst_metric not in columns:
         raise ValueError(f"--worst-metric {args.worst_metric!r} is not a column of this sweep; columns: {', '.join(columns)}")
-    from quadswitch_jax.cli.common import warn_if_near_stability_edge
-
-    warn_if_near_stability_edge(base, config)  # the base scenario's phases
+    stability_note(base, config)  # the base scenario's phases
     return base, config, spec
 
 
@@ -300,7 +284,9 @@ def merge_into(args, argv, held: bool = False) -> dict:
         if not args.no_plots and args.worst and args.worst_metric not in result.columns:
             raise ValueError(f"--worst-metric {args.worst_metric!r} is not a column of this sweep; columns: "
                              f"{', '.join(result.columns)}")
-        result.summary["provenance"]["command"] = [Path(sys.argv[0]).name] + list(argv)
+        from quadswitch_jax.sim.provenance import command_line
+
+        result.summary["provenance"]["command"] = command_line(argv)
         spec, seed, _, config, base = shards.sweep_inputs(manifest)
         _write_results(args, result, out, spec, seed, config, base)
     summary = result.summary
@@ -332,7 +318,7 @@ def _write_results(args, result, out, spec, seed, config, base, plots: bool = Tr
             cfg = dataclasses.replace(config, save_every=max(1, config.n_steps // 2000))
             sweep_plots.save_worst_cases(spec, seed, worst, cfg, base, out, result.columns, first=first)
         summary["worst_variants"] = [first + i for i in worst]
-    outdir.write_text(out / "summary.json", json.dumps(sweep.jsonable(summary), indent=1))
+    outdir.write_json(out / "summary.json", summary)
 
 
 def _one_sweep(args, argv, controller, out, prepared=None) -> dict:
@@ -361,10 +347,11 @@ def _sweep_into(args, argv, out, base, config, spec, plots: bool = True) -> dict
                                  block_width=args.block_width, invalid=args.invalid, shard=args.shard,
                                  layout=args.block_layout)
     summary = result.summary
-    summary["provenance"]["command"] = [Path(sys.argv[0]).name] + list(argv)
+    from quadswitch_jax.sim.provenance import command_line
+
+    summary["provenance"]["command"] = command_line(argv)
     summary["warnings"] = sorted({str(w.message) for w in caught if issubclass(w.category, qs.PhysicalPlausibilityWarning)})
-    for note in summary["warnings"]:
-        print(f"warning: {note}", file=sys.stderr)
+    print_warnings(summary["warnings"])
     _write_results(args, result, out, spec, args.seed, config, base, plots=plots)
     lo, hi = summary["failure_rate_ci95"]
     asked = summary["chunk_size_requested"]

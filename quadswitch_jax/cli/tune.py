@@ -11,16 +11,15 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime as _dt
 import json
 import math
-import platform
 import sys
 import time
 import warnings
 from pathlib import Path
 
 from quadswitch_jax.cli.common import output_dir, seed_int
+from quadswitch_jax.cli.inputs import load_model, stability_note, start_jax, vacant_out
 
 def on_off(text: str) -> bool:
     """``on`` / ``off`` as a bool (argparse type)."""
@@ -150,20 +149,11 @@ def _settings(args):
 def tune_main(args, argv) -> dict:
     from quadswitch_jax import outdir
 
-    out = args.out or Path("runs") / _dt.datetime.now().strftime("tune-%Y%m%d-%H%M%S")
-    outdir.check_vacant(out, overwrite=args.overwrite, resume=args.resume, marker=CHECKPOINT)  # before JAX starts
-    import jax
-
-    if args.x64:
-        jax.config.update("jax_enable_x64", True)
-    from quadswitch_jax.cli.common import configure_host_devices
-
-    configure_host_devices(args.host_devices)  # before any computation creates the backend
+    out = vacant_out(args.out, "tune-%Y%m%d-%H%M%S", overwrite=args.overwrite, resume=args.resume, marker=CHECKPOINT)
+    start_jax(args.x64, args.host_devices)
 
     import quadswitch_jax as qs
     from quadswitch_jax import sweep
-    from quadswitch_jax.sim import scenario_files
-    from quadswitch_jax.cli.options import apply_model_arguments
 
     settings = _settings(args)  # every input checked before any work
     if args.pareto is not None:
@@ -172,18 +162,11 @@ def tune_main(args, argv) -> dict:
         thrust_weights(args.pareto)  # K >= 2
         if settings.n_test < 1:
             raise ValueError(f"--pareto needs a held-out verdict per point: --n-test must be >= 1; got {settings.n_test}")
-    base, config = scenario_files.load_scenario(args.scenario, args.gains, args.scenario_preset)
-    over = {k: v for k, v in (("t_final", args.t_final), ("dt", args.dt), ("metrics_start", args.transient)) if v is not None}
-    config = dataclasses.replace(config, **over)
-    base, config = apply_model_arguments(args, base, config)
-    if args.gains is not None:
-        scenario_files.check_gains_file_controller(args.gains, config.controller)
+    base, config = load_model(args, {"t_final": args.t_final, "dt": args.dt, "metrics_start": args.transient})
     spec = sweep.load_spec(args.spec) if args.spec is not None else None
-    qs.validate_config(config)
+    qs.validate(base, config, notes=[])  # non-physical inertias (the paper's) are accepted: the verdict keeps them
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
-        qs.validate_scenario(base)
-        qs.validate_options(base, config)
         from quadswitch_jax.controllers import CONTROLLERS
         from quadswitch_jax.tune.pools import check_pools
         from quadswitch_jax.tune.reparam import TUNABLE_BY_GROUP, check_leaves
@@ -193,9 +176,7 @@ def tune_main(args, argv) -> dict:
         checked = sweep.validate_spec(sweep.spec_from_dict(sweep.DEFAULT_SPEC) if spec is None else spec, base, config, probe=0)
         check_pools(checked, base, config, settings)  # every variant of the pools, before any compile
 
-    from quadswitch_jax.cli.common import warn_if_near_stability_edge
-
-    warn_if_near_stability_edge(base, config)  # the starting gains
+    stability_note(base, config)  # the starting gains
     with outdir.claim(out, TUNE_OUTPUTS, overwrite=args.overwrite, resume=args.resume, marker=CHECKPOINT):
         if args.resume:
             _check_checkpoint(out)
@@ -246,6 +227,7 @@ def _tune_into(args, argv, base, config, settings, spec, out: Path) -> dict:
     import quadswitch_jax as qs
     from quadswitch_jax import outdir, tune
     from quadswitch_jax.sim import scenario_files
+    from quadswitch_jax.sim.provenance import provenance
 
     if not args.quiet:
         print(f"quadswitch tune: {config.controller} controller on the mission ({config.t_final:g} s, dt {config.dt:g} s, "
@@ -262,14 +244,11 @@ def _tune_into(args, argv, base, config, settings, spec, out: Path) -> dict:
     wall = time.perf_counter() - t0
     summary = result.summary()
     summary["wall_time_s"] = wall
-    provenance = {"command": ["quadswitch", "tune"] + list(argv), "package_version": qs.__version__,
-                  "jax_version": jax.__version__, "python": platform.python_version(), "devices": len(jax.devices()),
-                  "dtype": "float64" if args.x64 else "float32", "config": dataclasses.asdict(config),
-                  "settings": tune.settings_to_dict(settings)}
+    record = provenance(argv, config=dataclasses.asdict(config), settings=tune.settings_to_dict(settings))
     with outdir.atomic_path(out / "tuned_gains.json") as tmp:
         scenario_files.save_gains(tmp, result.gains, group=result.group, controller=result.controller, tune=summary,
-                      provenance=provenance)
-    outdir.write_text(out / "history.json", json.dumps({"history": result.history, "summary": summary}, indent=1))
+                      provenance=record)
+    outdir.write_json(out / "history.json", {"history": result.history, "summary": summary})
     if not args.no_plots:
         _plots(result, base, config, out)
     v = result.verdict

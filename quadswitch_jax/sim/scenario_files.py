@@ -316,7 +316,7 @@ def save_gains(path, gains, group: str = "gains", **extra) -> None:
     if group not in GAINS_GROUPS:
         raise ValueError(f"save_gains: group must be one of {GAINS_GROUPS}; got {group!r}")
     payload = {group: {f.name: _tolist(getattr(gains, f.name)) for f in dataclasses.fields(gains)}, **extra}
-    outdir.write_text(path, json.dumps(payload, indent=1))
+    outdir.write_json(path, payload)
 
 
 def save_trajectory(path, trajectory) -> None:

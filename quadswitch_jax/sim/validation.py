@@ -393,7 +393,7 @@ def validate_options(scenario: Scenario, config: SimConfig) -> None:
         validate_lateral(scenario.lateral)
 
 
-def validate(scenario: Scenario, config: SimConfig, *, batched: bool = False) -> None:
+def validate(scenario: Scenario, config: SimConfig, *, batched: bool = False, notes: list | None = None) -> None:
     """Everything a run checks before tracing: :func:`validate_config`, :func:`validate_scenario` and
     :func:`validate_options`. ``simulate``, the CLI, sweeps, the tuner, and ``rollout``/``rollout_batch``
     called with concrete values run it; inside ``jit``/``vmap``/``grad`` call it first, outside the trace.
@@ -402,13 +402,27 @@ def validate(scenario: Scenario, config: SimConfig, *, batched: bool = False) ->
         scenario: one scenario, or with ``batched=True`` a batch of variants (batched leaves share one
             leading batch shape; the rules apply to every variant).
         config: the static config.
+        notes: a list: each :class:`PhysicalPlausibilityWarning` (parameters no rigid body has, accepted,
+            e.g. the paper's inertias) is appended to it as its message instead of being warned (pass a
+            list and drop it to silence them); None: warned.
 
     Raises:
         ValueError: naming the parameter, the value and the rule.
     """
     validate_config(config)
-    validate_scenario(scenario, batched=batched)
-    validate_options(scenario, config)
+    if notes is None:
+        validate_scenario(scenario, batched=batched)
+        validate_options(scenario, config)
+        return
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", PhysicalPlausibilityWarning)
+        validate_scenario(scenario, batched=batched)
+        validate_options(scenario, config)
+    for w in caught:
+        if issubclass(w.category, PhysicalPlausibilityWarning):
+            notes.append(str(w.message))
+        else:  # any other warning goes on as it came
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
 
 
 def invalid_variants(batch: Scenario, config: SimConfig, *, rows: int | None = None) -> tuple[np.ndarray, list[dict]]:

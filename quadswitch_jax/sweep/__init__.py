@@ -58,7 +58,6 @@ from quadswitch_jax.sweep import compare
 from quadswitch_jax.sweep.distributions import KINDS
 from quadswitch_jax.sweep.files import (
     first_variant,
-    jsonable,  # noqa: F401 -- the JSON normaliser of the sweep's files, used by cli.sweep
     load_metrics,
     resimulate,
     resimulate_many,

@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import functools
 
-import json
-import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -39,7 +37,7 @@ def write_outputs(result: SweepResult, out) -> list[Path]:
     with outdir.atomic_path(out / "metrics.csv") as tmp, open(tmp, "w") as f:
         f.write(",".join(["variant", *cols]) + "\n")
         _write_csv_rows(f, [variant, *cols.values()])
-    outdir.write_text(out / "summary.json", json.dumps(jsonable(result.summary), indent=1))
+    outdir.write_json(out / "summary.json", result.summary)
     return [out / "metrics.npz", out / "metrics.csv", out / "summary.json"]
 
 
@@ -78,18 +76,6 @@ def _write_csv_rows(f, columns: list) -> None:
     for start in range(0, n, CSV_BLOCK):
         lists = [m[start:start + CSV_BLOCK].tolist() for m in mats]
         f.write("\n".join([row % r for r in zip(*lists)]) + "\n")
-
-
-def jsonable(x):
-    if isinstance(x, dict):
-        return {k: jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [jsonable(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None if math.isnan(x) else ("inf" if x > 0 else "-inf")
-    if isinstance(x, (np.floating, np.integer, np.bool_)):
-        return jsonable(x.item())
-    return x
 
 
 def load_metrics(out) -> dict:

@@ -25,7 +25,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import platform
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -37,6 +36,7 @@ import numpy as np
 from quadswitch_jax import outdir
 from quadswitch_jax.core.checks import SEED_LIMIT
 from quadswitch_jax.sim.params import Scenario, SimConfig
+from quadswitch_jax.sim.provenance import provenance, versions
 from quadswitch_jax.core.switching import adt_threshold
 from quadswitch_jax.progress import Progress
 from quadswitch_jax.sweep.chunks import FORMAT_VERSION, chunk_identity, check_resume, read_chunk, write_chunk
@@ -122,13 +122,6 @@ def chunk_size_for_budget(base: Scenario, spec: SweepSpec, n_devices: int, memor
     return block_width_for_budget(base, spec, n_devices, memory_budget, platform) * n_devices
 
 
-def _versions() -> dict:
-    from quadswitch_jax.version import __version__
-
-    return {"quadswitch_jax": __version__, "jax": jax.__version__,
-            "numpy": np.__version__, "format": FORMAT_VERSION}
-
-
 def shard_range(n: int, index: int, count: int) -> tuple[int, int]:
     """Variants ``[start, stop)`` of shard ``index`` of ``count`` over ``n`` variants: contiguous, disjoint,
     covering 0..n-1, sizes differing by at most one."""
@@ -162,7 +155,7 @@ def _manifest(spec, seed, n, config, base, chunk_size, block_width, shard=None, 
         shard_info = {"index": shard[0], "count": shard[1], "start": start, "stop": stop}
     return {"spec": spec_to_dict(spec), "seed": int(seed), "n_variants": int(n), "config": dataclasses.asdict(config),
             "base_scenario": scenario_files.scenario_to_dict(base), "dtype": str(jnp.asarray(base.vehicle.mass).dtype),
-            "versions": _versions(), "device_platform": platform_name, "chunk_size": int(chunk_size),
+            "versions": {**versions(), "format": FORMAT_VERSION}, "device_platform": platform_name, "chunk_size": int(chunk_size),
             "block_width": int(block_width), "block_layout": layout, "shard": shard_info, "invalid": invalid}
 
 
@@ -353,7 +346,7 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
     inputs = (place(devices, base), place(devices, jax.random.key(seed)))
     if fresh and out_dir is not None:  # the inputs are good: now the sweep is recorded
         (out_dir / "chunks").mkdir(parents=True, exist_ok=True)
-        outdir.write_text(mpath, json.dumps(manifest, indent=1))
+        outdir.write_json(mpath, manifest)
 
     def rows(c):
         return min(cs, hi - lo - c * cs)
@@ -391,7 +384,7 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
         "chunk_size_source": "explicit, rounded up to a multiple of block_width x devices" if chunk_size is not None
         else "one block per device", "block_width_source": width_source, "n_chunks": n_chunks,
         "devices": [str(d) for d in devices], "process_count": jax.process_count(),
-        **sweep_description(spec, config, base, width), "block_layout": layout, "provenance": provenance(manifest),
+        **sweep_description(spec, config, base, width), "block_layout": layout, "provenance": sweep_provenance(manifest),
     })
     return SweepResult(columns, arrays, summary)
 
@@ -420,7 +413,7 @@ def sweep_description(spec: SweepSpec, config: SimConfig, base: Scenario, block_
     }
 
 
-def provenance(manifest: dict) -> dict:
-    """``summary["provenance"]``: the manifest and the interpreter, OS and backend that ran it."""
-    return {**manifest, "python": platform.python_version(), "platform": platform.platform(),
-            "backend": jax.default_backend()}
+def sweep_provenance(manifest: dict) -> dict:
+    """``summary["provenance"]``: :func:`~quadswitch_jax.sim.provenance.provenance` with the manifest's inputs
+    (the command line is the CLI's to fill in)."""
+    return provenance(**manifest)

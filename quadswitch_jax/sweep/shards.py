@@ -29,7 +29,7 @@ from quadswitch_jax.sweep.runner import (
     chunk_range,
     join_rows,
     mark_dropped,
-    provenance,
+    sweep_provenance,
     run_sweep,
     shard_range,
     sweep_description,
@@ -157,7 +157,7 @@ def merge_shards(dirs) -> tuple[SweepResult, dict]:
         "chunk_sizes": [int(by_index[i][1]["chunk_size"]) for i in range(count)],
         "devices": sorted({str(x) for r in runs if r for x in r.get("devices", [])}),
         "warnings": sorted({w for r in runs if r for w in r.get("warnings", [])}),
-        **sweep_description(spec, config, base, int(first["block_width"])), "provenance": provenance(whole),
+        **sweep_description(spec, config, base, int(first["block_width"])), "provenance": sweep_provenance(whole),
     })
     if timed:
         slowest = max(r["wall_time_s"] - (r.get("compile_time_s") or 0.0) for r in runs)

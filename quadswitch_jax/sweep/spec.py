@@ -22,9 +22,8 @@ from quadswitch_jax.sim.validation import (
     NONNEGATIVE_LEAVES,
     POSITIVE_LEAVES,
     invalid_variants,
+    validate,
     validate_config,
-    validate_options,
-    validate_scenario,
 )
 from quadswitch_jax.sim.scenario_files import describe, json_array, json_bool, json_int, json_number, load_json
 from quadswitch_jax.sweep.distributions import KINDS, check_dist, dist_support
@@ -302,8 +301,7 @@ def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: 
             f"horizon (t_final = {config.t_final:g} s): every post-transient metric would be empty; "
             "lower the transient or lengthen the run"
         )
-    validate_scenario(base)
-    validate_options(base, config)
+    validate(base, config)
     n_sub = base.n_subsystems
     seen = set()
     for path, d in spec.params:
@@ -395,16 +393,9 @@ def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: 
             raise ValueError("schedule.require_adt with sampled k1, k2, q or kappa_fraction: vartheta* varies per variant; "
                              "unset require_adt and read the per-variant 'adt_ok' column instead")
     if probe:
-        import warnings
-
-        from quadswitch_jax.sim.params import PhysicalPlausibilityWarning
-
         batch = sample_variants(spec, base, jax.random.key(0), jnp.arange(probe))
         try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", PhysicalPlausibilityWarning)
-                validate_scenario(batch, batched=True)
-                validate_options(batch, config)
+            validate(batch, config, batched=True, notes=[])
         except InvalidValues as err:
             if invalid == "refuse":
                 raise ValueError(f"sampled variants are invalid: {err}") from None

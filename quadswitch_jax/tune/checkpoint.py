@@ -27,7 +27,7 @@ def save_checkpoint(path: Path, trees: dict, meta: dict) -> None:
             arrays[f"{name}/{i}"] = np.asarray(jax.device_get(leaf))
     with outdir.atomic_path(path) as tmp:
         np.savez(tmp, **arrays)
-    outdir.write_text(path.with_suffix(".json"), json.dumps(meta, indent=1))
+    outdir.write_json(path.with_suffix(".json"), meta)
 
 
 def load_checkpoint(path: Path, templates: dict) -> tuple[dict, dict]:

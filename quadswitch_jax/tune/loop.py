@@ -24,11 +24,7 @@ from quadswitch_jax.core.switching import (
     DEFAULT_CHATTER_BOUND,
     schedule_average_dwell_time,
 )
-from quadswitch_jax.sim.validation import (
-    validate_config,
-    validate_options,
-    validate_scenario,
-)
+from quadswitch_jax.sim.validation import validate
 from quadswitch_jax.progress import Progress
 from quadswitch_jax.tune.pools import SEED_OFFSETS, check_pools, early_config, mission_config, sample_pool
 from quadswitch_jax.tune.checkpoint import (
@@ -292,11 +288,9 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
 
     s = settings
     s.validate()
-    validate_config(config)
+    validate(base, config, notes=[])  # non-physical inertias (e.g. the paper's phases 2 and 3) are accepted here
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", PhysicalPlausibilityWarning)  # e.g. the paper's phases 2 and 3
-        validate_scenario(base)
-        validate_options(base, config)
+        warnings.simplefilter("ignore", PhysicalPlausibilityWarning)
         spec = validate_spec(spec_from_dict(DEFAULT_SPEC) if spec is None else spec, base, config, probe=0)  # check_pools
     controller = CONTROLLERS[config.controller]
     group = controller.gains_group
@@ -311,10 +305,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     realistic = realistic_setup(base, config) if s.verdict_realism and s.n_test > 0 else None
     if realistic is not None:
         try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", PhysicalPlausibilityWarning)
-                validate_scenario(realistic[0])
-            validate_options(*realistic)
+            validate(*realistic, notes=[])
             check_variants(spec, realistic[0], realistic[1], s.n_test, s.seed + SEED_OFFSETS["test"],
                            what="variants of the realistic verdict (sensors realistic, actuation rotors)")
         except ValueError as err:

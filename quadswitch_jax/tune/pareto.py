@@ -11,7 +11,6 @@ also reports vartheta* of (10), the average dwell time its gains demand of the s
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 
 import numpy as np
@@ -78,7 +77,7 @@ def pareto_front(base, config, settings, *, spec=None, out_dir, points: int = 5,
     front = non_dominated(rows)
     for i, r in enumerate(rows):
         r["on_front"] = i in front
-    outdir.write_text(out_dir / "pareto.json", json.dumps(rows, indent=1))
+    outdir.write_json(out_dir / "pareto.json", rows)
     if plots:
         _figure(rows, out_dir / "pareto.png")
     return rows

@@ -19,7 +19,6 @@ period per payload phase, :mod:`quadswitch_jax.analysis.margin`). :attr:`Verdict
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from pathlib import Path
 
@@ -260,7 +259,7 @@ def write_verdict(verdict: Verdict, base_columns: dict, tuned_columns: dict, out
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "evaluation.json", out / "evaluation.md"]
-    outdir.write_text(paths[0], json.dumps(verdict.to_dict(), indent=1))
+    outdir.write_json(paths[0], verdict.to_dict())
     outdir.write_text(paths[1], verdict.to_markdown())
     if plots:
         paths.append(_figure(verdict, base_columns, tuned_columns, out / "evaluation.png"))

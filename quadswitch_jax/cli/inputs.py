@@ -1,0 +1,73 @@
+"""The input pipeline every command runs, in one order: the output directory checked (before JAX starts), JAX
+started (float width, host devices), the model loaded (preset, ``--scenario``, ``--gains``, the command's own
+config options, the model options), validated, and the warnings printed (non-physical parameters, the
+stability warning). ``simulate``, ``sweep``, ``tune`` and ``analyze`` call these; what each adds (a sweep's
+spec, the tuner's settings) comes between loading and the stability warning."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+
+
+def vacant_out(out, stem: str, **policy) -> Path:
+    """``out``, or ``runs/<stem with the time filled in>`` when not given, checked by :func:`outdir.check_vacant`
+    (``policy``: overwrite, resume, resumable, marker) before JAX starts or anything compiles."""
+    import datetime
+
+    from quadswitch_jax import outdir
+
+    out = Path(out) if out is not None else Path("runs") / datetime.datetime.now().strftime(stem)
+    outdir.check_vacant(out, **policy)
+    return out
+
+
+def start_jax(x64: bool, host_devices=False) -> None:
+    """Import JAX, switch to float64 when ``x64``, and split the CPU into ``host_devices`` XLA devices (None: the
+    usable cores; False: left as it is) before any computation creates the backend."""
+    import jax
+
+    if x64:
+        jax.config.update("jax_enable_x64", True)
+    if host_devices is not False:
+        from quadswitch_jax.cli.common import configure_host_devices
+
+        configure_host_devices(host_devices)
+
+
+def load_model(args, config_options: dict | None = None, controller: str | None = None, *,
+               round_horizon: bool = False):
+    """The (scenario, config) a command runs: ``--scenario-preset`` (default the paper's), ``--scenario`` on top,
+    ``--gains`` on top of that, then the command's own config options (``{SimConfig field: value}``, a None
+    value not given), then the model options (:func:`~quadswitch_jax.cli.options.apply_model_arguments`;
+    ``controller`` overrides ``--controller``). A gains file the controller does not read is refused.
+    ``round_horizon``: a given ``dt`` also moves ``t_final`` to the nearest whole number of steps."""
+    from quadswitch_jax.cli.options import apply_model_arguments
+    from quadswitch_jax.sim import scenario_files
+
+    scenario, config = scenario_files.load_scenario(args.scenario, args.gains, args.scenario_preset)
+    given = {k: v for k, v in (config_options or {}).items() if v is not None}
+    if round_horizon and "dt" in given:
+        given["t_final"] = round(config.t_final / given["dt"]) * given["dt"]
+    scenario, config = apply_model_arguments(args, scenario, dataclasses.replace(config, **given), controller)
+    if args.gains is not None:
+        scenario_files.check_gains_file_controller(args.gains, config.controller)
+    return scenario, config
+
+
+def print_warnings(notes) -> None:
+    """Each note as a ``warning:`` line on stderr."""
+    for note in notes:
+        print(f"warning: {note}", file=sys.stderr)
+
+
+def stability_note(scenario, config) -> str | None:
+    """The stability warning (:func:`quadswitch_jax.analysis.stability_warning`: ``config.dt`` beyond, or within
+    20 % of, the largest stable control period predicted for a payload phase the schedule visits), printed;
+    returned (None when clear)."""
+    from quadswitch_jax.analysis import stability_warning
+
+    message = stability_warning(scenario, config)
+    print_warnings([message] if message else [])
+    return message
