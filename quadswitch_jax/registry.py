@@ -71,7 +71,7 @@ PLANTS = Registry("plant", {
     "paper": "quadswitch_jax.plants.paper:PLANT",
     "rigid_body": "quadswitch_jax.plants.rigid_body:PLANT",
 }, {"paper": "(A1) as printed", "rigid_body": "Newton-Euler with body rates"})
-"""``SimConfig.plant`` name -> (rhs, actuated_acceleration) (:mod:`quadswitch_jax.plants`); the paper's first."""
+"""``SimConfig.plant`` name -> :class:`~quadswitch_jax.plants.base.Plant` (:mod:`quadswitch_jax.plants`); the paper's first."""
 
 INTEGRATORS = Registry("integrator", {
     "rk2": "quadswitch_jax.core.integrators:rk2",

@@ -12,7 +12,8 @@ import quadswitch_jax as qs
 from quadswitch_jax.controllers import CONTROLLERS, inverse_dynamics
 from quadswitch_jax.sim.rollout import derive
 from quadswitch_jax.core.switching import make_schedule
-from quadswitch_jax.plants.paper import actuated_acceleration, phase_body
+from quadswitch_jax.plants.base import phase_body
+from quadswitch_jax.plants.paper import actuated_acceleration
 
 
 def constant_phase(phase: int, z: float = 2.0):

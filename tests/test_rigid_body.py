@@ -8,7 +8,8 @@ from scipy.integrate import solve_ivp
 
 from quadswitch_jax.core import integrators
 from quadswitch_jax.core.state import PlantState
-from quadswitch_jax.plants.paper import RigidBody, plant_rhs, rotation_matrix
+from quadswitch_jax.plants.base import RigidBody
+from quadswitch_jax.plants.paper import plant_rhs, rotation_matrix
 from quadswitch_jax.plants.rigid_body import (
     body_rates,
     euler_accelerations,

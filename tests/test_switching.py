@@ -101,3 +101,23 @@ def test_bad_schedules(times, ids, match):
 def test_make_schedule_rejects_zero_based_ids():
     with pytest.raises(ValueError, match="1-based"):
         qs.make_schedule([1.0], [0, 1])
+
+
+def test_one_adt_rule_for_every_reader():
+    """``check_adt`` (simulate's summary, the design report, the tuner) and ``dwell_time_suffices`` (also a
+    sweep's traced ``adt_ok`` column): hand-checked values on the paper scenario and the edge cases."""
+    from quadswitch_jax.core.switching import check_adt, dwell_time_suffices
+
+    paper = qs.paper_scenario()
+    a = check_adt(paper.gains, paper.plant_schedule, 60.0, 2)
+    assert a.threshold == pytest.approx(6.7597, abs=1e-3) and a.chatter_bound == 2
+    # switches at 8, 11, 30, 45 s: with N0 = 2 the tightest interval holds all 4, (45 - 8) / (4 - 2) = 18.5 s
+    assert a.schedule_adt == pytest.approx(18.5) and a.satisfied is True
+    one = check_adt(paper.gains, paper.plant_schedule, 60.0, 1)
+    assert one.schedule_adt == pytest.approx(3.0) and one.satisfied is False  # 11 - 8 < 6.76 s
+    assert check_adt(paper.gains, paper.plant_schedule, 40.0, 2).schedule_adt == pytest.approx(22.0)  # (30 - 8) / 1
+    assert check_adt(paper.gains, paper.plant_schedule, 15.0, 2).schedule_adt == np.inf  # 2 switches, not > N0
+    assert [bool(dwell_time_suffices(adt, thr)) for adt, thr in [(7.0, 6.0), (6.0, 6.0), (5.0, 6.0), (np.inf, np.inf)]] \
+        == [True, False, False, True]
+    traced = jax.jit(dwell_time_suffices)(jnp.asarray([7.0, 5.0, jnp.inf]), jnp.asarray([6.0, 6.0, jnp.inf]))
+    assert traced.tolist() == [True, False, True]

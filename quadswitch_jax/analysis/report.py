@@ -39,9 +39,7 @@ from quadswitch_jax.sim.params import Scenario, SimConfig
 from quadswitch_jax.core.state import AdaptiveState, actuated
 from quadswitch_jax.core.switching import (
     DEFAULT_CHATTER_BOUND,
-    adt_threshold,
-    finite_switch_times,
-    schedule_average_dwell_time,
+    check_adt,
 )
 
 
@@ -373,13 +371,10 @@ def design_report(scenario: Scenario, config: SimConfig, *, sigmas=None, adaptiv
 
     adt = {}
     if controller.adaptive:
-        th = adt_threshold(scenario.gains)
-        sched = schedule_average_dwell_time(finite_switch_times(scenario.plant_schedule, config.t_final),
-                                            chatter_bound)
-        adt = {"threshold_s": float(th.threshold), "mu": float(th.mu), "varrho": float(th.varrho),
-               "kappa": float(th.kappa), "chatter_bound": float(chatter_bound),
-               "schedule_adt_s": sched if math.isfinite(sched) else None,
-               "satisfied": bool(sched > float(th.threshold))}
+        a = check_adt(scenario.gains, scenario.plant_schedule, config.t_final, chatter_bound)
+        adt = {"threshold_s": a.threshold, "mu": a.mu, "varrho": a.varrho, "kappa": a.kappa,
+               "chatter_bound": float(a.chatter_bound), "schedule_adt_s": a.schedule_adt if math.isfinite(a.schedule_adt) else None,
+               "satisfied": a.satisfied}
     import jax.numpy as jnp
 
     dtype = str(jnp.asarray(scenario.vehicle.mass).dtype)

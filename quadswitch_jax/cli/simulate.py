@@ -56,13 +56,15 @@ def simulate_main(args, argv) -> dict:
     note = stability_note(scenario, config)
     if note:
         notes.append(note)
-    sched_adt = qs.schedule_average_dwell_time(qs.finite_switch_times(scenario.plant_schedule, config.t_final), chatter)
+    from quadswitch_jax.core.switching import check_adt
+
+    adt = check_adt(scenario.gains, scenario.plant_schedule, config.t_final, chatter)
 
     with outdir.claim(out, SIMULATE_OUTPUTS, overwrite=args.overwrite, resumable=False):  # after every check: refused inputs write nothing
-        return _simulate_into(out, args, argv, scenario, config, chatter, notes, sched_adt)
+        return _simulate_into(out, args, argv, scenario, config, notes, adt)
 
 
-def _simulate_into(out: Path, args, argv, scenario, config, chatter, notes, sched_adt) -> dict:
+def _simulate_into(out: Path, args, argv, scenario, config, notes, adt) -> dict:
     import jax
     import numpy as np
 
@@ -83,16 +85,15 @@ def _simulate_into(out: Path, args, argv, scenario, config, chatter, notes, sche
     result = jax.block_until_ready(compiled(scenario))
     wall_s = time.perf_counter() - t0
 
-    adt = qs.adt_threshold(scenario.gains)
     m = result.metrics
     final = result.final.adaptive
     summary = {
-        "adt_threshold_s": float(adt.threshold),
+        "adt_threshold_s": adt.threshold,
         "adt_threshold_paper_s": PAPER_ADT_S,
-        "adt_mu": float(adt.mu), "adt_varrho": float(adt.varrho), "adt_kappa": float(adt.kappa),
-        "chatter_bound_N0": chatter,
-        "schedule_adt_s": sched_adt if math.isfinite(sched_adt) else None,  # None: no interval has > N0 switches
-        "adt_satisfied": bool(sched_adt > float(adt.threshold)),
+        "adt_mu": adt.mu, "adt_varrho": adt.varrho, "adt_kappa": adt.kappa,
+        "chatter_bound_N0": adt.chatter_bound,
+        "schedule_adt_s": adt.schedule_adt if math.isfinite(adt.schedule_adt) else None,  # None: no interval has > N0 switches
+        "adt_satisfied": adt.satisfied,
         "t_final_s": config.t_final,
         "dt_s": config.dt,
         "steps": config.n_steps,
@@ -121,7 +122,7 @@ def _simulate_into(out: Path, args, argv, scenario, config, chatter, notes, sche
         plotting.save_paper_figures(result.trajectory, scenario.disturbance, out, config.metrics_start)
     r, mx = summary["rms_error"], summary["max_abs_error"]
     print(f"ADT threshold (10): {summary['adt_threshold_s']:.4f} s (paper prints {PAPER_ADT_S}); schedule ADT "
-          f"(N0={chatter:g}): {sched_adt:.3g} s -> {'satisfied' if summary['adt_satisfied'] else 'VIOLATED'}")
+          f"(N0={adt.chatter_bound:g}): {adt.schedule_adt:.3g} s -> {'satisfied' if summary['adt_satisfied'] else 'VIOLATED'}")
     if r["z_m"] is not None:
         print(f"after {config.metrics_start:g} s: RMS e_z {r['z_m'] * 100:.2f} cm, max |e_z| {mx['z_m'] * 100:.2f} cm; "
               f"max |e_att| {max(mx['phi_deg'], mx['theta_deg'], mx['psi_deg']):.3f} deg; diverged: {summary['diverged']}")

@@ -163,6 +163,43 @@ def schedule_average_dwell_time(switch_times, chatter_bound: float = DEFAULT_CHA
     return best
 
 
+def dwell_time_suffices(schedule_adt, threshold):
+    """Theorem 1's switching condition (10): the schedule's average dwell time exceeds vartheta*; a schedule
+    with no interval of more than N0 switches (ADT +inf) satisfies it whatever vartheta*. The one rule of
+    ``simulate``'s summary, the design report, a sweep's ``adt_ok`` column (traced: arrays in, array out) and
+    the tuner's ADT verdict."""
+    return (schedule_adt > threshold) | (schedule_adt == math.inf)
+
+
+class AdtCheck(NamedTuple):
+    """Switching condition (10) of one scenario's gains and plant schedule (Python floats and a bool).
+
+    Attributes:
+        threshold, mu, varrho, kappa: vartheta* of (10) and its ingredients (:func:`adt_threshold`).
+        chatter_bound: N0 of Definition 1, as given.
+        schedule_adt: the plant schedule's average dwell time (switches before t_final; +inf when no
+            interval holds more than N0 switches).
+        satisfied: :func:`dwell_time_suffices`.
+    """
+
+    threshold: float
+    mu: float
+    varrho: float
+    kappa: float
+    chatter_bound: float
+    schedule_adt: float
+    satisfied: bool
+
+
+def check_adt(gains, schedule: Schedule, t_final: float, chatter_bound: float = DEFAULT_CHATTER_BOUND) -> AdtCheck:
+    """(10) for one unbatched scenario: vartheta* of ``gains`` against the ADT of ``schedule``'s switches before
+    ``t_final`` with chatter bound N0 (NumPy, outside any trace)."""
+    th = adt_threshold(gains)
+    adt = schedule_average_dwell_time(finite_switch_times(schedule, t_final), chatter_bound)
+    return AdtCheck(float(th.threshold), float(th.mu), float(th.varrho), float(th.kappa), chatter_bound, adt,
+                    bool(dwell_time_suffices(adt, float(th.threshold))))
+
+
 def satisfies_definition1(switch_times, dwell_time: float, chatter_bound: float = DEFAULT_CHATTER_BOUND) -> bool:
     """Whether the schedule has average dwell time ``dwell_time`` with chatter bound N0 (Definition 1)."""
     return schedule_average_dwell_time(switch_times, chatter_bound) >= dwell_time

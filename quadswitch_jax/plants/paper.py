@@ -2,30 +2,12 @@
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax
 import jax.numpy as jnp
 
 from quadswitch_jax.core.fastmath import sincos, stack
 from quadswitch_jax.core.state import PlantState
-
-
-class RigidBody(NamedTuple):
-    """Constants of the active payload phase (scalars)."""
-
-    mass: jax.Array
-    ixx: jax.Array
-    iyy: jax.Array
-    izz: jax.Array
-    arm: jax.Array
-    gravity: jax.Array
-
-
-def phase_body(vehicle, phase) -> RigidBody:
-    """The rigid body of payload phase ``phase`` (0-based) from stacked ``VehicleParams``."""
-    inertia = vehicle.inertia[phase]
-    return RigidBody(vehicle.mass[phase], inertia[0], inertia[1], inertia[2], vehicle.arm, vehicle.gravity)
+from quadswitch_jax.plants.base import Plant, RigidBody
 
 
 def rotation_matrix(euler) -> jax.Array:
@@ -106,5 +88,5 @@ def actuated_acceleration(state: PlantState, tau, body: RigidBody, d) -> jax.Arr
     return jnp.concatenate([z_dd[None], attitude_acceleration(state.euler_rates, tau, body, d)])
 
 
-PLANT = (plant_rhs, actuated_acceleration)
-"""(rhs, actuated_acceleration): the ``paper`` entry of :data:`quadswitch_jax.registry.PLANTS`."""
+PLANT = Plant(plant_rhs, actuated_acceleration)
+"""The ``paper`` entry of :data:`quadswitch_jax.registry.PLANTS`."""

@@ -26,8 +26,8 @@ import jax.numpy as jnp
 
 from quadswitch_jax.core.fastmath import sincos, stack
 from quadswitch_jax.core.state import PlantState
+from quadswitch_jax.plants.base import Plant, RigidBody
 from quadswitch_jax.plants.paper import (
-    RigidBody,
     translational_acceleration,
     vertical_acceleration,
 )
@@ -140,5 +140,5 @@ def rigid_body_acceleration(state: PlantState, tau, body: RigidBody, d) -> jax.A
     return jnp.concatenate([z_dd[None], _attitude_acceleration(state, tau, body, d)])
 
 
-PLANT = (rigid_body_rhs, rigid_body_acceleration)
-"""(rhs, actuated_acceleration): the ``rigid_body`` entry of :data:`quadswitch_jax.registry.PLANTS`."""
+PLANT = Plant(rigid_body_rhs, rigid_body_acceleration)
+"""The ``rigid_body`` entry of :data:`quadswitch_jax.registry.PLANTS`."""

@@ -54,7 +54,7 @@ from quadswitch_jax.sim.validation import (
     validate,
 )
 from quadswitch_jax.plants import PLANTS
-from quadswitch_jax.plants.paper import phase_body
+from quadswitch_jax.plants.base import phase_body
 from quadswitch_jax.realism.actuation import (
     clip_wrench,
     mix,

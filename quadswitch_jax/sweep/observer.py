@@ -31,7 +31,7 @@ import numpy as np
 from quadswitch_jax.controllers import CONTROLLERS
 from quadswitch_jax.core.metrics import Metrics, Observer, Sample, init_metrics, update_metrics
 from quadswitch_jax.sim.params import Scenario, SimConfig
-from quadswitch_jax.core.switching import DEFAULT_CHATTER_BOUND, adt_threshold, average_dwell_time
+from quadswitch_jax.core.switching import DEFAULT_CHATTER_BOUND, adt_threshold, average_dwell_time, dwell_time_suffices
 from quadswitch_jax.sweep.paths import scenario_leaf, parse_path
 
 if TYPE_CHECKING:
@@ -237,7 +237,7 @@ def finalize(m: SweepMetrics, scenario: Scenario, config: SimConfig, spec: Sweep
     fixed["n_switches_scored"] = jnp.sum(scored).astype(jnp.int32)
     fixed["schedule_adt_s"] = adt
     fixed["adt_threshold_s"] = thr.astype(dtype)
-    fixed["adt_ok"] = adt > thr
+    fixed["adt_ok"] = dwell_time_suffices(adt, thr)
     if len(fixed) != len(METRIC_COLUMNS):
         raise AssertionError(f"finalize fills {sorted(fixed)}, METRIC_COLUMNS lists {[c[0] for c in METRIC_COLUMNS]}")
     cols = collections.OrderedDict((name, fixed[name]) for name, _, _ in METRIC_COLUMNS)  # keeps the order through vmap

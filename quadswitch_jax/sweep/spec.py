@@ -17,7 +17,7 @@ import numpy as np
 
 from quadswitch_jax.core.checks import InvalidValues
 from quadswitch_jax.sim.params import PARAMETER_GROUPS, Scenario, SimConfig
-from quadswitch_jax.core.switching import DEFAULT_CHATTER_BOUND, adt_threshold
+from quadswitch_jax.core.switching import DEFAULT_CHATTER_BOUND, adt_threshold, dwell_time_suffices
 from quadswitch_jax.sim.validation import (
     NONNEGATIVE_LEAVES,
     POSITIVE_LEAVES,
@@ -383,7 +383,7 @@ def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: 
         if s.controller_delay is not None:
             check_dist(s.controller_delay, "schedule.controller_delay (s)", (), nonnegative=True)
         thr = float(adt_threshold(base.gains).threshold)
-        if s.require_adt and not s.dwell_time > thr:
+        if s.require_adt and not dwell_time_suffices(s.dwell_time, thr):
             raise ValueError(
                 f"schedule.dwell_time = {s.dwell_time:.6g} s does not exceed the ADT threshold vartheta* = {thr:.4f} s "
                 "of (10) for the base gains, and schedule.require_adt is set (raise dwell_time, or unset require_adt "

@@ -22,6 +22,7 @@ from quadswitch_jax.core.checks import SEED_LIMIT
 from quadswitch_jax.sim.params import PhysicalPlausibilityWarning, Scenario, SimConfig
 from quadswitch_jax.core.switching import (
     DEFAULT_CHATTER_BOUND,
+    dwell_time_suffices,
     schedule_average_dwell_time,
 )
 from quadswitch_jax.sim.validation import validate
@@ -429,7 +430,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
 
     gains = to_gains(best["params"], base_group)
     val_after, adt_after, _, _ = evaluate(best["params"])
-    adt_ok = bool(adt_after < schedule_adt or not math.isfinite(schedule_adt)) if switched else True
+    adt_ok = bool(dwell_time_suffices(schedule_adt, adt_after)) if switched else True
     check = None
     if step_check and finished:
         few = _take(val, jnp.arange(min(4, s.n_val)))
