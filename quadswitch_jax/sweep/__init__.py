@@ -28,16 +28,20 @@ of scalar columns plus per-switch arrays; :func:`run_sweep` returns them with a 
 
 Where things are (every name below is also importable from this package):
 
-- :mod:`~quadswitch_jax.sweep.spec`: :class:`SweepSpec`, :class:`Dist`, :class:`PayloadModel`,
-  :class:`Payload`, :class:`ScheduleSpec`, :data:`DEFAULT_SPEC`, the JSON form, :func:`resolve_spec`,
-  :func:`validate_spec`, :func:`check_variants` (every sampled variant checked before a sweep runs).
+- :mod:`~quadswitch_jax.sweep.spec`: the types :class:`SweepSpec`, :class:`Dist`, :class:`PayloadModel`,
+  :class:`Payload`, :class:`ScheduleSpec`, :data:`DEFAULT_SPEC`, :func:`resolve_spec`.
+- :mod:`~quadswitch_jax.sweep.spec_json`: their JSON form, :func:`spec_from_dict`, :func:`spec_to_dict`,
+  :func:`load_spec`.
+- :mod:`~quadswitch_jax.sweep.spec_checks`: :func:`validate_spec`, :func:`check_variants` (every sampled
+  variant checked before a sweep runs).
 - :mod:`~quadswitch_jax.sweep.distributions`: the distributions (:data:`KINDS`), their checks and draws.
-- :mod:`~quadswitch_jax.sweep.paths`: parameter paths ``"group.field[i, j]"``.
+- :mod:`~quadswitch_jax.sweep.parameter_paths`: parameter paths ``"group.field[i, j]"``.
 - :mod:`~quadswitch_jax.sweep.sampling`: the payload model's bodies, random schedules
   (:func:`sample_schedule`), :func:`sample_variant`, :func:`sample_variants`.
-- :mod:`~quadswitch_jax.sweep.observer`: :class:`SweepMetrics`, the :data:`SWEEP` observer
-  (:func:`make_observer`), :func:`settle_reference`, :func:`finalize`, the column table
-  :data:`METRIC_COLUMNS`.
+- :mod:`~quadswitch_jax.sweep.metrics`: the metrics every sweep writes: the column table
+  :data:`METRIC_COLUMNS` (which the tuner, the verdict, the comparison and the figures read through
+  :func:`~quadswitch_jax.sweep.metrics.metric_names`), :class:`SweepMetrics`, the :data:`SWEEP` observer
+  (:func:`make_observer`), :func:`settle_reference`, :func:`finalize`.
 - :mod:`~quadswitch_jax.sweep.blocks`: a block's computation (batch-last or vmapped) and its one executable
   for all devices.
 - :mod:`~quadswitch_jax.sweep.runner`: :func:`run_sweep`, :class:`SweepResult`, chunk sizing, the
@@ -64,9 +68,8 @@ from quadswitch_jax.sweep.files import (
     worst_variants,
     write_outputs,
 )
-from quadswitch_jax.sweep.observer import (
+from quadswitch_jax.sweep.metrics import (
     COORDS,
-    DEFAULT_SETTLE_BAND,
     FLAG_COLUMNS,
     METRIC_COLUMNS,
     SWEEP,
@@ -96,21 +99,18 @@ from quadswitch_jax.sweep.runner import (
 )
 from quadswitch_jax.sweep.sampling import payload_bodies, sample_schedule, sample_variant, sample_variants
 from quadswitch_jax.sweep.spec import (
+    DEFAULT_SETTLE_BAND,
     DEFAULT_SPEC,
     GROUPS,
-    INVALID_MODES,
     Dist,
     Payload,
     PayloadModel,
     ScheduleSpec,
     SweepSpec,
-    check_variants,
-    load_spec,
     resolve_spec,
-    spec_from_dict,
-    spec_to_dict,
-    validate_spec,
 )
+from quadswitch_jax.sweep.spec_checks import INVALID_MODES, check_variants, validate_spec
+from quadswitch_jax.sweep.spec_json import load_spec, spec_from_dict, spec_to_dict
 from quadswitch_jax.sweep.shards import merge_shards, run_distributed, shard_dir
 from quadswitch_jax.sweep.stats import QUANTILES, summarize, wilson_interval
 

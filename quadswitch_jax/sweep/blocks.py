@@ -15,7 +15,7 @@ import numpy as np
 
 from quadswitch_jax.sim.params import Scenario, SimConfig
 from quadswitch_jax.sim.rollout import rollout
-from quadswitch_jax.sweep.observer import finalize, make_observer
+from quadswitch_jax.sweep.metrics import finalize, make_observer
 from quadswitch_jax.sweep.sampling import sample_variant
 from quadswitch_jax.sweep.spec import SweepSpec
 

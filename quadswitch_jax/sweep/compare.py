@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 
-from quadswitch_jax.sweep.observer import METRIC_COLUMNS
+from quadswitch_jax.sweep.metrics import METRIC_COLUMNS
 
 _LABELS = {name: label for name, _, label in METRIC_COLUMNS}
 
@@ -25,7 +25,7 @@ _SHOWN = (
 
 COLUMNS = tuple((column, _LABELS[column], scale, unit) for column, scale, unit in _SHOWN)
 """(column of the sweep, header, scale, unit): the header is the column's label in
-:data:`quadswitch_jax.sweep.observer.METRIC_COLUMNS`."""
+:data:`quadswitch_jax.sweep.metrics.METRIC_COLUMNS`."""
 
 
 def row_key(column: str, unit: str, quantile: str) -> str:

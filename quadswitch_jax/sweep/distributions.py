@@ -12,14 +12,11 @@ Every function here takes a :class:`~quadswitch_jax.sweep.spec.Dist` (read by at
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-if TYPE_CHECKING:
-    from quadswitch_jax.sweep.spec import Dist
+from quadswitch_jax.sweep.spec import Dist
 
 KINDS = {"fixed": ("value",), "uniform": ("low", "high"), "normal": ("mean", "std"), "lognormal": ("median", "sigma"),
          "choice": ("values",)}
@@ -62,7 +59,7 @@ def check_dist(d: Dist, where: str, shape, positive=False, nonnegative=False, no
     if k == "choice" and (np.ndim(d.values) == 0 or np.shape(d.values)[0] < 1):
         raise ValueError(f"{where}: choice needs a list of at least one value; got {d.values!r}")
     try:
-        lo, hi = d.support()
+        lo, hi = dist_support(d)
         if k == "choice":
             np.broadcast_to(np.asarray(d.values, float)[0], shape)
         else:

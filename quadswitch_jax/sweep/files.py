@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from quadswitch_jax.sim.params import Scenario, SimConfig
-from quadswitch_jax.sweep.observer import make_observer
+from quadswitch_jax.sweep.metrics import make_observer
 from quadswitch_jax.sweep.sampling import sample_variants
 from quadswitch_jax.sweep.spec import SweepSpec, resolve_spec
 

@@ -18,6 +18,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from quadswitch_jax import plotting  # noqa: E402
+from quadswitch_jax.sweep.metrics import metric_names  # noqa: E402
 
 # (column, label, scale): angles are shown in degrees
 HIST_METRICS = (
@@ -30,6 +31,7 @@ HIST_METRICS = (
     ("max_lateral_m", "largest lateral drift (m)", 1.0),
     ("max_thrust_N", "peak thrust (N)", 1.0),
 )
+metric_names(*(column for column, _, _ in HIST_METRICS))
 
 
 def _ok(columns):

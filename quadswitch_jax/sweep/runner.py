@@ -41,7 +41,9 @@ from quadswitch_jax.core.switching import adt_threshold
 from quadswitch_jax.progress import Progress
 from quadswitch_jax.sweep.chunks import FORMAT_VERSION, chunk_identity, check_resume, read_chunk, write_chunk
 from quadswitch_jax.sweep.blocks import BLOCK_LAYOUTS, default_layout, executable, place
-from quadswitch_jax.sweep.spec import SweepSpec, check_variants, spec_to_dict, validate_spec
+from quadswitch_jax.sweep.spec import SweepSpec
+from quadswitch_jax.sweep.spec_checks import check_variants, validate_spec
+from quadswitch_jax.sweep.spec_json import spec_to_dict
 from quadswitch_jax.sweep.stats import summarize
 
 MANIFEST = "sweep_manifest.json"
@@ -231,7 +233,7 @@ def run_sweep(spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scena
         progress: progress bar on stderr.
         devices: the devices to spread the blocks over, all of this process (default ``jax.local_devices()``).
         block_width: variants per device per compiled call (default :func:`block_width_for_budget`).
-        invalid: every sampled variant is validated before anything runs (:func:`~quadswitch_jax.sweep.spec.check_variants`);
+        invalid: every sampled variant is validated before anything runs (:func:`~quadswitch_jax.sweep.spec_checks.check_variants`);
             ``"refuse"`` (default): any invalid one refuses the sweep; ``"drop"``: they are left out of every
             statistic, counted as ``n_invalid`` and flagged in an ``invalid`` column.
         layout: how a block is evaluated, ``"batch_last"`` or ``"vmap"`` (default :data:`BLOCK_LAYOUT` of the

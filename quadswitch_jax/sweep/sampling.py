@@ -19,18 +19,15 @@ from __future__ import annotations
 import dataclasses
 import functools
 import zlib
-from typing import TYPE_CHECKING
-
 import jax
 import jax.numpy as jnp
 
 from quadswitch_jax.sim.params import Scenario
 from quadswitch_jax.core.switching import Schedule
 from quadswitch_jax.sweep.distributions import draw_dist
-from quadswitch_jax.sweep.paths import scenario_leaf, parse_path
+from quadswitch_jax.sweep.parameter_paths import scenario_leaf, parse_path
 
-if TYPE_CHECKING:
-    from quadswitch_jax.sweep.spec import PayloadModel, ScheduleSpec, SweepSpec
+from quadswitch_jax.sweep.spec import PayloadModel, ScheduleSpec, SweepSpec
 
 
 def _stable_id(name: str) -> int:

@@ -166,7 +166,7 @@ def merge_shards(dirs) -> tuple[SweepResult, dict]:
         summary["variants_per_s"] = None
     result = SweepResult(columns, arrays, summary)
     if first.get("invalid") == "drop":
-        from quadswitch_jax.sweep.spec import check_variants
+        from quadswitch_jax.sweep.spec_checks import check_variants
 
         bad, broken = check_variants(spec, base, config, n, seed, invalid="drop")
         result = mark_dropped(result, "drop", bad, broken)
@@ -183,7 +183,7 @@ def sweep_inputs(manifest: dict):
 
     from quadswitch_jax.sim import scenario_files
     from quadswitch_jax.sim.scenarios import paper_config, paper_scenario
-    from quadswitch_jax.sweep.spec import spec_from_dict
+    from quadswitch_jax.sweep.spec_json import spec_from_dict
 
     base, config = scenario_files.apply_overrides(paper_scenario(), paper_config(),
                                       {**manifest["base_scenario"], "config": manifest["config"]})
@@ -229,7 +229,7 @@ def run_distributed(spec, n: int, seed: int, config, base=None, *, out, resume: 
     """
     from quadswitch_jax.sim.scenarios import paper_scenario
     from quadswitch_jax.sweep.runner import sweep_config
-    from quadswitch_jax.sweep.spec import check_variants, validate_spec
+    from quadswitch_jax.sweep.spec_checks import check_variants, validate_spec
 
     base = paper_scenario() if base is None else base
     checked = validate_spec(spec, base, sweep_config(config), probe=0)

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from quadswitch_jax.sweep.observer import FLAG_COLUMNS
+from quadswitch_jax.sweep.metrics import FLAG_COLUMNS
 
 
 def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:

@@ -52,19 +52,21 @@ from quadswitch_jax.core.metrics import (
 from quadswitch_jax.sim.rollout import rollout_batch
 from quadswitch_jax.core.switching import adt_threshold
 from quadswitch_jax.tune.cost import adt_penalty, aggregate
+from quadswitch_jax.sweep.metrics import metric_names
 from quadswitch_jax.tune.reparam import with_tuned
 
-OBJECTIVE_METRICS = ("rms_e_z_m", "rms_e_phi_rad", "rms_e_theta_rad", "rms_e_psi_rad", "max_e_z_m", "max_e_att_rad",
-                     "max_thrust_N", "effort_T_N2s")
+OBJECTIVE_METRICS = metric_names("rms_e_z_m", "rms_e_phi_rad", "rms_e_theta_rad", "rms_e_psi_rad", "max_e_z_m",
+                                 "max_e_att_rad", "max_thrust_N", "effort_T_N2s")
 """The sweep columns the objective is built from, in the order of :func:`mission_metrics`."""
 
-DEFAULT_GUARDED = ("max_e_att_rad", "rms_e_phi_rad", "rms_e_theta_rad", "rms_e_psi_rad")
+DEFAULT_GUARDED = metric_names("max_e_att_rad", "rms_e_phi_rad", "rms_e_theta_rad", "rms_e_psi_rad")
 """Metrics that must not get worse than the base gains', in the objective's hinge, on validation and in
 the verdict (the failure rate is guarded too, separately)."""
 
 GUARD_FLOORS = {"rms_e_phi_rad": math.radians(1e-3), "rms_e_theta_rad": math.radians(1e-3),
                 "rms_e_psi_rad": math.radians(1e-3), "max_e_att_rad": math.radians(1e-3),
                 "rms_e_z_m": 1e-5, "max_e_z_m": 1e-5}
+metric_names(*GUARD_FLOORS)
 """Absolute floor of each metric (1e-3 deg on the angles, 10 um on z): a guard allows a rise below it,
 and the objective's ratios divide by at least it (a metric the base gains leave at float noise would
 otherwise turn noise into huge ratios)."""

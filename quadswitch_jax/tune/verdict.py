@@ -25,20 +25,22 @@ from pathlib import Path
 import numpy as np
 
 from quadswitch_jax import outdir
+from quadswitch_jax.sweep.metrics import metric_names
 from quadswitch_jax.tune import mission
 
 GUARD_FLOORS = mission.GUARD_FLOORS
 DEFAULT_GUARDS = mission.DEFAULT_GUARDED
 """Guarded metrics of the verdict (with the failure rate, always guarded): the objective's own."""
 
-REPORTED = ("rms_e_z_m", "max_e_z_m", "rms_e_phi_rad", "rms_e_theta_rad", "rms_e_psi_rad", "max_e_att_rad",
-            "max_thrust_N", "max_thrust_settled_N", "effort_T_N2s", "effort_tau_psi_N2m2s")
+REPORTED = metric_names("rms_e_z_m", "max_e_z_m", "rms_e_phi_rad", "rms_e_theta_rad", "rms_e_psi_rad", "max_e_att_rad",
+                        "max_thrust_N", "max_thrust_settled_N", "effort_T_N2s", "effort_tau_psi_N2m2s")
+SATURATION, SETTLED_THRUST = metric_names("saturation_fraction", "max_thrust_settled_N")
 """Metrics in the verdict's table (the guarded ones, height tracking, peak thrust and effort)."""
 
 
 def reported_metrics(actuation: str) -> tuple[str, ...]:
     """:data:`REPORTED`, and the saturation fraction where the actuation can saturate (not ``"ideal"``)."""
-    return REPORTED if actuation == "ideal" else (*REPORTED, "saturation_fraction")
+    return REPORTED if actuation == "ideal" else (*REPORTED, SATURATION)
 
 
 _SCALE = {"m": (100.0, "cm"), "rad": (math.degrees(1.0), "deg"), "fraction": (100.0, "%")}
@@ -73,10 +75,10 @@ def realistic_setup(base, config):
 def thrust_limits(rotor_thrust_max: float) -> dict:
     """The limit guard of the peak commanded thrust after the transient: four rotors' worth (q50 and q99);
     the tuner applies it where the actuation is not ``"rotors"`` (there the saturation fraction is the measure)."""
-    return {"max_thrust_settled_N": {"q50": 4.0 * rotor_thrust_max, "q99": 4.0 * rotor_thrust_max}}
+    return {SETTLED_THRUST: {"q50": 4.0 * rotor_thrust_max, "q99": 4.0 * rotor_thrust_max}}
 
 
-SATURATION_LIMITS = {"saturation_fraction": {"q50": 0.05, "q99": 0.10}}
+SATURATION_LIMITS = {SATURATION: {"q50": 0.05, "q99": 0.10}}
 """The limit guard of the realistic verdict: at most 5 % of the control steps saturated for the median
 variant, 10 % for the 99 % quantile (or the base gains' own, where higher)."""
 

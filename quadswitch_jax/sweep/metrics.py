@@ -21,8 +21,7 @@ from __future__ import annotations
 
 import collections
 import functools
-import math
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -32,14 +31,12 @@ from quadswitch_jax.controllers import CONTROLLERS
 from quadswitch_jax.core.metrics import Metrics, Observer, Sample, init_metrics, update_metrics
 from quadswitch_jax.sim.params import Scenario, SimConfig
 from quadswitch_jax.core.switching import DEFAULT_CHATTER_BOUND, adt_threshold, average_dwell_time, dwell_time_suffices
-from quadswitch_jax.sweep.paths import scenario_leaf, parse_path
+from quadswitch_jax.sweep.parameter_paths import scenario_leaf, parse_path
 
-if TYPE_CHECKING:
-    from quadswitch_jax.sweep.spec import SweepSpec
+from quadswitch_jax.sweep.spec import DEFAULT_SETTLE_BAND, SweepSpec
 
 COORDS = ("z", "phi", "theta", "psi")
 UNITS = ("m", "rad", "rad", "rad")
-DEFAULT_SETTLE_BAND = (0.005, math.radians(0.5), math.radians(0.5), math.radians(0.5))
 
 _EFFORTS = (("T_N2s", "N^2 s"), ("tau_phi_N2s", "N^2 s"), ("tau_theta_N2s", "N^2 s"), ("tau_psi_N2m2s", "N^2 m^2 s"))
 
@@ -69,6 +66,20 @@ METRIC_COLUMNS = (
 are in rad, efforts are the integrals of tau_i^2 dt. After them :func:`finalize` appends the
 spec-dependent columns: ``mass_<k>_kg`` and ``inertia_<axis>_<k>_kgm2`` of each phase, every
 sampled parameter (``group.field[i]``) and ``controller_delay_s`` when the spec draws one."""
+
+METRIC_NAMES = tuple(name for name, _, _ in METRIC_COLUMNS)
+"""The names of :data:`METRIC_COLUMNS`, in output order."""
+
+
+def metric_names(*names: str) -> tuple[str, ...]:
+    """``names``, each checked to be a column of :data:`METRIC_COLUMNS` (``ValueError`` naming the others):
+    how the tuner's objective, the verdict, the comparison table and the figures name the columns they read,
+    so that a renamed or mistyped metric fails when their module is imported, not in a summary lookup."""
+    unknown = [n for n in names if n not in METRIC_NAMES]
+    if unknown:
+        raise ValueError(f"not sweep metrics: {unknown}; the columns are {list(METRIC_NAMES)}")
+    return tuple(names)
+
 
 FLAG_COLUMNS = tuple(name for name, unit, _ in METRIC_COLUMNS if unit == "flag")
 """The boolean columns (no statistics in the summary)."""
@@ -238,9 +249,9 @@ def finalize(m: SweepMetrics, scenario: Scenario, config: SimConfig, spec: Sweep
     fixed["schedule_adt_s"] = adt
     fixed["adt_threshold_s"] = thr.astype(dtype)
     fixed["adt_ok"] = dwell_time_suffices(adt, thr)
-    if len(fixed) != len(METRIC_COLUMNS):
-        raise AssertionError(f"finalize fills {sorted(fixed)}, METRIC_COLUMNS lists {[c[0] for c in METRIC_COLUMNS]}")
-    cols = collections.OrderedDict((name, fixed[name]) for name, _, _ in METRIC_COLUMNS)  # keeps the order through vmap
+    if sorted(fixed) != sorted(METRIC_NAMES):
+        raise AssertionError(f"finalize fills {sorted(fixed)}, METRIC_COLUMNS lists {sorted(METRIC_NAMES)}")
+    cols = collections.OrderedDict((name, fixed[name]) for name in METRIC_NAMES)  # keeps the order through vmap
     v = scenario.vehicle
     for k in range(v.mass.shape[-1]):
         cols[f"mass_{k + 1}_kg"] = v.mass[k]
