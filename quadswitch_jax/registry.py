@@ -53,6 +53,11 @@ class Registry(Mapping):
         if description is not None:
             self._descriptions[name] = description
 
+    def unregister(self, name: str) -> None:
+        """Remove ``name`` (``KeyError`` if absent): the inverse of :meth:`register`, e.g. for a test's cleanup."""
+        del self._entries[name]
+        self._descriptions.pop(name, None)
+
     def describe(self, name: str) -> str:
         if name in self._descriptions:
             return self._descriptions[name]

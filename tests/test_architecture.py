@@ -95,3 +95,44 @@ def test_no_private_name_imported_across_modules():
             private += [f"{path.relative_to(PACKAGE)}:{line} imports {module}.{n}" for n in names
                         if n.startswith("_") and not n.startswith("__")]
     assert not private, "private names imported from another module:\n" + "\n".join(private)
+
+
+def test_no_import_circle():
+    """No module of the package reaches itself through imports (function-local and annotation-only ones
+    included): a strongly connected component of the module graph (Tarjan) is a circle."""
+    module_of = {}
+    for path, parts in modules():
+        module_of[path] = ".".join(["quadswitch_jax", *(parts[:-1] if parts[-1] == "__init__" else parts)])
+    known = set(module_of.values())
+    graph = {}
+    for path, parts in modules():
+        deps = set()
+        for module, names, _ in imported(ast.parse(path.read_text()), parts):
+            targets = [f"{module}.{n}" for n in names if f"{module}.{n}" in known]  # `from pkg import module`
+            deps |= set(targets) or ({module} & known)
+        graph[module_of[path]] = deps - {module_of[path]}
+    index, low, stack, on_stack, circles = {}, {}, [], set(), []
+
+    def visit(v):  # Tarjan's strongly connected components
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while not component or component[-1] != v:
+                component.append(stack.pop())
+                on_stack.discard(component[-1])
+            if len(component) > 1:
+                circles.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    assert sum(len(d) for d in graph.values()) > 300, "the module graph lost its edges"  # the test can fail
+    assert not circles, f"import circles: {circles}"

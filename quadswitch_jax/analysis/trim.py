@@ -38,7 +38,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from quadswitch_jax.controllers import CONTROLLERS, Measurement, PIDState
+from quadswitch_jax.controllers import CONTROLLERS, Measurement
 from quadswitch_jax.core.disturbance import disturbance as _disturbance
 from quadswitch_jax.core.disturbance import reference as _reference
 from quadswitch_jax.core.metrics import Observer
@@ -186,17 +186,6 @@ def hover_plant(frozen: Scenario, config: SimConfig, static_error) -> PlantState
                       euler=q[1:].astype(dtype), velocity=zeros, euler_rates=zeros)
 
 
-def pid_trim(scenario: Scenario, sigma: int, static_error) -> PIDState:
-    """The PID integral at the trim: u_z = -Kp e_z* - Ki I_z must equal u* = g (m / m_1 - 1) (controllers/baselines.py)."""
-    v, b = scenario.vehicle, scenario.baseline
-    u_star = v.gravity * (v.mass[sigma] / b.nominal_mass - 1.0)
-    ki = b.ki[0]
-    safe = jnp.where(ki > 0, ki, 1.0)
-    i_z = jnp.where(ki > 0, -(u_star + b.kp[0] * static_error[0]) / safe, 0.0)
-    i_z = jnp.clip(i_z, -b.integral_limit[0], b.integral_limit[0])
-    return PIDState(jnp.zeros_like(b.kp).at[0].set(i_z))
-
-
 def trim_measurement(plant: PlantState, frozen: Scenario, config: SimConfig) -> Measurement:
     """What the controller sees at the trim (hover: q_d' = q_d'' = 0; measured q'' = 0, or the sensor
     bias with ``sensors="noisy"``; the noise is off in the frozen scenario)."""
@@ -268,9 +257,7 @@ def trim_point(scenario: Scenario, config: SimConfig, sigma: int, *, adaptive="i
             full = dataclasses.replace(config, save_every=config.n_steps)
             ctrl = rollout_jit(scenario, config=full, observer=NULL_OBSERVER).final.controller
     else:
-        ctrl = controller.init(frozen)
-        if isinstance(ctrl, PIDState):
-            ctrl = pid_trim(frozen, sigma, e_star)
+        ctrl = controller.init(frozen) if controller.trim_state is None else controller.trim_state(frozen, sigma, e_star)
     state = dataclasses.replace(initial_state(frozen, config), plant=plant, controller=ctrl)
     if config.actuation == "rotors":  # the rotors at the steady command that holds the trim
         out, _ = controller.step(ctrl, trim_measurement(plant, frozen, config), frozen, derive(frozen, config.dt),

@@ -45,12 +45,14 @@ def load_model(args, config_options: dict | None = None, controller: str | None 
     ``round_horizon``: a given ``dt`` also moves ``t_final`` to the nearest whole number of steps."""
     from quadswitch_jax.cli.options import apply_model_arguments
     from quadswitch_jax.sim import scenario_files
+    from quadswitch_jax.sim.params import with_controller_group
 
     scenario, config = scenario_files.load_scenario(args.scenario, args.gains, args.scenario_preset)
     given = {k: v for k, v in (config_options or {}).items() if v is not None}
     if round_horizon and "dt" in given:
         given["t_final"] = round(config.t_final / given["dt"]) * given["dt"]
     scenario, config = apply_model_arguments(args, scenario, dataclasses.replace(config, **given), controller)
+    scenario = with_controller_group(scenario, config.controller)
     if args.gains is not None:
         scenario_files.check_gains_file_controller(args.gains, config.controller)
     return scenario, config

@@ -167,12 +167,12 @@ def tune_main(args, argv) -> dict:
     qs.validate(base, config, notes=[])  # non-physical inertias (the paper's) are accepted: the verdict keeps them
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
-        from quadswitch_jax.controllers import CONTROLLERS
         from quadswitch_jax.tune.pools import check_pools
-        from quadswitch_jax.tune.reparam import TUNABLE_BY_GROUP, check_leaves
+        from quadswitch_jax.tune.reparam import check_leaves, tunable_leaves
 
+        allowed = tunable_leaves(config.controller)  # a controller with nothing to tune refused here
         if settings.leaves is not None:  # a typo refused before the pools are drawn
-            check_leaves(settings.leaves, TUNABLE_BY_GROUP[CONTROLLERS[config.controller].gains_group])
+            check_leaves(settings.leaves, allowed)
         checked = sweep.validate_spec(sweep.spec_from_dict(sweep.DEFAULT_SPEC) if spec is None else spec, base, config, probe=0)
         check_pools(checked, base, config, settings)  # every variant of the pools, before any compile
 
@@ -306,6 +306,7 @@ def _plots(result, base, config, out: Path) -> None:
     import numpy as np
 
     import quadswitch_jax as qs
+    from quadswitch_jax.sim.params import with_parameter_group
 
     h = result.history
     fig, ax = plt.subplots(figsize=(6, 3.5))
@@ -324,7 +325,7 @@ def _plots(result, base, config, out: Path) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
         runs = [(qs.simulate(base, cfg), "base gains"),
-                (qs.simulate(dataclasses.replace(base, **{result.group: result.gains}), cfg), "tuned gains")]
+                (qs.simulate(with_parameter_group(base, result.group, result.gains), cfg), "tuned gains")]
     fig, axes = plt.subplots(4, 1, figsize=(7, 7), sharex=True)
     labels = ("$e_z$ (m)", r"$e_\phi$ (deg)", r"$e_\theta$ (deg)", r"$e_\psi$ (deg)")
     for run, name in runs:

@@ -58,12 +58,21 @@ class Controller(NamedTuple):
             always uses subsystem 1 (``sigma`` is then 0 for it and in the recorded modes).
         static_error: ``(scenario, plant_mode, controller_mode) -> e_z*``, the height error the law
             settles to under a constant payload (what sweeps measure re-settling around).
-        gains_group: the ``Scenario`` field that holds its design (``"gains"``: :class:`GainParams`
-            of the paper's law; ``"baseline"``: :class:`BaselineGains`).
+        gains_group: the parameter group that holds its design: a ``Scenario`` field (``"gains"``:
+            :class:`GainParams` of the paper's law; ``"baseline"``: :class:`BaselineGains`), or the name of
+            a group of its own, kept in ``Scenario.custom`` (then ``gains_type`` is set).
         adaptive: True when it runs the adaptive laws (9) (its gains are what the tuner tunes).
         feeds_back_accel: True when it reads the measured q'' (Remark 4); the baselines do not.
         validate: ``(scenario, config) -> None``, raises ``ValueError`` for parameters it cannot run with
             (checks beyond the core's; called by :func:`quadswitch_jax.sim.validation.validate_options`).
+        tunable: the leaves of its group the tuner may move (each > 0, tuned as exp of a free parameter, but
+            the adaptive law's alpha, which follows (9e)); empty: not tunable.
+        tuned_by_default: the leaves ``quadswitch tune`` moves when ``--leaves`` is not given.
+        gains_type: for a group of its own, the pytree dataclass of that group (its defaults are the
+            group's defaults wherever a scenario does not set it; files, sweep paths and the tuner read
+            it by the group's name); None for a ``Scenario`` field.
+        trim_state: ``(scenario, sigma, static_error) -> state``, its state at the hover trim of phase
+            ``sigma`` (the linearisation point of :mod:`quadswitch_jax.analysis`); None: ``init(scenario)``.
     """
 
     name: str
@@ -75,6 +84,10 @@ class Controller(NamedTuple):
     adaptive: bool
     feeds_back_accel: bool
     validate: Callable[[Any, Any], None]
+    tunable: tuple = ()
+    tuned_by_default: tuple = ()
+    gains_type: type | None = None
+    trim_state: Callable[..., Any] | None = None
 
 
 def xi_norm(error, error_rate):

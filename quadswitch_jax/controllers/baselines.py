@@ -156,7 +156,24 @@ def validate_baseline(scenario, config) -> None:
     check_positive("baseline.nominal_inertia (kg m^2)", check_shape("baseline.nominal_inertia", b.nominal_inertia, (3,)))
 
 
+def _pid_trim_state(scenario, sigma: int, static_error) -> PIDState:
+    """The PID integral at the hover trim of phase ``sigma``: u_z = -Kp e_z* - Ki I_z must equal
+    u* = g (m / m_1 - 1), clamped to the integral limit."""
+    v, b = scenario.vehicle, scenario.baseline
+    u_star = v.gravity * (v.mass[sigma] / b.nominal_mass - 1.0)
+    ki = b.ki[0]
+    safe = jnp.where(ki > 0, ki, 1.0)
+    i_z = jnp.where(ki > 0, -(u_star + b.kp[0] * static_error[0]) / safe, 0.0)
+    i_z = jnp.clip(i_z, -b.integral_limit[0], b.integral_limit[0])
+    return PIDState(jnp.zeros_like(b.kp).at[0].set(i_z))
+
+
+TUNABLE = ("kp", "kd", "ki")
+"""Gain leaves of the PD/PID baselines the tuner can move (all > 0, by exp; the nominal body stays)."""
+
 PD = Controller("pd", _pd_init, _pd_step, False, _pd_static_error,
-                gains_group="baseline", adaptive=False, feeds_back_accel=False, validate=validate_baseline)
+                gains_group="baseline", adaptive=False, feeds_back_accel=False, validate=validate_baseline,
+                tunable=TUNABLE, tuned_by_default=("kp", "kd"))
 PID = Controller("pid", _pid_init, _pid_step, False, _pid_static_error,
-                 gains_group="baseline", adaptive=False, feeds_back_accel=False, validate=validate_baseline)
+                 gains_group="baseline", adaptive=False, feeds_back_accel=False, validate=validate_baseline,
+                 tunable=TUNABLE, tuned_by_default=("kp", "kd", "ki"), trim_state=_pid_trim_state)

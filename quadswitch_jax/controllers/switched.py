@@ -34,7 +34,15 @@ def _no_checks(scenario, config):
     del scenario, config
 
 
+TUNABLE = ("k1", "k2", "q", "d", "alpha", "boundary_layer")
+"""Gain leaves of the adaptive law the tuner can move (eps, eps_bar and kappa_fraction stay fixed)."""
+
+TUNED_BY_DEFAULT = ("k1", "k2", "d", "alpha")
+"""The default for the adaptive law: K1, K2 per subsystem, D and alpha."""
+
 SWITCHED_ADAPTIVE = Controller("switched_adaptive", _adaptive_init, _adaptive_step, True, _adaptive_static_error,
-                               gains_group="gains", adaptive=True, feeds_back_accel=True, validate=_no_checks)
+                               gains_group="gains", adaptive=True, feeds_back_accel=True, validate=_no_checks,
+                               tunable=TUNABLE, tuned_by_default=TUNED_BY_DEFAULT)
 SINGLE_MODE_ADAPTIVE = Controller("single_mode_adaptive", _adaptive_init, _adaptive_step, False, _adaptive_static_error,
-                                  gains_group="gains", adaptive=True, feeds_back_accel=True, validate=_no_checks)
+                                  gains_group="gains", adaptive=True, feeds_back_accel=True, validate=_no_checks,
+                                  tunable=TUNABLE, tuned_by_default=TUNED_BY_DEFAULT)

@@ -172,6 +172,9 @@ class Scenario:
     controller that never switches.
     ``baseline``, ``sensor``, ``actuator`` and ``lateral`` are read only by the options of
     :class:`SimConfig` that use them (``controller``, ``sensors``, ``actuation``, ``lateral``).
+    ``custom`` holds the parameter groups of controllers registered with a group of their own
+    (``Controller.gains_type``), by group name; a group it does not hold has its type's defaults
+    (read every group through :func:`parameter_group`, set one with :func:`with_parameter_group`).
     """
 
     vehicle: VehicleParams
@@ -186,6 +189,7 @@ class Scenario:
     sensor: SensorParams = dataclasses.field(default_factory=SensorParams)
     actuator: ActuatorParams = dataclasses.field(default_factory=ActuatorParams)
     lateral: LateralParams = dataclasses.field(default_factory=LateralParams)
+    custom: dict = dataclasses.field(default_factory=dict)
 
     @property
     def n_subsystems(self) -> int:
@@ -194,8 +198,49 @@ class Scenario:
 
 SCHEDULES = ("plant_schedule", "controller_schedule")
 """The Scenario fields that are switching signals."""
-PARAMETER_GROUPS = tuple(f.name for f in dataclasses.fields(Scenario) if f.name not in SCHEDULES)
+PARAMETER_GROUPS = tuple(f.name for f in dataclasses.fields(Scenario) if f.name not in SCHEDULES + ("custom",))
 """The Scenario fields that are parameter groups (vehicle, gains, ..., lateral), in field order."""
+
+
+def custom_groups() -> dict:
+    """``{group name: its pytree dataclass}`` of the registered controllers that keep their design in a group
+    of their own (``Controller.gains_type``; ``Scenario.custom``)."""
+    from quadswitch_jax.registry import CONTROLLERS
+
+    return {c.gains_group: c.gains_type for c in (CONTROLLERS[name] for name in CONTROLLERS) if c.gains_type is not None}
+
+
+def parameter_group(scenario: Scenario, name: str):
+    """The parameter group ``name`` of ``scenario``: a Scenario field, or a registered controller's own group
+    (``scenario.custom[name]``, else its type's defaults). ``ValueError`` for an unknown name."""
+    if name in PARAMETER_GROUPS:
+        return getattr(scenario, name)
+    if name in scenario.custom:
+        return scenario.custom[name]
+    groups = custom_groups()
+    if name not in groups:
+        raise ValueError(f"unknown parameter group {name!r}; known: {list(PARAMETER_GROUPS) + list(groups)}")
+    return groups[name]()
+
+
+def with_controller_group(scenario: Scenario, controller: str) -> Scenario:
+    """``scenario`` holding the parameter group of the named controller: unchanged for a Scenario field or a
+    group ``scenario.custom`` holds already, else with that group's defaults in ``scenario.custom`` (so that
+    sweeps and the tuner, which vary or replace the group's leaves, see it in the base scenario's tree)."""
+    from quadswitch_jax.registry import CONTROLLERS
+
+    group = CONTROLLERS[controller].gains_group
+    if group in PARAMETER_GROUPS or group in scenario.custom:
+        return scenario
+    return with_parameter_group(scenario, group, parameter_group(scenario, group))
+
+
+def with_parameter_group(scenario: Scenario, name: str, value) -> Scenario:
+    """``scenario`` with parameter group ``name`` (a Scenario field or a registered controller's own) set to ``value``."""
+    if name in PARAMETER_GROUPS:
+        return dataclasses.replace(scenario, **{name: value})
+    parameter_group(scenario, name)  # a known group
+    return dataclasses.replace(scenario, custom={**scenario.custom, name: value})
 
 TIMINGS = ("zoh", "continuous")
 ACCEL_MODELS = ("previous_step", "none")

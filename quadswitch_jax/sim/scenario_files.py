@@ -34,7 +34,10 @@ from quadswitch_jax.sim.params import (
     GainParams,
     Scenario,
     SimConfig,
+    custom_groups,
+    parameter_group,
     table_fields,
+    with_parameter_group,
 )
 from quadswitch_jax.core.switching import Schedule, finite_switch_times, make_schedule
 
@@ -186,12 +189,16 @@ def _config_from(config: SimConfig, values) -> SimConfig:
 def apply_overrides(scenario: Scenario, config: SimConfig, overrides: dict) -> tuple[Scenario, SimConfig]:
     """Apply a (possibly partial) JSON-style dict to a scenario and config; unknown names and values of
     the wrong type raise ``ValueError`` naming the parameter."""
+    groups = PARAMETER_GROUPS + tuple(custom_groups())  # the built-in groups and registered controllers' own
     if not isinstance(overrides, dict):
-        raise ValueError(f"a scenario must be a JSON object of sections ({', '.join(PARAMETER_GROUPS + SCHEDULES)}, config); "
+        raise ValueError(f"a scenario must be a JSON object of sections ({', '.join(groups + SCHEDULES)}, config); "
                          f"got {describe(overrides)}")
-    unknown = set(overrides) - set(PARAMETER_GROUPS) - set(SCHEDULES) - {"config"}
+    unknown = set(overrides) - set(groups) - set(SCHEDULES) - {"config"}
     if unknown:
-        raise ValueError(f"unknown scenario section(s) {sorted(unknown)}; known: {list(PARAMETER_GROUPS + SCHEDULES) + ['config']}")
+        raise ValueError(f"unknown scenario section(s) {sorted(unknown)}; known: {list(groups + SCHEDULES) + ['config']}")
+    for g in groups[len(PARAMETER_GROUPS):]:
+        if g in overrides:
+            scenario = with_parameter_group(scenario, g, _override_group(parameter_group(scenario, g), overrides[g], g))
     changes = {g: _override_group(getattr(scenario, g), overrides[g], g) for g in PARAMETER_GROUPS if g in overrides}
     if "plant_schedule" in overrides:
         changes["plant_schedule"] = _schedule_from(overrides["plant_schedule"], "plant_schedule")
@@ -219,6 +226,8 @@ def scenario_to_dict(scenario: Scenario, config: SimConfig | None = None) -> dic
     out = {g: {f.name: _tolist(getattr(getattr(scenario, g), f.name)) for f in dataclasses.fields(getattr(scenario, g))
                if not (f.metadata.get("table") and np.size(getattr(getattr(scenario, g), f.name)) == 0)}
            for g in PARAMETER_GROUPS}  # empty profile tables are left out (files without them unchanged)
+    for g, group in scenario.custom.items():  # a registered controller's own group, where the scenario holds it
+        out[g] = {f.name: _tolist(getattr(group, f.name)) for f in dataclasses.fields(group)}
     for name in SCHEDULES:
         out[name] = schedule_to_dict(getattr(scenario, name))
     if config is not None:
@@ -254,7 +263,13 @@ def load_json(path, what: str = "JSON file"):
 
 
 GAINS_GROUPS = ("gains", "baseline")
-"""The Scenario groups a gains file may hold: the adaptive law's ``gains``, the baselines' ``baseline``."""
+"""The built-in groups a gains file may hold: the adaptive law's ``gains``, the baselines' ``baseline`` (and
+any registered controller's own group: :func:`gains_groups`)."""
+
+
+def gains_groups() -> tuple[str, ...]:
+    """The groups a gains file may hold: :data:`GAINS_GROUPS` and every registered controller's own group."""
+    return GAINS_GROUPS + tuple(custom_groups())
 
 
 def load_gains(path, base: GainParams) -> GainParams:
@@ -269,7 +284,7 @@ def gains_file_groups(path) -> tuple[str, ...]:
     data = load_json(path, "gains file")
     if not isinstance(data, dict):
         raise ValueError(f"gains file {path} must hold a JSON object; got {describe(data)}")
-    groups = tuple(g for g in GAINS_GROUPS if g in data)
+    groups = tuple(g for g in gains_groups() if g in data)
     return groups or ("gains",)
 
 
@@ -277,11 +292,10 @@ def apply_gains_file(scenario: Scenario, path) -> Scenario:
     """``scenario`` with every group a gains file holds (``gains`` and/or ``baseline``) overridden."""
     data = load_json(path, "gains file")
     groups = gains_file_groups(path)
-    changes = {}
     for g in groups:
         values = data.get(g, data) if g == "gains" else data[g]
-        changes[g] = _override_group(getattr(scenario, g), values, g)
-    return dataclasses.replace(scenario, **changes)
+        scenario = with_parameter_group(scenario, g, _override_group(parameter_group(scenario, g), values, g))
+    return scenario
 
 
 def check_gains_file_controller(path, controller: str) -> None:
@@ -312,9 +326,9 @@ def load_scenario(scenario_file=None, gains_file=None, preset: str | None = None
 
 
 def save_gains(path, gains, group: str = "gains", **extra) -> None:
-    """Write a gains file: ``{group: {field: value}}`` (``group`` of :data:`GAINS_GROUPS`) and ``extra`` keys."""
-    if group not in GAINS_GROUPS:
-        raise ValueError(f"save_gains: group must be one of {GAINS_GROUPS}; got {group!r}")
+    """Write a gains file: ``{group: {field: value}}`` (``group`` of :func:`gains_groups`) and ``extra`` keys."""
+    if group not in gains_groups():
+        raise ValueError(f"save_gains: group must be one of {gains_groups()}; got {group!r}")
     payload = {group: {f.name: _tolist(getattr(gains, f.name)) for f in dataclasses.fields(gains)}, **extra}
     outdir.write_json(path, payload)
 

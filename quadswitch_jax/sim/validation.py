@@ -44,6 +44,7 @@ from quadswitch_jax.sim.params import (
     PhysicalPlausibilityWarning,
     Scenario,
     SimConfig,
+    custom_groups,
 )
 from quadswitch_jax.core.profiles import (
     validate_disturbance_profile,
@@ -207,41 +208,55 @@ def check_structure(scenario: Scenario, *, batched: bool = False) -> tuple[int, 
     if not isinstance(scenario, Scenario):
         raise ValueError(f"scenario must be a Scenario; got {type(scenario).__name__}")
     template = _template()
-    batch, where = (), None
+    leaves = []  # (value, path, template) of every leaf
     for group in PARAMETER_GROUPS + SCHEDULES:
         obj = getattr(scenario, group)
         fields = [f.name for f in dataclasses.fields(obj)] if dataclasses.is_dataclass(obj) else None
         expected = [name for (g, name) in template if g == group]
         if fields != expected:
             raise ValueError(f"scenario.{group} must be a {type(getattr(_paper(), group)).__name__}; got {obj!r:.80}")
-        for name in fields:
-            value, path = getattr(obj, name), f"{group}.{name}"
-            if _is_tracer(value):
-                continue
-            if value is None:
-                raise ValueError(f"{path} is missing (None); it must be an array")
-            try:
-                a = np.asarray(jax.device_get(value))
-            except (ValueError, TypeError):
-                raise ValueError(f"{path} must be an array of numbers; got {value!r:.80}") from None
-            ndim, kind, shape = template[group, name]
-            if a.dtype == bool or not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
-                raise ValueError(f"{path} must be {'integers' if kind == 'i' else 'real numbers'}; got dtype {a.dtype}"
-                                 + (" (booleans are not numbers here)" if a.dtype == bool else ""))
-            if kind == "i" and not np.issubdtype(a.dtype, np.integer):
-                raise ValueError(f"{path} must be integers; got dtype {a.dtype}")
-            if a.ndim < ndim:
-                raise ValueError(f"{path} must have {ndim} dimension(s) (the paper's has shape {shape}); got shape {a.shape}")
-            lead = a.shape[:a.ndim - ndim]
-            if lead and not batched:
-                raise ValueError(f"{path} has shape {a.shape}, but one scenario's {path} has {ndim} dimension(s) (the "
-                                 f"paper's: shape {shape}); leading batch axes are for a batch of variants "
-                                 "(rollout_batch, sweeps), not for one run")
-            if lead:
-                if batch and lead != batch:
-                    raise ValueError(f"batch axes differ: {where} has batch shape {batch} but {path} has {lead} "
-                                     f"(shape {a.shape}); every batched leaf needs the same leading batch shape")
-                batch, where = lead, path
+        leaves += [(getattr(obj, name), f"{group}.{name}", template[group, name]) for name in fields]
+    own = custom_groups()  # registered controllers' own groups: each leaf against its type's default
+    if not isinstance(scenario.custom, dict):
+        raise ValueError(f"scenario.custom must be a dict {{group name: parameters}}; got {scenario.custom!r:.80}")
+    for group, obj in scenario.custom.items():
+        if group not in own:
+            raise ValueError(f"scenario.custom[{group!r}]: no registered controller reads a group {group!r}; "
+                             f"known: {sorted(own)}")
+        if type(obj) is not own[group]:
+            raise ValueError(f"scenario.custom[{group!r}] must be a {own[group].__name__}; got {obj!r:.80}")
+        default = own[group]()
+        for f in dataclasses.fields(obj):
+            a = np.asarray(getattr(default, f.name))
+            leaves.append((getattr(obj, f.name), f"{group}.{f.name}",
+                           (a.ndim, "i" if np.issubdtype(a.dtype, np.integer) else "f", a.shape)))
+    batch, where = (), None
+    for value, path, (ndim, kind, shape) in leaves:
+        if _is_tracer(value):
+            continue
+        if value is None:
+            raise ValueError(f"{path} is missing (None); it must be an array")
+        try:
+            a = np.asarray(jax.device_get(value))
+        except (ValueError, TypeError):
+            raise ValueError(f"{path} must be an array of numbers; got {value!r:.80}") from None
+        if a.dtype == bool or not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
+            raise ValueError(f"{path} must be {'integers' if kind == 'i' else 'real numbers'}; got dtype {a.dtype}"
+                             + (" (booleans are not numbers here)" if a.dtype == bool else ""))
+        if kind == "i" and not np.issubdtype(a.dtype, np.integer):
+            raise ValueError(f"{path} must be integers; got dtype {a.dtype}")
+        if a.ndim < ndim:
+            raise ValueError(f"{path} must have {ndim} dimension(s) (the paper's has shape {shape}); got shape {a.shape}")
+        lead = a.shape[:a.ndim - ndim]
+        if lead and not batched:
+            raise ValueError(f"{path} has shape {a.shape}, but one scenario's {path} has {ndim} dimension(s) (the "
+                             f"paper's: shape {shape}); leading batch axes are for a batch of variants "
+                             "(rollout_batch, sweeps), not for one run")
+        if lead:
+            if batch and lead != batch:
+                raise ValueError(f"batch axes differ: {where} has batch shape {batch} but {path} has {lead} "
+                                 f"(shape {a.shape}); every batched leaf needs the same leading batch shape")
+            batch, where = lead, path
     return batch
 
 

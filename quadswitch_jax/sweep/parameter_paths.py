@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import re
 
-from quadswitch_jax.sim.params import Scenario
+from quadswitch_jax.sim.params import Scenario, parameter_group
 
 _PATH = re.compile(r"^([a-z_]+)\.([a-z_0-9]+)(?:\[([0-9:, ]+)\])?$")
 
@@ -26,4 +26,5 @@ def parse_path(path: str):
 
 
 def scenario_leaf(scenario: Scenario, group: str, field: str):
-    return getattr(getattr(scenario, group), field)
+    """The leaf ``group.field`` (a Scenario field's group, or a registered controller's own)."""
+    return getattr(parameter_group(scenario, group), field)

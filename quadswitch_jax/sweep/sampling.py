@@ -22,7 +22,7 @@ import zlib
 import jax
 import jax.numpy as jnp
 
-from quadswitch_jax.sim.params import Scenario
+from quadswitch_jax.sim.params import Scenario, parameter_group, with_parameter_group
 from quadswitch_jax.core.switching import Schedule
 from quadswitch_jax.sweep.distributions import draw_dist
 from quadswitch_jax.sweep.parameter_paths import scenario_leaf, parse_path
@@ -105,7 +105,7 @@ def sample_variant(spec: SweepSpec, base: Scenario, key, index) -> Scenario:
         target = leaf[idx] if idx is not None else leaf
         value = draw_dist(d, jax.random.fold_in(vkey, _stable_id(path)), target.shape, leaf.dtype, nominal=target)
         new = leaf.at[idx].set(value) if idx is not None else value
-        scn = dataclasses.replace(scn, **{group: dataclasses.replace(getattr(scn, group), **{field: new})})
+        scn = with_parameter_group(scn, group, dataclasses.replace(parameter_group(scn, group), **{field: new}))
     if spec.payload is not None:
         dtype = jnp.asarray(base.vehicle.mass).dtype
         mass, inertia = payload_bodies(spec.payload, jax.random.fold_in(vkey, _stable_id("payload")), base.n_subsystems, dtype)

@@ -14,7 +14,7 @@ import numpy as np
 
 from quadswitch_jax.core.checks import InvalidValues
 from quadswitch_jax.core.switching import adt_threshold, dwell_time_suffices
-from quadswitch_jax.sim.params import Scenario, SimConfig
+from quadswitch_jax.sim.params import Scenario, SimConfig, custom_groups, parameter_group
 from quadswitch_jax.sim.validation import NONNEGATIVE_LEAVES, POSITIVE_LEAVES, invalid_variants, validate, validate_config
 from quadswitch_jax.sweep.distributions import check_dist
 from quadswitch_jax.sweep.parameter_paths import parse_path, scenario_leaf
@@ -50,11 +50,15 @@ def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: 
     seen = set()
     for path, d in spec.params:
         group, field, idx = parse_path(path)
-        if group not in GROUPS:
+        groups = GROUPS + tuple(custom_groups())
+        if group not in groups:
             if group in ("plant_schedule", "controller_schedule"):
                 raise ValueError(f"parameter {path!r}: schedules are sampled by the 'schedule' section, not 'params'")
-            raise ValueError(f"unknown parameter {path!r}: group {group!r} is not one of {list(GROUPS)}")
-        names = [f.name for f in dataclasses.fields(getattr(base, group))]
+            raise ValueError(f"unknown parameter {path!r}: group {group!r} is not one of {list(groups)}")
+        if group not in GROUPS and group not in base.custom:
+            raise ValueError(f"parameter {path!r}: the base scenario does not hold the {group!r} group; pass "
+                             f"with_controller_group(base, <its controller>) (the CLI does)")
+        names = [f.name for f in dataclasses.fields(parameter_group(base, group))]
         if field not in names:
             raise ValueError(f"unknown parameter {path!r}: {group} has fields {names}")
         leaf = np.asarray(scenario_leaf(base, group, field))

@@ -19,7 +19,7 @@ from quadswitch_jax.sim import scenario_files
 from quadswitch_jax.analysis.margin import margin_holds, phase_edges
 from quadswitch_jax.controllers import CONTROLLERS
 from quadswitch_jax.core.checks import SEED_LIMIT
-from quadswitch_jax.sim.params import PhysicalPlausibilityWarning, Scenario, SimConfig
+from quadswitch_jax.sim.params import PhysicalPlausibilityWarning, Scenario, SimConfig, parameter_group, with_controller_group, with_parameter_group
 from quadswitch_jax.core.switching import (
     DEFAULT_CHATTER_BOUND,
     dwell_time_suffices,
@@ -46,11 +46,11 @@ from quadswitch_jax.tune.mission import (
     variant_metrics,
 )
 from quadswitch_jax.tune.reparam import (
-    TUNABLE_BY_GROUP,
     check_leaves,
     default_leaves,
     to_gains,
     to_unconstrained,
+    tunable_leaves,
     with_tuned,
 )
 from quadswitch_jax.tune.verdict import (
@@ -290,12 +290,13 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     s = settings
     s.validate()
     validate(base, config, notes=[])  # non-physical inertias (e.g. the paper's phases 2 and 3) are accepted here
+    base = with_controller_group(base, config.controller)  # a controller's own group: in the tree the tuner replaces
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", PhysicalPlausibilityWarning)
         spec = validate_spec(spec_from_dict(DEFAULT_SPEC) if spec is None else spec, base, config, probe=0)  # check_pools
     controller = CONTROLLERS[config.controller]
     group = controller.gains_group
-    leaves = check_leaves(default_leaves(controller.name) if s.leaves is None else s.leaves, TUNABLE_BY_GROUP[group])
+    leaves = check_leaves(default_leaves(controller.name) if s.leaves is None else s.leaves, tunable_leaves(controller.name))
     moved = set(leaves) | ({"alpha"} if group == "gains" and {"k1", "k2", "q"} & set(leaves) else set())  # alpha follows varrho
     sampled = sorted(path for path, _ in spec.params if path.split("[")[0] in {f"{group}.{leaf}" for leaf in moved})
     if sampled:
@@ -331,10 +332,10 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     ref_train_j = jnp.asarray(ref_train, jnp.asarray(base.vehicle.mass).dtype)
     ref_val_j = jnp.asarray(ref_val, ref_train_j.dtype)
 
-    base_group = getattr(base, group)
+    base_group = parameter_group(base, group)
 
     def with_gains(p) -> Scenario:
-        return dataclasses.replace(base, **{group: to_gains(p, base_group)})
+        return with_parameter_group(base, group, to_gains(p, base_group))
 
     def margin_ok(p) -> bool:
         """The stability margin of a candidate the selection would choose (TuneSettings.margin)."""
@@ -439,11 +440,11 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     verdict = columns = None
     if finished and s.n_test > 0:
         seed = s.seed + SEED_OFFSETS["test"]
-        tuned_base = dataclasses.replace(base, **{group: gains})
+        tuned_base = with_parameter_group(base, group, gains)
         adt = {"base_s": adt_before, "tuned_s": adt_after, "schedule_s": schedule_adt, "respected": adt_ok} if switched else {}
 
         def judged(scenario, cfg, adt):
-            scenarios = (scenario, dataclasses.replace(scenario, **{group: gains}))
+            scenarios = (scenario, with_parameter_group(scenario, group, gains))
             runs = [run_sweep(spec, s.n_test, seed, cfg, scn, progress=progress, devices=devices) for scn in scenarios]
             # with rotors the actuator bounds the thrust and the saturation fraction is the measure; elsewhere the
             # command itself must stay within four rotors' thrust

@@ -287,8 +287,6 @@ def hover_rotor_noise(scenario, config, noise_std) -> tuple[jax.Array, jax.Array
     from quadswitch_jax.sim.rollout import derive
     from quadswitch_jax.realism.actuation import unmix
 
-    from quadswitch_jax.analysis.trim import pid_trim
-
     controller = CONTROLLERS[config.controller]
     derived = derive(scenario, config.dt)
     std = jnp.asarray(noise_std, jnp.asarray(scenario.vehicle.mass).dtype)
@@ -300,7 +298,8 @@ def hover_rotor_noise(scenario, config, noise_std) -> tuple[jax.Array, jax.Array
         sigma_c = sigma if controller.switched else 0
         e_star = zero4.at[0].set(controller.static_error(scenario, sigma, sigma_c))
         # the controller's states at the trim: (9f) for the adaptive laws; the PID's integral holds the hover
-        state = pid_trim(scenario, sigma, e_star) if controller.name == "pid" else controller.init(scenario)
+        state = (controller.init(scenario) if controller.trim_state is None
+                 else controller.trim_state(scenario, sigma, e_star))
 
         def rotors(n, sigma_c=sigma_c, e_star=e_star, state=state):  # level hover: the laws read the height only through e
             seen = Measurement(e_star + n[:4], n[4:8], e_star + n[:4], n[4:8], zero4, n[8:12])

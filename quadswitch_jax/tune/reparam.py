@@ -8,28 +8,31 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from quadswitch_jax.controllers import CONTROLLERS
+from quadswitch_jax.controllers.baselines import TUNABLE as BASELINE_TUNABLE
+from quadswitch_jax.controllers.switched import TUNABLE
+from quadswitch_jax.controllers.switched import TUNED_BY_DEFAULT as DEFAULT_LEAVES
 from quadswitch_jax.core.linalg import lyapunov_bounds
-from quadswitch_jax.sim.params import (
-    GainParams,
-)
+from quadswitch_jax.sim.params import GainParams, parameter_group, with_parameter_group
 
-TUNABLE = ("k1", "k2", "q", "d", "alpha", "boundary_layer")
-"""Gain leaves of the adaptive law the tuner can move (eps, eps_bar and kappa_fraction stay fixed)."""
-
-DEFAULT_LEAVES = ("k1", "k2", "d", "alpha")
-"""The default for the adaptive law: K1, K2 per subsystem, D and alpha."""
-
-BASELINE_TUNABLE = ("kp", "kd", "ki")
-"""Gain leaves of the PD/PID baselines the tuner can move (all > 0, by exp; the nominal body stays)."""
-
-TUNABLE_BY_GROUP = {"gains": TUNABLE, "baseline": BASELINE_TUNABLE}
-"""The Scenario group a controller reads its design from (``Controller.gains_group``) -> its tunable leaves."""
+__all__ = ["ALPHA_FLOOR", "BASELINE_TUNABLE", "DEFAULT_LEAVES", "TUNABLE", "check_leaves", "default_leaves",
+           "to_gains", "to_unconstrained", "tunable_leaves", "with_tuned"]
 
 
 def default_leaves(controller_name: str) -> tuple[str, ...]:
-    """The leaves tuned by default for a controller: the adaptive law's K1, K2, D, alpha; the PD's Kp, Kd;
-    the PID's Kp, Kd, Ki."""
-    return {"pd": ("kp", "kd"), "pid": ("kp", "kd", "ki")}.get(controller_name, DEFAULT_LEAVES)
+    """The leaves tuned by default for a controller (``Controller.tuned_by_default``): the adaptive law's K1, K2,
+    D, alpha; the PD's Kp, Kd; the PID's Kp, Kd, Ki."""
+    return tuple(CONTROLLERS[controller_name].tuned_by_default)
+
+
+def tunable_leaves(controller_name: str) -> tuple[str, ...]:
+    """The leaves of a controller's group the tuner may move (``Controller.tunable``); ``ValueError`` for a
+    controller that declares none."""
+    leaves = tuple(CONTROLLERS[controller_name].tunable)
+    if not leaves:
+        raise ValueError(f"the {controller_name} controller declares no tunable leaves (Controller.tunable): "
+                         "nothing for the tuner to move")
+    return leaves
 
 ALPHA_FLOOR = 1e-6
 """alpha - varrho/2 >= this (strict (9e) even where softplus underflows)."""
@@ -62,7 +65,7 @@ def to_unconstrained(gains, leaves=DEFAULT_LEAVES) -> dict:
     Positive leaves map by ``log``; alpha by ``softplus^-1(alpha - varrho/2 - floor)``, which needs
     ``gains`` to satisfy (9e) with margin above ``ALPHA_FLOOR``.
     """
-    allowed = BASELINE_TUNABLE if not isinstance(gains, GainParams) else TUNABLE
+    allowed = TUNABLE if isinstance(gains, GainParams) else tuple(f.name for f in dataclasses.fields(gains))
     leaves = check_leaves(leaves, allowed)
     out = {}
     for name in leaves:
@@ -80,7 +83,7 @@ def to_gains(params: dict, base):
     """Gains from free parameters: the tuned leaves replace those of ``base`` (see module docstring).
 
     Every output satisfies K1, K2, Q, D > 0 (diagonal) and (9e), whatever ``params`` is; for
-    :class:`~quadswitch_jax.controllers.BaselineGains` Kp, Kd, Ki > 0.
+    :class:`~quadswitch_jax.controllers.BaselineGains` Kp, Kd, Ki > 0 (and any other group's tuned leaves > 0).
     """
     changes = {name: jnp.exp(u) for name, u in params.items() if name != "alpha"}
     new = dataclasses.replace(base, **changes)
@@ -99,8 +102,8 @@ def to_gains(params: dict, base):
 def with_tuned(params: dict, variants, base, group: str):
     """``variants`` with the tuned leaves (free parameters ``params``) of ``group`` replaced, and the tuned
     gains; alpha is replaced too when K1, K2 or Q move (it follows varrho/2, see :func:`to_gains`)."""
-    current = getattr(base, group)
+    current = parameter_group(base, group)
     tuned = to_gains(params, current)
     names = set(params) | ({"alpha"} if group == "gains" and {"k1", "k2", "q"} & set(params) else set())
-    new_group = dataclasses.replace(getattr(variants, group), **{n: getattr(tuned, n) for n in names})
-    return dataclasses.replace(variants, **{group: new_group}), tuned
+    new_group = dataclasses.replace(parameter_group(variants, group), **{n: getattr(tuned, n) for n in names})
+    return with_parameter_group(variants, group, new_group), tuned
