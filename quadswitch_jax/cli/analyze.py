@@ -11,11 +11,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 from quadswitch_jax import outdir
-from quadswitch_jax.cli.common import output_dir, positive_float
-from quadswitch_jax.cli.inputs import load_model, start_jax, vacant_out
+from quadswitch_jax.cli.common import positive_float
+from quadswitch_jax.cli.inputs import add_input_arguments, load_model, start_jax, vacant_out
 from quadswitch_jax.cli.options import add_model_arguments
 
 ANALYZE_OUTPUTS = ("report.json", "report.md", "eigenvalues_phase*.png", ".*.tmp*")
@@ -39,9 +38,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
         DISTURBANCE_OPTIONS,
     )
 
-    ap.add_argument("--scenario", type=Path, default=None, help="JSON overriding any scenario/config parameter")
-    ap.add_argument("--gains", type=Path, default=None, help="JSON of controller gains (the tuner's format)")
-    ap.add_argument("--out", type=output_dir, default=None, help="output directory (default runs/analysis-<timestamp>/)")
+    add_input_arguments(ap, "the scenario", "runs/analysis-<timestamp>/")
     ap.add_argument("--adaptive", default="initial", choices=ADAPTIVE_OPTIONS,
                     help="adaptive states at the trim: initial (9f), settled (end of a constant-phase run from the "
                          "trim) or run_end (end of the scenario's own run)")
@@ -58,8 +55,6 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
                     help="also find each phase's stability edge by simulation from a settled hover")
     ap.add_argument("--x64", action="store_true", help="run in float64 (default float32; float64 recommended)")
     ap.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-    ap.add_argument("--overwrite", action="store_true",
-                    help="write into a non-empty --out, replacing a previous report there (default: refused)")
     add_model_arguments(ap)
     return ap
 

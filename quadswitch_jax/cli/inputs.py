@@ -11,6 +11,21 @@ import sys
 from pathlib import Path
 
 
+def add_input_arguments(ap, role: str, out_default: str) -> None:
+    """The options every command reads through :func:`load_model` and :func:`vacant_out`, one type and help
+    each: ``--scenario``, ``--gains``, ``--out``, ``--overwrite`` (``role``: what the files override, e.g.
+    ``"the base scenario"``; ``out_default``: the default ``--out``)."""
+    from quadswitch_jax.cli.common import output_dir
+
+    ap.add_argument("--scenario", type=Path, default=None,
+                    help=f"JSON overriding any parameter of {role} and its config (on top of --scenario-preset)")
+    ap.add_argument("--gains", type=Path, default=None,
+                    help=f"JSON of {role}'s controller gains (the tuner's tuned_gains.json format)")
+    ap.add_argument("--out", type=output_dir, default=None, help=f"output directory (default {out_default})")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="write into a non-empty --out, replacing a previous run's outputs there (default: refused)")
+
+
 def vacant_out(out, stem: str, **policy) -> Path:
     """``out``, or ``runs/<stem with the time filled in>`` when not given, checked by :func:`outdir.check_vacant`
     (``policy``: overwrite, resume, resumable, marker) before JAX starts or anything compiles."""

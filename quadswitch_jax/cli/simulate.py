@@ -10,8 +10,8 @@ import time
 from pathlib import Path
 
 from quadswitch_jax import outdir
-from quadswitch_jax.cli.common import PAPER_ADT_S, output_dir, per_coordinate
-from quadswitch_jax.cli.inputs import load_model, print_warnings, stability_note, start_jax, vacant_out
+from quadswitch_jax.cli.common import PAPER_ADT_S, per_coordinate
+from quadswitch_jax.cli.inputs import add_input_arguments, load_model, print_warnings, stability_note, start_jax, vacant_out
 
 SIMULATE_OUTPUTS = ("summary.json", "trajectory.npz", "*.png", ".*.tmp*")
 """What ``simulate`` writes into ``--out`` (what ``--overwrite`` removes first)."""
@@ -26,17 +26,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from quadswitch_jax.cli.options import add_model_arguments
 
     sim = subparsers.add_parser("simulate", help=HELP)
-    sim.add_argument("--out", type=output_dir, default=None, help="output directory (default runs/<timestamp>/)")
+    add_input_arguments(sim, "the scenario", "runs/<timestamp>/")
     sim.add_argument("--t-final", type=float, default=None, help="horizon in s (default 60)")
     sim.add_argument("--dt", type=float, default=None, help="control/integration step in s (default 1e-3)")
     sim.add_argument("--save-every", type=int, default=None, help="record every this many steps (default 10)")
     sim.add_argument("--x64", action="store_true", help="run in float64 (default float32)")
-    sim.add_argument("--scenario", type=Path, default=None, help="JSON overriding any scenario/config parameter")
-    sim.add_argument("--gains", type=Path, default=None, help="JSON of controller gains (the tuner's format)")
     sim.add_argument("--chatter-bound", type=float, default=None, help="N0 of Definition 1 (default 2)")
     sim.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-    sim.add_argument("--overwrite", action="store_true",
-                     help="write into a non-empty --out, replacing a previous run's outputs there (default: refused)")
     return add_model_arguments(sim)
 
 

@@ -18,8 +18,8 @@ import sys
 import warnings
 from pathlib import Path
 
-from quadswitch_jax.cli.common import nonnegative_int, output_dir, positive_float, positive_int, seed_int
-from quadswitch_jax.cli.inputs import load_model, print_warnings, stability_note, start_jax, vacant_out
+from quadswitch_jax.cli.common import nonnegative_int, positive_float, positive_int, seed_int
+from quadswitch_jax.cli.inputs import add_input_arguments, load_model, print_warnings, stability_note, start_jax, vacant_out
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -28,7 +28,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
                     help="PRNG seed in [0, 2**32) (variant i uses fold_in(key(seed), i)); default 0")
     ap.add_argument("--spec", type=Path, default=None,
                     help="JSON sweep spec (params / payload / schedule / settle_band); default: masses and inertias +-20 %%")
-    ap.add_argument("--out", type=output_dir, default=None, help="output directory (default runs/sweep-<timestamp>/)")
+    add_input_arguments(ap, "the base scenario", "runs/sweep-<timestamp>/")
     ap.add_argument("--t-final", type=float, default=None, help="horizon in s (default 60)")
     ap.add_argument("--dt", type=float, default=None, help="control/integration step in s (default 1e-3)")
     ap.add_argument("--transient", type=float, default=None, help="metrics ignore t < this (s; default 5)")
@@ -38,8 +38,6 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     ap.add_argument("--memory-budget-gb", type=positive_float, default=None,
                     help="memory for the chunks in flight, GiB over all devices (default: half the free memory)")
     ap.add_argument("--resume", action="store_true", help="continue the sweep in --out (refused if spec/seed/version differ)")
-    ap.add_argument("--overwrite", action="store_true",
-                    help="write into a non-empty --out, replacing a previous run's outputs there (default: refused)")
     ap.add_argument("--block-width", type=positive_int, default=None,
                     help="variants per device per compiled call (default on CPU 512, or the sweep's size rounded up to "
                          "64 when smaller; 8192 on accelerators); rows are bit-identical whatever --chunk-size and the "
@@ -47,8 +45,6 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     ap.add_argument("--block-layout", choices=("batch_last", "vmap"), default=None,
                     help="how a block is evaluated (default batch_last on CPU, vmap elsewhere): the variants on the minor "
                          "axis, or jax.vmap; the two agree to rounding, not bit for bit (part of the sweep's identity)")
-    ap.add_argument("--scenario", type=Path, default=None, help="JSON overriding the base scenario (as `simulate --scenario`)")
-    ap.add_argument("--gains", type=Path, default=None, help="JSON of base controller gains (the tuner's format)")
     ap.add_argument("--x64", action="store_true", help="run in float64 (default float32)")
     ap.add_argument("--host-devices", type=int, default=None,
                     help="split the CPU into this many JAX devices and shard the variants over them (XLA runs one "

@@ -18,8 +18,8 @@ import time
 import warnings
 from pathlib import Path
 
-from quadswitch_jax.cli.common import output_dir, seed_int
-from quadswitch_jax.cli.inputs import load_model, stability_note, start_jax, vacant_out
+from quadswitch_jax.cli.common import seed_int
+from quadswitch_jax.cli.inputs import add_input_arguments, load_model, stability_note, start_jax, vacant_out
 
 def on_off(text: str) -> bool:
     """``on`` / ``off`` as a bool (argparse type)."""
@@ -105,15 +105,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                     help="gain leaves to tune (default: k1 k2 d alpha for the adaptive laws, also q, boundary_layer; "
                          "kp kd for pd, kp kd ki for pid)")
     ap.add_argument("--spec", type=Path, default=None, help="sweep spec JSON of the variants (default: masses and inertias +-20 %%)")
-    ap.add_argument("--scenario", type=Path, default=None, help="JSON overriding the mission (as `simulate --scenario`)")
-    ap.add_argument("--gains", type=Path, default=None, help="starting gains (the tuner's own format)")
+    add_input_arguments(ap, "the mission", "runs/tune-<timestamp>/")
     ap.add_argument("--t-final", type=float, default=None, help="mission horizon in s (default: the scenario's, 60)")
     ap.add_argument("--dt", type=float, default=None, help="control step in s (default: the scenario's, 1e-3)")
     ap.add_argument("--transient", type=float, default=None, help="metrics ignore t < this (s; default: the scenario's, 5)")
-    ap.add_argument("--out", type=output_dir, default=None, help="output directory (default runs/tune-<timestamp>/)")
     ap.add_argument("--resume", action="store_true", help="continue from --out's checkpoint (same settings, spec, config)")
-    ap.add_argument("--overwrite", action="store_true",
-                    help="write into a non-empty --out, replacing a previous run's outputs there (default: refused)")
     ap.add_argument("--host-devices", type=int, default=None, help="split the CPU into this many JAX devices for the verdict's sweeps (default: the usable cores)")
     ap.add_argument("--x64", action="store_true", help="run in float64 (default float32)")
     ap.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
