@@ -129,3 +129,12 @@ def test_the_group_is_validated_and_refused_where_unknown():
     stray = qs.sim.params.dataclasses.replace(scn, custom={"nope": toy_controller.ToyGains()})
     with pytest.raises(ValueError, match=r"scenario.custom\['nope'\]"):
         qs.validate(stray, config)
+
+
+def test_continuous_timing_needs_the_controllers_rates():
+    """``SimConfig.timing = "continuous"`` evaluates ``Controller.rates`` in every stage: the toy has none."""
+    scn = with_controller_group(qs.paper_scenario(), "toy")
+    with pytest.raises(ValueError, match=r"timing='continuous' supports only controller in \('switched_adaptive', "
+                                         r"'single_mode_adaptive'\)"):
+        qs.validate(scn, qs.paper_config(t_final=1.0, controller="toy", timing="continuous"))
+    assert toy_controller.TOY.rates is None and CONTROLLERS["switched_adaptive"].rates is not None

@@ -73,6 +73,9 @@ class Controller(NamedTuple):
             it by the group's name); None for a ``Scenario`` field.
         trim_state: ``(scenario, sigma, static_error) -> state``, its state at the hover trim of phase
             ``sigma`` (the linearisation point of :mod:`quadswitch_jax.analysis`); None: ``init(scenario)``.
+        rates: ``(state, measurement, scenario, derived, sigma) -> (ControlOutput, state_dot)``, the law and
+            the time derivative of its state, for ``SimConfig.timing = "continuous"`` (evaluated in every
+            integrator stage); None: the controller runs with the zero-order hold only.
     """
 
     name: str
@@ -88,6 +91,7 @@ class Controller(NamedTuple):
     tuned_by_default: tuple = ()
     gains_type: type | None = None
     trim_state: Callable[..., Any] | None = None
+    rates: Callable[..., tuple[ControlOutput, Any]] | None = None
 
 
 def xi_norm(error, error_rate):

@@ -5,7 +5,7 @@ The law itself is :mod:`quadswitch_jax.controllers.law`, the adaptive laws :mod:
 
 from __future__ import annotations
 
-from quadswitch_jax.controllers.adaptive import adaptive_update
+from quadswitch_jax.controllers.adaptive import adaptive_rates, adaptive_update
 from quadswitch_jax.controllers.base import Controller, ControlOutput, Measurement
 from quadswitch_jax.controllers.law import control_law
 
@@ -21,6 +21,14 @@ def _adaptive_step(state, m: Measurement, scenario, derived, sigma, dt):
     new = adaptive_update(state, sigma, terms.r_norm, terms.regressor, gains, derived.varrho_sigma, dt,
                           derived.theta_blend)
     return ControlOutput(terms.tau, terms.r_norm, terms.rho, terms.regressor[1]), new
+
+
+def _adaptive_rates(state, m: Measurement, scenario, derived, sigma):
+    """(5a) with (8) and the rates of (9a)-(9d): the continuous-time reading of the paper."""
+    gains = scenario.gains
+    terms = control_law(m.error, m.error_rate, m.qdd_desired, m.accel, gains, derived.blocks, state, sigma)
+    rates = adaptive_rates(state, sigma, terms.r_norm, terms.regressor, gains, derived.varrho_sigma)
+    return ControlOutput(terms.tau, terms.r_norm, terms.rho, terms.regressor[1]), rates
 
 
 def _adaptive_static_error(scenario, plant_mode, controller_mode):
@@ -42,7 +50,7 @@ TUNED_BY_DEFAULT = ("k1", "k2", "d", "alpha")
 
 SWITCHED_ADAPTIVE = Controller("switched_adaptive", _adaptive_init, _adaptive_step, True, _adaptive_static_error,
                                gains_group="gains", adaptive=True, feeds_back_accel=True, validate=_no_checks,
-                               tunable=TUNABLE, tuned_by_default=TUNED_BY_DEFAULT)
+                               tunable=TUNABLE, tuned_by_default=TUNED_BY_DEFAULT, rates=_adaptive_rates)
 SINGLE_MODE_ADAPTIVE = Controller("single_mode_adaptive", _adaptive_init, _adaptive_step, False, _adaptive_static_error,
                                   gains_group="gains", adaptive=True, feeds_back_accel=True, validate=_no_checks,
-                                  tunable=TUNABLE, tuned_by_default=TUNED_BY_DEFAULT)
+                                  tunable=TUNABLE, tuned_by_default=TUNED_BY_DEFAULT, rates=_adaptive_rates)

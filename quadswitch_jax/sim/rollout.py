@@ -33,9 +33,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from quadswitch_jax.controllers import CONTROLLERS, ControlOutput, Measurement, xi_norm
-from quadswitch_jax.controllers.adaptive import adaptive_rates
-from quadswitch_jax.controllers.law import control_law
+from quadswitch_jax.controllers import CONTROLLERS, Measurement, xi_norm
 from quadswitch_jax.batch_last.evaluator import vmap_batch_last
 from quadswitch_jax.core.disturbance import disturbance, reference
 from quadswitch_jax.core.integrators import INTEGRATORS
@@ -188,23 +186,20 @@ def step(carry, scenario: Scenario, derived: Derived, config: SimConfig, observe
         for i in range(config.substeps):  # static and small: unrolled
             plant = integrate(lambda x, s, s0=i * h: rhs(x, applied(s0 + s), body, dist(s0 + s)), plant, h)
         tau_start, tau_end = applied(0.0), applied(dt)
-    else:  # "continuous": law and adaptive rates re-evaluated at every stage (adaptive controllers only)
-        gains = scenario.gains
-
+    else:  # "continuous": the law and its state's rates re-evaluated at every stage (Controller.rates)
         def law(x, a, s):
+            q, q_dot = actuated(x)
             ee, ee_dot, qdd = _tracking(x, scenario, t + s)
-            return control_law(ee, ee_dot, qdd, seen.accel, gains, derived.blocks, a, sigma_c)
+            return controller.rates(a, Measurement(q, q_dot, ee, ee_dot, qdd, seen.accel), scenario, derived, sigma_c)
 
         def closed_loop_rhs(y, s):
             x, a = y
-            c = law(x, a, s)
-            return rhs(x, c.tau, body, dist(s)), adaptive_rates(a, sigma_c, c.r_norm, c.regressor, gains,
-                                                                 derived.varrho_sigma)
+            c, a_dot = law(x, a, s)
+            return rhs(x, c.tau, body, dist(s)), a_dot
 
-        terms = law(live.plant, live.controller, 0.0)
-        out = ControlOutput(terms.tau, terms.r_norm, terms.rho, terms.regressor[1])
+        out, _ = law(live.plant, live.controller, 0.0)
         plant, ctrl = integrate(closed_loop_rhs, (live.plant, live.controller), dt)
-        tau_start, tau_end = out.tau, law(plant, ctrl, dt).tau
+        tau_start, tau_end = out.tau, law(plant, ctrl, dt)[0].tau
         rotor = live.rotor_thrust
 
     if config.accel == "previous_step":

@@ -148,7 +148,7 @@ def validate_config(config: SimConfig) -> None:
     if not isinstance(config.lateral, bool):
         raise ValueError(f"SimConfig.lateral must be True or False; got {config.lateral!r}")
     if config.timing == "continuous":
-        plain = {"controller": tuple(name for name, c in CONTROLLERS.items() if c.adaptive), "actuation": ("ideal",),
+        plain = {"controller": tuple(name for name, c in CONTROLLERS.items() if c.rates is not None), "actuation": ("ideal",),
                  "sensors": ("ideal",), "accel_delay": (0,), "lateral": (False,)}
         for name, allowed in plain.items():
             if getattr(config, name) not in allowed:
