@@ -29,18 +29,18 @@ default; a baseline's Kp, Kd, Ki) by ``jax.grad`` through the whole closed-loop 
 * Checkpoint and resume (one atomic ``.npz`` with its JSON metadata, no pickle), refused when settings, spec,
   controller, config, base scenario or dtype differ.
 
-:mod:`.cost` keeps the earlier short-horizon tracking cost (:func:`batch_loss`: time-averaged e^T W e
+:mod:`.tracking_cost` keeps the earlier short-horizon tracking cost (:func:`batch_loss`: time-averaged e^T W e
 plus effort and a growth hinge) as a library function, used by the gradient benchmark and the gradient
 tests; it is not what :func:`tune` optimises (a 5 s proxy of it made the 60 s mission worse: docs/tuning.md).
 
 Gradients through switch instants are pathwise (d/d switch time = 0, see ``switching``).
 
-Files: :mod:`.reparam` (the parametrisation), :mod:`.mission` (the objective), :mod:`.cost` (the
+Files: :mod:`.reparam` (the parametrisation), :mod:`.mission` (the objective), :mod:`.tracking_cost` (the
 short-horizon cost, aggregate, ADT penalty), :mod:`.loop` (pools, optimiser loop, selection,
 checkpoints, step re-check), :mod:`.verdict` (the held-out sweep's comparison and guards), :mod:`.pareto` (tracking vs peak thrust).
 """
 
-from quadswitch_jax.tune.cost import (
+from quadswitch_jax.tune.tracking_cost import (
     TUNE_DIVERGENCE_BOUND,
     CostWeights,
     LossAux,

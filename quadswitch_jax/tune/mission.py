@@ -51,7 +51,7 @@ from quadswitch_jax.core.metrics import (
 )
 from quadswitch_jax.sim.rollout import rollout_batch
 from quadswitch_jax.core.switching import adt_threshold
-from quadswitch_jax.tune.cost import adt_penalty, aggregate
+from quadswitch_jax.tune.tracking_cost import adt_penalty, aggregate
 from quadswitch_jax.sweep.metrics import metric_names
 from quadswitch_jax.tune.reparam import with_tuned
 
@@ -244,7 +244,7 @@ class MissionLoss:
     Attributes:
         weights: the objective's weights.
         group: the Scenario field the tuned leaves belong to (``"gains"`` or ``"baseline"``).
-        risk, cvar_fraction: the batch aggregate (:func:`quadswitch_jax.tune.cost.aggregate`).
+        risk, cvar_fraction: the batch aggregate (:func:`quadswitch_jax.tune.tracking_cost.aggregate`).
         adt_limit: the ADT penalty acts once vartheta* of (10) exceeds this (s; inf: no penalty, as for
             a controller that does not switch).
         adt_weight: its weight.

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 
 from quadswitch_jax.sim.params import Scenario, SimConfig
-from quadswitch_jax.tune.cost import TUNE_DIVERGENCE_BOUND, sqrt_chunk
+from quadswitch_jax.tune.tracking_cost import TUNE_DIVERGENCE_BOUND, sqrt_chunk
 from quadswitch_jax.tune.mission import MissionWeights
 
 SEED_OFFSETS = {"train": 0, "validation": 1, "test": 2, "early": 3}
@@ -32,7 +32,7 @@ def check_pools(spec, base: Scenario, config: SimConfig, settings) -> None:
 def mission_config(config: SimConfig, weights: MissionWeights = MissionWeights()) -> SimConfig:
     """The config the tuner differentiates: the mission's own (horizon, dt, transient window, options),
     with every saved chunk of ~sqrt(n) steps rematerialised in reverse mode (memory ~ sqrt(n)), the
-    low divergence bound :data:`~quadswitch_jax.tune.cost.TUNE_DIVERGENCE_BOUND` (a frozen diverging
+    low divergence bound :data:`~quadswitch_jax.tune.tracking_cost.TUNE_DIVERGENCE_BOUND` (a frozen diverging
     variant stays finite, so its zero cotangent stays zero), and no gradient through the run before the
     objective's window opens (``SimConfig.gradient_start``: the earlier of the transient window's end and
     the headroom hinge's start). Why the cut: during the paper scenario's take-off (the 2 m step at t = 0)

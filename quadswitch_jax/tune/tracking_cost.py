@@ -1,5 +1,6 @@
-"""The tuning cost: a streaming tracking observer, the batch aggregate (mean or CVaR), the ADT penalty,
-the loss and its config (see :mod:`quadswitch_jax.tune`)."""
+"""The earlier short-horizon tracking cost, kept as a library function (:func:`batch_loss`: a streaming tracking
+observer, time-averaged e^T W e plus effort and a growth hinge), and what the mission objective shares with it: the
+batch aggregate (mean or CVaR) and the ADT penalty (see :mod:`quadswitch_jax.tune`)."""
 
 from __future__ import annotations
 
