@@ -93,8 +93,11 @@ PRESETS = Registry("scenario preset", {
 """Scenario preset name -> a callable returning (Scenario, SimConfig); the paper's first (each description is the
 first line of its callable's docstring: ``tests/test_cli_io.py`` checks they agree)."""
 
-ACTUATIONS = ("ideal", "limits", "rotors")
-"""``SimConfig.actuation`` values (:mod:`quadswitch_jax.realism.actuation`)."""
+ACTUATIONS = {"ideal": "tau applied as commanded", "limits": "T and the torques clipped to the actuator limits",
+              "rotors": "mixer to four rotor thrusts, per-rotor saturation, first-order motor lag"}
+"""``SimConfig.actuation`` values -> their one-line description (:mod:`quadswitch_jax.realism.actuation`, which
+branches on them: a closed set, not an extension point); the default first."""
 
-SENSORS = ("ideal", "noisy")
-"""``SimConfig.sensors`` values (:mod:`quadswitch_jax.realism.sensing`)."""
+SENSORS = {"ideal": "the controller sees the true state and q''",
+           "noisy": "the scenario's sensor bias and seeded noise (SensorParams)"}
+"""``SimConfig.sensors`` values -> their one-line description (:mod:`quadswitch_jax.realism.sensing`); the default first."""

@@ -22,10 +22,11 @@ def add_model_arguments(ap: argparse.ArgumentParser, *, several_controllers: boo
         g.add_argument("--controller", default=None, choices=tuple(CONTROLLERS), help="controller (default switched_adaptive)")
     g.add_argument("--plant", default=None, choices=tuple(PLANTS),
                    help="plant model: " + "; ".join(f"{k}: {PLANTS.describe(k)}" for k in PLANTS))
-    g.add_argument("--actuation", default=None, choices=ACTUATIONS,
-                   help="ideal, limits (clip T and torques) or rotors (mixer, per-rotor saturation, motor lag)")
-    g.add_argument("--sensors", default=None, choices=SENSORS + ("realistic",),
-                   help="ideal; noisy (the scenario's sensor noise/bias); realistic (the preset of scenarios.realistic_sensors)")
+    g.add_argument("--actuation", default=None, choices=tuple(ACTUATIONS),
+                   help="; ".join(f"{k}: {v}" for k, v in ACTUATIONS.items()))
+    g.add_argument("--sensors", default=None, choices=(*SENSORS, "realistic"),
+                   help="; ".join(f"{k}: {v}" for k, v in SENSORS.items())
+                        + "; realistic: noisy with the preset of scenarios.realistic_sensors")
     g.add_argument("--accel-delay", type=int, default=None, help="extra delay of the measured q'' in control steps")
     g.add_argument("--lateral", action=argparse.BooleanOptionalAction, default=None,
                    help="close (--lateral) or open (--no-lateral) the outer x, y station-keeping loop")

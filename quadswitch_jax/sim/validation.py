@@ -136,8 +136,8 @@ def validate_config(config: SimConfig) -> None:
     if not (isinstance(config.save_every, int) and config.save_every >= 1):
         raise ValueError(f"SimConfig.save_every must be an integer >= 1; got {config.save_every!r}")
     for name, allowed in (("integrator", tuple(INTEGRATORS)), ("timing", TIMINGS), ("accel", ACCEL_MODELS),
-                          ("controller", tuple(CONTROLLERS)), ("plant", tuple(PLANTS)), ("actuation", ACTUATIONS),
-                          ("sensors", SENSORS)):
+                          ("controller", tuple(CONTROLLERS)), ("plant", tuple(PLANTS)), ("actuation", tuple(ACTUATIONS)),
+                          ("sensors", tuple(SENSORS))):
         value = getattr(config, name)
         if value not in allowed:
             raise ValueError(f"SimConfig.{name} must be one of {allowed}; got {value!r}")
