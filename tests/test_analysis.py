@@ -210,6 +210,42 @@ def test_each_command_warns_beyond_the_edge_before_its_work(command, gains_beyon
             assert warning == [], stderr
 
 
+def test_the_clis_stability_warning_is_kept_beside_the_compiled_programs(paper, gains_beyond_the_edge, tmp_path,
+                                                                         monkeypatch):
+    """The CLI keeps each warning under the compilation cache, keyed by every input: the second run reads it
+    (the analysis is not called again: here it would raise), other inputs get their own entry, and with the
+    compilation cache off nothing is kept."""
+    from quadswitch_jax.cli import inputs
+    from quadswitch_jax.sim import scenario_files
+
+    monkeypatch.setattr(inputs, "compilation_cache_root", lambda: tmp_path / "cache")
+    beyond = scenario_files.apply_gains_file(paper, gains_beyond_the_edge)
+    config = qs.paper_config(t_final=6.0)
+    first = inputs.stability_note(beyond, config)
+    assert first.startswith("control period dt = 1 ms is beyond the predicted stability edge of payload phase 1")
+    assert len(list((tmp_path / "cache" / "stability_warnings").glob("*.json"))) == 1
+
+    def analysis_again(*args, **kwargs):
+        raise AssertionError("the stability analysis ran again")
+
+    monkeypatch.setattr("quadswitch_jax.analysis.stability_warning", analysis_again)
+    assert inputs.stability_note(beyond, config) == first  # read back
+    with pytest.raises(AssertionError, match="ran again"):  # another dt is another entry: computed
+        inputs.stability_note(beyond, qs.paper_config(t_final=6.0, dt=0.9e-3))
+    with pytest.raises(AssertionError, match="ran again"):  # one gain changed in its last bit: computed
+        inputs.stability_note(dataclasses.replace(beyond, gains=dataclasses.replace(
+            beyond.gains, k1=beyond.gains.k1.at[0, 0].set(np.nextafter(float(beyond.gains.k1[0, 0]), 1e9)))), config)
+    monkeypatch.setattr(inputs, "compilation_cache_root", lambda: None)  # the compilation cache off
+    assert inputs.stability_cache_file(beyond, config) is None
+    monkeypatch.undo()
+    before = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)
+    try:
+        assert inputs.compilation_cache_root() is None
+    finally:
+        jax.config.update("jax_enable_compilation_cache", before)
+
+
 def test_report_and_command(paper, tmp_path):
     report = an.design_report(paper, qs.paper_config(), sigmas=[0])
     data = json.loads(report.to_json())

@@ -82,9 +82,62 @@ def print_warnings(notes) -> None:
 def stability_note(scenario, config) -> str | None:
     """The stability warning (:func:`quadswitch_jax.analysis.stability_warning`: ``config.dt`` beyond, or within
     20 % of, the largest stable control period predicted for a payload phase the schedule visits), printed;
-    returned (None when clear)."""
+    returned (None when clear). Its result is kept beside the compiled programs (:func:`stability_cache_file`),
+    so a command run again on the same inputs does not trace and linearise the loop again."""
+    import json
+
+    from quadswitch_jax import outdir
     from quadswitch_jax.analysis import stability_warning
 
-    message = stability_warning(scenario, config)
+    cached = stability_cache_file(scenario, config)
+    try:
+        message = json.loads(cached.read_text())["warning"] if cached is not None else None
+        found = cached is not None
+    except (OSError, ValueError, KeyError, TypeError):  # absent, or unreadable: computed afresh
+        found = False
+    if not found:
+        message = stability_warning(scenario, config)
+        if cached is not None:
+            try:
+                cached.parent.mkdir(parents=True, exist_ok=True)
+                outdir.write_json(cached, {"warning": message})
+            except OSError:  # a read-only cache: the warning is still printed
+                pass
     print_warnings([message] if message else [])
     return message
+
+
+def compilation_cache_root():
+    """JAX's persistent compilation cache directory in this process (``--compile-cache``, the environment, or
+    the test suite's), or None when it is off."""
+    import jax
+
+    root = jax.config.jax_compilation_cache_dir
+    return Path(root) if jax.config.jax_enable_compilation_cache and root else None
+
+
+def stability_cache_file(scenario, config):
+    """Where the stability warning of (scenario, config) is kept: ``<compilation cache>/stability_warnings/<key>.json``,
+    the key a SHA-256 of the package's source, the JAX and NumPy versions, the float width, the backend and every
+    parameter and config field (:func:`~quadswitch_jax.sim.scenario_files.scenario_to_dict`, exact floats); None
+    when JAX's persistent compilation cache is off (``--compile-cache off``): then nothing is kept."""
+    import hashlib
+    import json
+
+    import jax
+
+    from quadswitch_jax import outdir
+    from quadswitch_jax.sim import scenario_files
+    from quadswitch_jax.sim.provenance import versions
+
+    root = compilation_cache_root()
+    if root is None:
+        return None
+    package = Path(__file__).resolve().parents[1]
+    source = hashlib.sha256()
+    for path in sorted(package.rglob("*.py")):
+        source.update(path.relative_to(package).as_posix().encode() + b"\0" + path.read_bytes())
+    key = json.dumps({"source": source.hexdigest(), "versions": versions(), "x64": bool(jax.config.jax_enable_x64),
+                      "backend": jax.default_backend(),
+                      "inputs": outdir.jsonable(scenario_files.scenario_to_dict(scenario, config))}, sort_keys=True)
+    return root / "stability_warnings" / f"{hashlib.sha256(key.encode()).hexdigest()}.json"

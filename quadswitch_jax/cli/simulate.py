@@ -65,7 +65,6 @@ def _simulate_into(out: Path, args, argv, scenario, config, notes, adt) -> dict:
     import numpy as np
 
     import quadswitch_jax as qs
-    from quadswitch_jax import plotting
     from quadswitch_jax.sim import scenario_files
     from quadswitch_jax.sim.provenance import provenance
 
@@ -115,6 +114,8 @@ def _simulate_into(out: Path, args, argv, scenario, config, notes, adt) -> dict:
     with outdir.atomic_path(out / "trajectory.npz") as tmp:
         scenario_files.save_trajectory(tmp, result.trajectory)
     if not args.no_plots:
+        from quadswitch_jax import plotting  # Matplotlib only when figures are asked for
+
         plotting.save_paper_figures(result.trajectory, scenario.disturbance, out, config.metrics_start)
     r, mx = summary["rms_error"], summary["max_abs_error"]
     print(f"ADT threshold (10): {summary['adt_threshold_s']:.4f} s (paper prints {PAPER_ADT_S}); schedule ADT "
