@@ -279,6 +279,18 @@ def jsonable(obj, *, infinity_as_null: bool = False):
     return obj
 
 
+def from_json(obj):
+    """The inverse of :func:`jsonable` for what it turns into strings: ``"inf"`` and ``"-inf"`` back to floats,
+    anywhere in a JSON value (no parameter of the package takes those strings as text)."""
+    if isinstance(obj, str) and obj in ("inf", "-inf"):
+        return float(obj)
+    if isinstance(obj, dict):
+        return {k: from_json(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [from_json(v) for v in obj]
+    return obj
+
+
 def write_json(path, obj, **options) -> None:
     """Write :func:`jsonable` of ``obj`` to ``path`` atomically, indented by one space (``options``: those of
     :func:`jsonable`)."""

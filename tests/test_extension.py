@@ -86,6 +86,10 @@ def test_every_command_accepts_the_toy_controller_and_plant(tmp_path):
     cols = np.load(tmp_path / "mc" / "metrics.npz")
     assert np.all((cols["toy.kp[0]"] >= 80.0) & (cols["toy.kp[0]"] <= 120.0)) and np.unique(cols["toy.kp[0]"]).size == 6
     assert not cols["diverged"].any()
+    # the controller reads the sampled gain: only kp_z varies, and with it each variant's height error (a stiffer
+    # z loop tracks the moving reference more closely: the RMS e_z falls as kp_z rises)
+    order = np.argsort(cols["toy.kp[0]"])
+    assert np.all(np.diff(cols["rms_e_z_m"][order]) < 0), cols["rms_e_z_m"][order]
 
     code, _, err = cli_run("tune", *opts, "--t-final", "3", "--dt", "2e-3", "--transient", "0.5", "--steps", "2",
                            "--n-train", "4", "--n-val", "4", "--n-test", "4", "--batch-size", "2", "--eval-every", "1",
@@ -95,11 +99,18 @@ def test_every_command_accepts_the_toy_controller_and_plant(tmp_path):
     gains = json.loads((tmp_path / "tune" / "tuned_gains.json").read_text())
     assert gains["controller"] == "toy" and set(gains["toy"]) == {"kp", "kd", "ki"}
     assert gains["tune"]["leaves"] == ["kp", "kd"]
-    code, _, err = cli_run("simulate", *opts, "--gains", str(tmp_path / "tune" / "tuned_gains.json"), "--t-final", "2",
-                           "--no-plots", "--out", str(tmp_path / "again"))
-    assert code == 0, err
-    again = json.loads((tmp_path / "again" / "summary.json").read_text())["provenance"]["scenario"]["toy"]
-    np.testing.assert_allclose(again["kp"], gains["toy"]["kp"], rtol=1e-12)
+    history = json.loads((tmp_path / "tune" / "history.json").read_text())["history"]
+    assert all(r["grad_norm"] > 0 for r in history if "grad_norm" in r) and any("grad_norm" in r for r in history)
+    hand = tmp_path / "hand.json"  # a gains file of the toy's group, as the tuner writes one, with distinct values
+    hand.write_text(json.dumps({"controller": "toy", "toy": {"kp": [70.0, 90.0, 95.0, 99.0], "ki": 12.5}}))
+    for name, path in (("tuned", tmp_path / "tune" / "tuned_gains.json"), ("hand", hand)):
+        code, _, err = cli_run("simulate", *opts, "--gains", str(path), "--t-final", "2", "--no-plots",
+                               "--out", str(tmp_path / name))
+        assert code == 0, err
+        read = json.loads((tmp_path / name / "summary.json").read_text())["provenance"]["scenario"]["toy"]
+        want = gains["toy"] if name == "tuned" else {"kp": [70.0, 90.0, 95.0, 99.0], "kd": [40.0] * 4, "ki": 12.5}
+        for leaf in ("kp", "kd", "ki"):
+            np.testing.assert_allclose(read[leaf], want[leaf], rtol=1e-12)
     code, _, err = cli_run("tune", *opts, "--leaves", "k1", "--out", str(tmp_path / "bad"))
     assert code == 2 and "('kp', 'kd', 'ki')" in err and not (tmp_path / "bad").exists()
 
@@ -131,10 +142,36 @@ def test_the_group_is_validated_and_refused_where_unknown():
         qs.validate(stray, config)
 
 
-def test_continuous_timing_needs_the_controllers_rates():
-    """``SimConfig.timing = "continuous"`` evaluates ``Controller.rates`` in every stage: the toy has none."""
-    scn = with_controller_group(qs.paper_scenario(), "toy")
-    with pytest.raises(ValueError, match=r"timing='continuous' supports only controller in \('switched_adaptive', "
-                                         r"'single_mode_adaptive'\)"):
-        qs.validate(scn, qs.paper_config(t_final=1.0, controller="toy", timing="continuous"))
-    assert toy_controller.TOY.rates is None and CONTROLLERS["switched_adaptive"].rates is not None
+def test_continuous_timing_runs_the_toys_rates_and_needs_them():
+    """``SimConfig.timing = "continuous"`` evaluates ``Controller.rates`` in every RK4 stage: the toy's agrees with
+    its zero-order hold at a 10x finer step (both approach the continuous-time loop); a record without rates is
+    refused naming why."""
+    scn = unknown_payload(2)
+    cont = qs.simulate(scn, qs.paper_config(t_final=3.0, controller="toy", timing="continuous", integrator="rk4"))
+    held = qs.simulate(scn, qs.paper_config(t_final=3.0, dt=1e-4, controller="toy"))
+    np.testing.assert_allclose(float(cont.final.controller.integral_z), float(held.final.controller.integral_z), rtol=2e-3)
+    np.testing.assert_allclose(np.asarray(cont.final.plant.velocity), np.asarray(held.final.plant.velocity), atol=1e-4)
+    CONTROLLERS.register("toy_held", toy_controller.TOY._replace(name="toy_held", rates=None))
+    try:
+        with pytest.raises(ValueError, match=r"timing='continuous' supports only controller in \('switched_adaptive', "
+                                             r"'single_mode_adaptive', 'toy'\) \(the controllers whose record gives"):
+            qs.validate(scn, qs.paper_config(t_final=1.0, controller="toy_held", timing="continuous"))
+    finally:
+        CONTROLLERS.unregister("toy_held")
+
+
+def test_a_group_is_checked_even_when_another_controller_runs_and_the_tuner_needs_it_in_base():
+    """An unread group must still hold valid values (as the baselines' does); the tuner's replacement needs
+    the group in the base scenario's tree and says so."""
+    from quadswitch_jax.tune.reparam import to_unconstrained, with_tuned
+
+    bad = with_parameter_group(qs.paper_scenario(), "toy", toy_controller.ToyGains(kd=-jnp.ones(4)))
+    with pytest.raises(ValueError, match=r"toy\.kd"):
+        qs.validate(bad, qs.paper_config(t_final=1.0))  # the paper's controller, the toy's group invalid
+    paper = qs.paper_scenario()
+    params = to_unconstrained(toy_controller.ToyGains(), ("kp",))
+    with pytest.raises(ValueError, match="does not hold the 'toy' group"):
+        with_tuned(params, paper, paper, "toy")
+    held = with_controller_group(paper, "toy")
+    variants, tuned = with_tuned(params, held, held, "toy")
+    np.testing.assert_allclose(np.asarray(parameter_group(variants, "toy").kp), 100.0, rtol=1e-12)  # exp(log 100)

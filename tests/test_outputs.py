@@ -281,3 +281,27 @@ def test_jsonable_writes_strict_json_of_every_kind_the_package_records(tmp_path)
     text = (tmp_path / "x.json").read_text()
     assert json.loads(text) == expected and "NaN" not in text and "Infinity" not in text
     assert text == json.dumps(expected, indent=1)  # the same text as json.dumps of plain values
+
+
+def test_files_with_an_infinite_value_read_back_through_the_packages_readers(tmp_path):
+    """What ``write_json`` writes as ``"inf"`` (strict JSON) the package reads back as the number: a scenario
+    file, and a sweep's manifest with ``divergence_bound = inf`` resumed and turned back into its inputs (the
+    path of ``quadswitch merge`` and of a distributed sweep)."""
+    import dataclasses
+
+    from quadswitch_jax.sim import scenario_files
+    from quadswitch_jax.sweep import shards
+
+    config = dataclasses.replace(CONFIG, divergence_bound=float("inf"))
+    outdir.write_json(tmp_path / "scenario.json", scenario_files.scenario_to_dict(qs.paper_scenario(), config))
+    assert '"divergence_bound": "inf"' in (tmp_path / "scenario.json").read_text()
+    _, loaded = scenario_files.load_scenario(tmp_path / "scenario.json")
+    assert loaded == config
+    out = tmp_path / "sweep"
+    first = sw.run_sweep(SPEC, 4, SEED, config, chunk_size=WIDTH, block_width=WIDTH, out=out, progress=False)
+    again = sw.run_sweep(SPEC, 4, SEED, config, chunk_size=WIDTH, block_width=WIDTH, out=out, resume=True, progress=False)
+    assert all(np.array_equal(first.columns[k], again.columns[k], equal_nan=True) for k in first.columns)
+    manifest = outdir.from_json(json.loads((out / sw.MANIFEST).read_text()))
+    spec, seed, n, recorded, _ = shards.sweep_inputs(manifest)
+    assert recorded.divergence_bound == float("inf") and (seed, n) == (SEED, 4)
+    assert recorded == dataclasses.replace(config, save_every=recorded.save_every)  # a sweep saves no trajectory

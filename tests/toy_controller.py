@@ -50,6 +50,12 @@ def _step(state: ToyState, m: Measurement, scenario, derived, sigma, dt):
     return ControlOutput(tau, zero, zero, xi_norm(m.error, m.error_rate)), ToyState(state.integral_z + m.error[0] * dt)
 
 
+def _rates(state: ToyState, m: Measurement, scenario, derived, sigma):
+    """The law at this instant and d/dt of its state (the integral's rate is e_z): the continuous timing."""
+    out, _ = _step(state, m, scenario, derived, sigma, 0.0)
+    return out, ToyState(m.error[0])
+
+
 def _static_error(scenario, plant_mode, controller_mode):
     del plant_mode, controller_mode
     return jnp.zeros((), jnp.asarray(scenario.vehicle.mass).dtype)
@@ -64,4 +70,5 @@ def _validate(scenario, config):
 
 
 TOY = Controller("toy", _init, _step, True, _static_error, gains_group="toy", adaptive=False, feeds_back_accel=False,
-                 validate=_validate, tunable=("kp", "kd", "ki"), tuned_by_default=("kp", "kd"), gains_type=ToyGains)
+                 validate=_validate, tunable=("kp", "kd", "ki"), tuned_by_default=("kp", "kd"), gains_type=ToyGains,
+                 rates=_rates)

@@ -82,7 +82,7 @@ def analyze_main(args, argv) -> dict:
     data["provenance"] = provenance(argv, scenario=scenario_files.scenario_to_dict(scenario, config))
     markdown = report.to_markdown()
     with outdir.claim(out, ANALYZE_OUTPUTS, overwrite=args.overwrite, resumable=False):  # refused inputs write nothing
-        outdir.write_json(out / "report.json", data)
+        outdir.write_json(out / "report.json", data, infinity_as_null=True)
         outdir.write_text(out / "report.md", markdown)
         figures = [] if args.no_plots else save_figures(report, out)
     print(markdown)

@@ -148,7 +148,6 @@ def tune_main(args, argv) -> dict:
     out = vacant_out(args.out, "tune-%Y%m%d-%H%M%S", overwrite=args.overwrite, resume=args.resume, marker=CHECKPOINT)
     start_jax(args.x64, args.host_devices)
 
-    import quadswitch_jax as qs
     from quadswitch_jax import sweep
 
     settings = _settings(args)  # every input checked before any work
@@ -160,24 +159,15 @@ def tune_main(args, argv) -> dict:
             raise ValueError(f"--pareto needs a held-out verdict per point: --n-test must be >= 1; got {settings.n_test}")
     base, config = load_model(args, {"t_final": args.t_final, "dt": args.dt, "metrics_start": args.transient})
     spec = sweep.load_spec(args.spec) if args.spec is not None else None
-    qs.validate(base, config, notes=[])  # non-physical inertias (the paper's) are accepted: the verdict keeps them
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
-        from quadswitch_jax.tune.pools import check_pools
-        from quadswitch_jax.tune.reparam import check_leaves, tunable_leaves
+    from quadswitch_jax.tune import check_tune_inputs
 
-        allowed = tunable_leaves(config.controller)  # a controller with nothing to tune refused here
-        if settings.leaves is not None:  # a typo refused before the pools are drawn
-            check_leaves(settings.leaves, allowed)
-        checked = sweep.validate_spec(sweep.spec_from_dict(sweep.DEFAULT_SPEC) if spec is None else spec, base, config, probe=0)
-        check_pools(checked, base, config, settings)  # every variant of the pools, before any compile
-
-    stability_note(base, config)  # the starting gains
+    checked = check_tune_inputs(base, config, settings, spec)  # every variant of the pools, before any compile
+    stability_note(checked.base, config)  # the starting gains
     with outdir.claim(out, TUNE_OUTPUTS, overwrite=args.overwrite, resume=args.resume, marker=CHECKPOINT):
         if args.resume:
             _check_checkpoint(out)
         try:
-            return _tune_into(args, argv, base, config, settings, spec, out)
+            return _tune_into(args, argv, base, config, settings, spec, out, checked)
         except KeyboardInterrupt:
             raise outdir.Interrupted(_interrupted(args, out)) from None
 
@@ -217,7 +207,7 @@ def _interrupted(args, out: Path) -> str:
     return f"interrupted: the checkpoint at step {step} is kept in {out}; rerun the same command with --resume to continue"
 
 
-def _tune_into(args, argv, base, config, settings, spec, out: Path) -> dict:
+def _tune_into(args, argv, base, config, settings, spec, out: Path, checked=None) -> dict:
     import jax
 
     import quadswitch_jax as qs
@@ -236,7 +226,7 @@ def _tune_into(args, argv, base, config, settings, spec, out: Path) -> dict:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", qs.PhysicalPlausibilityWarning)
         result = tune.tune(base, config, settings, spec=spec, out_dir=out, resume=args.resume, progress=not args.quiet,
-                           step_check=not args.no_step_check, plots=not args.no_plots)
+                           step_check=not args.no_step_check, plots=not args.no_plots, checked=checked)
     wall = time.perf_counter() - t0
     summary = result.summary()
     summary["wall_time_s"] = wall

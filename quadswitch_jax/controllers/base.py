@@ -61,7 +61,7 @@ class Controller(NamedTuple):
         gains_group: the parameter group that holds its design: a ``Scenario`` field (``"gains"``:
             :class:`GainParams` of the paper's law; ``"baseline"``: :class:`BaselineGains`), or the name of
             a group of its own, kept in ``Scenario.custom`` (then ``gains_type`` is set).
-        adaptive: True when it runs the adaptive laws (9) (its gains are what the tuner tunes).
+        adaptive: True when it runs the adaptive laws (9) (it then has the adaptive states ``scenario.adaptive_init``).
         feeds_back_accel: True when it reads the measured q'' (Remark 4); the baselines do not.
         validate: ``(scenario, config) -> None``, raises ``ValueError`` for parameters it cannot run with
             (checks beyond the core's; called by :func:`quadswitch_jax.sim.validation.validate_options`).

@@ -220,7 +220,7 @@ def parameter_group(scenario: Scenario, name: str):
     groups = custom_groups()
     if name not in groups:
         raise ValueError(f"unknown parameter group {name!r}; known: {list(PARAMETER_GROUPS) + list(groups)}")
-    return groups[name]()
+    return as_dtype(groups[name](), jnp.asarray(scenario.vehicle.mass).dtype)  # the scenario's float width
 
 
 def with_controller_group(scenario: Scenario, controller: str) -> Scenario:
@@ -261,8 +261,9 @@ class SimConfig:
             1e-8 m on z (below float32 rounding) and 4e-4 deg on attitude (6x below what the 1 kHz
             sampling itself changes); see docs/step_study.md.
         timing: ``"zoh"`` -- controller and adaptive-law rates evaluated once per step from the
-            sampled state and held (a digital controller); ``"continuous"`` -- controller and
-            adaptive laws evaluated in every integrator stage (the paper's continuous-time reading).
+            sampled state and held (a digital controller); ``"continuous"`` -- the controller's law and
+            its state's rates (``Controller.rates``: the adaptive laws have them) evaluated in every
+            integrator stage (the paper's continuous-time reading).
         accel: how q'' of (8), (9b), (9c) is measured: ``"previous_step"`` -- the plant's q'' at the
             end of the previous step (breaks the algebraic loop causally); ``"none"`` -- q'' = 0
             (the theta_3 term is then inert).

@@ -190,6 +190,7 @@ def apply_overrides(scenario: Scenario, config: SimConfig, overrides: dict) -> t
     """Apply a (possibly partial) JSON-style dict to a scenario and config; unknown names and values of
     the wrong type raise ``ValueError`` naming the parameter."""
     groups = PARAMETER_GROUPS + tuple(custom_groups())  # the built-in groups and registered controllers' own
+    overrides = outdir.from_json(overrides)  # e.g. a manifest's config with divergence_bound "inf"
     if not isinstance(overrides, dict):
         raise ValueError(f"a scenario must be a JSON object of sections ({', '.join(groups + SCHEDULES)}, config); "
                          f"got {describe(overrides)}")
@@ -253,7 +254,7 @@ def load_json(path, what: str = "JSON file"):
     except UnicodeDecodeError:
         raise ValueError(f"{what} {path} is not a UTF-8 text file (binary data?); it must hold JSON") from None
     try:
-        return json.loads(text)
+        return outdir.from_json(json.loads(text))  # "inf" as the package writes it (outdir.jsonable) is a number
     except json.JSONDecodeError as err:
         raise ValueError(f"{what} {path} is not valid JSON: {err}") from None
     except RecursionError:
@@ -280,7 +281,7 @@ def load_gains(path, base: GainParams) -> GainParams:
 
 
 def gains_file_groups(path) -> tuple[str, ...]:
-    """The groups of :data:`GAINS_GROUPS` a gains file holds (a file of bare fields holds ``gains``)."""
+    """The groups of :func:`gains_groups` a gains file holds (a file of bare fields holds ``gains``)."""
     data = load_json(path, "gains file")
     if not isinstance(data, dict):
         raise ValueError(f"gains file {path} must hold a JSON object; got {describe(data)}")
@@ -289,7 +290,7 @@ def gains_file_groups(path) -> tuple[str, ...]:
 
 
 def apply_gains_file(scenario: Scenario, path) -> Scenario:
-    """``scenario`` with every group a gains file holds (``gains`` and/or ``baseline``) overridden."""
+    """``scenario`` with every group a gains file holds (``gains``, ``baseline``, a controller's own) overridden."""
     data = load_json(path, "gains file")
     groups = gains_file_groups(path)
     for g in groups:

@@ -152,8 +152,10 @@ def validate_config(config: SimConfig) -> None:
                  "sensors": ("ideal",), "accel_delay": (0,), "lateral": (False,)}
         for name, allowed in plain.items():
             if getattr(config, name) not in allowed:
-                raise ValueError(f"SimConfig.timing='continuous' supports only {name} in {allowed} "
-                                 f"(the realism options are sampled-data models); got {getattr(config, name)!r}")
+                why = ("the controllers whose record gives its law's continuous-time rates, Controller.rates"
+                       if name == "controller" else "the realism options are sampled-data models")
+                raise ValueError(f"SimConfig.timing='continuous' supports only {name} in {allowed} ({why}); "
+                                 f"got {getattr(config, name)!r}")
     if not config.divergence_bound > 0:  # NaN refused; inf allowed (never flag divergence by size)
         raise ValueError(f"SimConfig.divergence_bound must be > 0; got {config.divergence_bound!r}")
     if not (math.isfinite(config.metrics_start) and config.metrics_start >= 0):
@@ -215,7 +217,7 @@ def check_structure(scenario: Scenario, *, batched: bool = False) -> tuple[int, 
         expected = [name for (g, name) in template if g == group]
         if fields != expected:
             raise ValueError(f"scenario.{group} must be a {type(getattr(_paper(), group)).__name__}; got {obj!r:.80}")
-        leaves += [(getattr(obj, name), f"{group}.{name}", template[group, name]) for name in fields]
+        leaves += [(getattr(obj, name), f"{group}.{name}", template[group, name], "the paper's") for name in fields]
     own = custom_groups()  # registered controllers' own groups: each leaf against its type's default
     if not isinstance(scenario.custom, dict):
         raise ValueError(f"scenario.custom must be a dict {{group name: parameters}}; got {scenario.custom!r:.80}")
@@ -229,9 +231,10 @@ def check_structure(scenario: Scenario, *, batched: bool = False) -> tuple[int, 
         for f in dataclasses.fields(obj):
             a = np.asarray(getattr(default, f.name))
             leaves.append((getattr(obj, f.name), f"{group}.{f.name}",
-                           (a.ndim, "i" if np.issubdtype(a.dtype, np.integer) else "f", a.shape)))
+                           (a.ndim, "i" if np.issubdtype(a.dtype, np.integer) else "f", a.shape),
+                           f"{own[group].__name__}'s default"))
     batch, where = (), None
-    for value, path, (ndim, kind, shape) in leaves:
+    for value, path, (ndim, kind, shape), reference in leaves:
         if _is_tracer(value):
             continue
         if value is None:
@@ -246,11 +249,11 @@ def check_structure(scenario: Scenario, *, batched: bool = False) -> tuple[int, 
         if kind == "i" and not np.issubdtype(a.dtype, np.integer):
             raise ValueError(f"{path} must be integers; got dtype {a.dtype}")
         if a.ndim < ndim:
-            raise ValueError(f"{path} must have {ndim} dimension(s) (the paper's has shape {shape}); got shape {a.shape}")
+            raise ValueError(f"{path} must have {ndim} dimension(s) ({reference} has shape {shape}); got shape {a.shape}")
         lead = a.shape[:a.ndim - ndim]
         if lead and not batched:
-            raise ValueError(f"{path} has shape {a.shape}, but one scenario's {path} has {ndim} dimension(s) (the "
-                             f"paper's: shape {shape}); leading batch axes are for a batch of variants "
+            raise ValueError(f"{path} has shape {a.shape}, but one scenario's {path} has {ndim} dimension(s) "
+                             f"({reference}: shape {shape}); leading batch axes are for a batch of variants "
                              "(rollout_batch, sweeps), not for one run")
         if lead:
             if batch and lead != batch:
@@ -404,6 +407,10 @@ def validate_options(scenario: Scenario, config: SimConfig) -> None:
     controller.validate(scenario, config)
     if controller.gains_group != "baseline":  # unread by this controller, but its values must still be valid
         validate_baseline(scenario, config)
+    for group in scenario.custom:  # another controller's own group, unread by this one: valid values too
+        owner = next((c for c in (CONTROLLERS[n] for n in CONTROLLERS) if c.gains_group == group), None)
+        if owner is not None and owner is not controller:
+            owner.validate(scenario, config)
     if config.lateral:
         validate_lateral(scenario.lateral)
 

@@ -16,9 +16,9 @@ FORMAT_VERSION = 3  # 2: block width, chunk identity headers and checksums; 3: b
 
 
 def json_roundtrip(x):
-    """``x`` as it reads back from the package's JSON files (:func:`quadswitch_jax.outdir.jsonable`: tuples
-    become lists, +-inf strings, ...): what a manifest compares."""
-    return json.loads(json.dumps(outdir.jsonable(x)))
+    """``x`` as it reads back from JSON (tuples become lists, ...): what a manifest compares (a manifest file is
+    read back through :func:`quadswitch_jax.outdir.from_json`, so its ``"inf"`` is the float again)."""
+    return json.loads(json.dumps(x))
 
 
 IDENTITY_KEYS = ("spec", "seed", "n_variants", "config", "base_scenario", "dtype", "versions", "device_platform",

@@ -73,7 +73,8 @@ METRIC_NAMES = tuple(name for name, _, _ in METRIC_COLUMNS)
 
 def metric_names(*names: str) -> tuple[str, ...]:
     """``names``, each checked to be a column of :data:`METRIC_COLUMNS` (``ValueError`` naming the others):
-    how the tuner's objective, the verdict, the comparison table and the figures name the columns they read,
+    how the tuner's objective, the verdict and the figures name the columns they read (the comparison table
+    takes its headers from :data:`METRIC_COLUMNS` by name, which fails as early),
     so that a renamed or mistyped metric fails when their module is imported, not in a summary lookup."""
     unknown = [n for n in names if n not in METRIC_NAMES]
     if unknown:

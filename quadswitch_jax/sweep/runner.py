@@ -170,7 +170,7 @@ def check_resumable(out, spec: SweepSpec, n: int, seed: int, config: SimConfig, 
     if not mpath.exists():
         return
     try:
-        recorded = json.loads(mpath.read_text())
+        recorded = outdir.from_json(json.loads(mpath.read_text()))
     except (OSError, ValueError) as err:
         raise ValueError(f"cannot resume {out}: {mpath} is unreadable ({err})") from None
     platform_name = platform_name or jax.local_devices()[0].platform
@@ -318,7 +318,7 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
             raise ValueError(f"{out_dir} already holds a sweep ({MANIFEST}); pass resume=True (--resume) to continue it "
                              "or choose another output directory")
         try:
-            recorded = json.loads(mpath.read_text())
+            recorded = outdir.from_json(json.loads(mpath.read_text()))
         except (OSError, ValueError) as err:
             raise ValueError(f"cannot resume {out_dir}: {mpath} is unreadable ({err})") from None
         # its identity was checked by run_sweep (check_resumable) before anything compiled

@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from quadswitch_jax import outdir
 from quadswitch_jax.sweep.chunks import IDENTITY_KEYS, chunk_identity, identity_digest, json_roundtrip, read_chunk
 from quadswitch_jax.sweep.runner import (
     MANIFEST,
@@ -74,7 +75,7 @@ def list_shard_dirs(dirs) -> list[Path]:
 
 def _read_json(path: Path, what: str) -> dict | None:
     try:
-        value = json.loads(path.read_text())
+        value = outdir.from_json(json.loads(path.read_text()))  # "inf" as written (outdir.jsonable) is a float
     except FileNotFoundError:
         return None
     except (OSError, ValueError) as err:

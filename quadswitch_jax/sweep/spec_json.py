@@ -7,6 +7,7 @@ import dataclasses
 
 import numpy as np
 
+from quadswitch_jax import outdir
 from quadswitch_jax.sim.scenario_files import describe, json_array, json_bool, json_int, json_number, load_json
 from quadswitch_jax.sweep.distributions import KINDS
 from quadswitch_jax.sweep.spec import DEFAULT_SETTLE_BAND, Dist, Payload, PayloadModel, ScheduleSpec, SweepSpec, hashable
@@ -48,6 +49,7 @@ def _dist_to(d: Dist) -> dict:
 def spec_from_dict(data: dict) -> SweepSpec:
     """The :class:`SweepSpec` of a JSON-style dict (the format: :mod:`quadswitch_jax.sweep`, docs/sweeps.md); unknown keys and values of the wrong
     type (a string for a number, ``"false"`` for a boolean, 2.7 for an integer) raise ``ValueError``."""
+    data = outdir.from_json(data)  # "inf" as the package writes it is a number
     if not isinstance(data, dict):
         raise ValueError(f"a sweep spec must be a JSON object; got {describe(data)}")
     unknown = set(data) - {"params", "payload", "schedule", "settle_band"}

@@ -57,8 +57,10 @@ from quadswitch_jax.tune.tracking_cost import (
 )
 from quadswitch_jax.tune.checkpoint import CHECKPOINT_NAME, StepCheck, step_size_check
 from quadswitch_jax.tune.loop import (
+    TuneInputs,
     TuneResult,
     TuneSettings,
+    check_tune_inputs,
     make_optimizer,
     settings_to_dict,
     tune,

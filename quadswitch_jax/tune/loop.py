@@ -9,6 +9,7 @@ import json
 import math
 import warnings
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -258,34 +259,22 @@ def _schedule_adt(base: Scenario, spec, config: SimConfig, chatter_bound: float)
     return schedule_average_dwell_time(base.plant_schedule, chatter_bound, config.t_final)
 
 
-def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSettings(), *, spec=None, out_dir=None,
-         resume: bool = False, progress: bool = True, step_check: bool = True, stop_after: int | None = None,
-         plots: bool = True, devices=None) -> TuneResult:
-    """Tune the gains of ``config.controller`` on the mission ``(base, config)`` over the variants of ``spec``.
+class TuneInputs(NamedTuple):
+    """What :func:`check_tune_inputs` found valid: the base scenario (holding the controller's own group), the
+    resolved spec, the tuned leaves and the realistic verdict's (scenario, config) (None: off)."""
 
-    Args:
-        base: the mission's scenario (its gains are the starting point and the verdict's baseline).
-        config: the mission's config as a user runs it (``quadswitch simulate`` / ``sweep``): horizon,
-            dt, transient window, model options. The tuner differentiates :func:`mission_config` of it.
-        settings: pools, optimiser, objective, guards.
-        spec: a :class:`~quadswitch_jax.sweep.SweepSpec` (default the sweep's: masses and inertias +-20 %).
-        out_dir: checkpoint (``checkpoint.npz``/``.json``) after every evaluation, the verdict's files.
-        resume: continue from ``out_dir``'s checkpoint (same settings and spec).
-        progress: progress bar on stderr.
-        step_check: re-check the chosen gains at dt vs dt/2 on validation variants.
-        stop_after: take at most this many optimiser steps in this call, checkpoint and return without a
-            verdict (a time-boxed job; ``resume=True`` continues it exactly).
-        plots: the verdict's figure.
-        devices: devices of the held-out sweeps (default all).
-    """
-    from quadswitch_jax.sweep import (
-        DEFAULT_SPEC,
-        check_variants,
-        run_sweep,
-        spec_from_dict,
-        spec_to_dict,
-        validate_spec,
-    )
+    base: Scenario
+    spec: object
+    leaves: tuple
+    realistic: tuple | None
+
+
+def check_tune_inputs(base: Scenario, config: SimConfig, settings: TuneSettings, spec=None) -> TuneInputs:
+    """Every check of a tuning run, before any work (``ValueError`` naming the setting or parameter): the
+    settings, the mission, the spec, the tuned leaves (the controller's ``tunable``; not sampled by the spec),
+    every variant of every pool and of the realistic verdict. ``quadswitch tune`` runs it before it claims
+    ``--out``, then passes the result to :func:`tune` (``checked=``)."""
+    from quadswitch_jax.sweep import DEFAULT_SPEC, check_variants, spec_from_dict, validate_spec
 
     s = settings
     s.validate()
@@ -302,7 +291,9 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     if sampled:
         raise ValueError(f"the spec samples {sampled}, which the tuner sets (tuned, or alpha following varrho/2 when "
                          "K1, K2 or Q are tuned); leave them out of the spec or of the tuned leaves")
-    check_pools(spec, base, config, s)  # every variant of every pool, before any work
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", PhysicalPlausibilityWarning)
+        check_pools(spec, base, config, s)  # every variant of every pool, before any work
     # the realistic verdict's (scenario, config); None: off, or tuned under realistic sensing and rotors already
     realistic = realistic_setup(base, config) if s.verdict_realism and s.n_test > 0 else None
     if realistic is not None:
@@ -312,6 +303,36 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
                            what="variants of the realistic verdict (sensors realistic, actuation rotors)")
         except ValueError as err:
             raise ValueError(f"{err} (TuneSettings.verdict_realism / --verdict-realism off skips that verdict)") from None
+    return TuneInputs(base, spec, leaves, realistic)
+
+
+def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSettings(), *, spec=None, out_dir=None,
+         resume: bool = False, progress: bool = True, step_check: bool = True, stop_after: int | None = None,
+         plots: bool = True, devices=None, checked: TuneInputs | None = None) -> TuneResult:
+    """Tune the gains of ``config.controller`` on the mission ``(base, config)`` over the variants of ``spec``.
+
+    Args:
+        base: the mission's scenario (its gains are the starting point and the verdict's baseline).
+        config: the mission's config as a user runs it (``quadswitch simulate`` / ``sweep``): horizon,
+            dt, transient window, model options. The tuner differentiates :func:`mission_config` of it.
+        settings: pools, optimiser, objective, guards.
+        spec: a :class:`~quadswitch_jax.sweep.SweepSpec` (default the sweep's: masses and inertias +-20 %).
+        out_dir: checkpoint (``checkpoint.npz``/``.json``) after every evaluation, the verdict's files.
+        resume: continue from ``out_dir``'s checkpoint (same settings and spec).
+        progress: progress bar on stderr.
+        step_check: re-check the chosen gains at dt vs dt/2 on validation variants.
+        stop_after: take at most this many optimiser steps in this call, checkpoint and return without a
+            verdict (a time-boxed job; ``resume=True`` continues it exactly).
+        plots: the verdict's figure.
+        devices: devices of the held-out sweeps (default all).
+        checked: the :func:`check_tune_inputs` of these same arguments, already run (None: run here).
+    """
+    from quadswitch_jax.sweep import run_sweep, spec_to_dict
+
+    s = settings
+    base, spec, leaves, realistic = checked if checked is not None else check_tune_inputs(base, config, s, spec)
+    controller = CONTROLLERS[config.controller]
+    group = controller.gains_group
     train_cfg = mission_config(config, s.weights)
     schedule_adt = _schedule_adt(base, spec, config, s.chatter_bound)
     switched = controller.switched and group == "gains"

@@ -66,10 +66,10 @@ the verdict (the failure rate is guarded too, separately)."""
 GUARD_FLOORS = {"rms_e_phi_rad": math.radians(1e-3), "rms_e_theta_rad": math.radians(1e-3),
                 "rms_e_psi_rad": math.radians(1e-3), "max_e_att_rad": math.radians(1e-3),
                 "rms_e_z_m": 1e-5, "max_e_z_m": 1e-5}
-metric_names(*GUARD_FLOORS)
 """Absolute floor of each metric (1e-3 deg on the angles, 10 um on z): a guard allows a rise below it,
 and the objective's ratios divide by at least it (a metric the base gains leave at float noise would
 otherwise turn noise into huge ratios)."""
+metric_names(*GUARD_FLOORS)  # every floored metric is a sweep column
 
 METRIC_FLOORS = tuple(GUARD_FLOORS.get(name, 1e-12) for name in OBJECTIVE_METRICS)
 
@@ -243,7 +243,8 @@ class MissionLoss:
 
     Attributes:
         weights: the objective's weights.
-        group: the Scenario field the tuned leaves belong to (``"gains"`` or ``"baseline"``).
+        group: the parameter group the tuned leaves belong to (``Controller.gains_group``: ``"gains"``,
+            ``"baseline"`` or a controller's own).
         risk, cvar_fraction: the batch aggregate (:func:`quadswitch_jax.tune.tracking_cost.aggregate`).
         adt_limit: the ADT penalty acts once vartheta* of (10) exceeds this (s; inf: no penalty, as for
             a controller that does not switch).

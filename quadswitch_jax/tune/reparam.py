@@ -13,7 +13,7 @@ from quadswitch_jax.controllers.baselines import TUNABLE as BASELINE_TUNABLE
 from quadswitch_jax.controllers.switched import TUNABLE
 from quadswitch_jax.controllers.switched import TUNED_BY_DEFAULT as DEFAULT_LEAVES
 from quadswitch_jax.core.linalg import lyapunov_bounds
-from quadswitch_jax.sim.params import GainParams, parameter_group, with_parameter_group
+from quadswitch_jax.sim.params import PARAMETER_GROUPS, GainParams, parameter_group, with_parameter_group
 
 __all__ = ["ALPHA_FLOOR", "BASELINE_TUNABLE", "DEFAULT_LEAVES", "TUNABLE", "check_leaves", "default_leaves",
            "to_gains", "to_unconstrained", "tunable_leaves", "with_tuned"]
@@ -102,6 +102,9 @@ def to_gains(params: dict, base):
 def with_tuned(params: dict, variants, base, group: str):
     """``variants`` with the tuned leaves (free parameters ``params``) of ``group`` replaced, and the tuned
     gains; alpha is replaced too when K1, K2 or Q move (it follows varrho/2, see :func:`to_gains`)."""
+    if group not in PARAMETER_GROUPS and group not in base.custom:  # else the variants' tree would outgrow base's
+        raise ValueError(f"the base scenario does not hold the {group!r} group the tuner replaces; pass "
+                         f"with_controller_group(base, <its controller>) (tune() does)")
     current = parameter_group(base, group)
     tuned = to_gains(params, current)
     names = set(params) | ({"alpha"} if group == "gains" and {"k1", "k2", "q"} & set(params) else set())

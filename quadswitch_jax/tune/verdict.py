@@ -34,8 +34,8 @@ DEFAULT_GUARDS = mission.DEFAULT_GUARDED
 
 REPORTED = metric_names("rms_e_z_m", "max_e_z_m", "rms_e_phi_rad", "rms_e_theta_rad", "rms_e_psi_rad", "max_e_att_rad",
                         "max_thrust_N", "max_thrust_settled_N", "effort_T_N2s", "effort_tau_psi_N2m2s")
-SATURATION, SETTLED_THRUST = metric_names("saturation_fraction", "max_thrust_settled_N")
 """Metrics in the verdict's table (the guarded ones, height tracking, peak thrust and effort)."""
+SATURATION, SETTLED_THRUST = metric_names("saturation_fraction", "max_thrust_settled_N")
 
 
 def reported_metrics(actuation: str) -> tuple[str, ...]:
