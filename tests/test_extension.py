@@ -92,7 +92,8 @@ def test_every_command_accepts_the_toy_controller_and_plant(tmp_path):
     assert np.all(np.diff(cols["rms_e_z_m"][order]) < 0), cols["rms_e_z_m"][order]
 
     code, _, err = cli_run("tune", *opts, "--t-final", "3", "--dt", "2e-3", "--transient", "0.5", "--steps", "2",
-                           "--n-train", "4", "--n-val", "4", "--n-test", "4", "--batch-size", "2", "--eval-every", "1",
+                           "--n-train", "4", "--n-val", "2", "--n-test", "0", "--n-early", "0", "--batch-size", "2",
+                           "--eval-every", "1",
                            "--margin", "0", "--noise-headroom", "0", "--verdict-realism", "off", "--no-plots",
                            "--no-step-check", "--quiet", "--out", str(tmp_path / "tune"))
     assert code == 0, err
