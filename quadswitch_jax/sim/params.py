@@ -203,11 +203,16 @@ PARAMETER_GROUPS = tuple(f.name for f in dataclasses.fields(Scenario) if f.name 
 
 
 def custom_groups() -> dict:
-    """``{group name: its pytree dataclass}`` of the registered controllers that keep their design in a group
-    of their own (``Controller.gains_type``; ``Scenario.custom``)."""
+    """``{group name: the Controller record that owns it}`` of the registered controllers that keep their design
+    in a group of their own (``Controller.gains_type``; ``Scenario.custom``)."""
     from quadswitch_jax.registry import CONTROLLERS
 
-    return {c.gains_group: c.gains_type for c in (CONTROLLERS[name] for name in CONTROLLERS) if c.gains_type is not None}
+    owners = {}
+    for name in CONTROLLERS:
+        c = CONTROLLERS[name]
+        if c.gains_type is not None:
+            owners.setdefault(c.gains_group, c)
+    return owners
 
 
 def parameter_group(scenario: Scenario, name: str):
@@ -220,7 +225,7 @@ def parameter_group(scenario: Scenario, name: str):
     groups = custom_groups()
     if name not in groups:
         raise ValueError(f"unknown parameter group {name!r}; known: {list(PARAMETER_GROUPS) + list(groups)}")
-    return as_dtype(groups[name](), jnp.asarray(scenario.vehicle.mass).dtype)  # the scenario's float width
+    return as_dtype(groups[name].gains_type(), jnp.asarray(scenario.vehicle.mass).dtype)  # the scenario's float width
 
 
 def with_controller_group(scenario: Scenario, controller: str) -> Scenario:

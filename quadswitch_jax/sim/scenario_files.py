@@ -197,10 +197,10 @@ def apply_overrides(scenario: Scenario, config: SimConfig, overrides: dict) -> t
     unknown = set(overrides) - set(groups) - set(SCHEDULES) - {"config"}
     if unknown:
         raise ValueError(f"unknown scenario section(s) {sorted(unknown)}; known: {list(groups + SCHEDULES) + ['config']}")
-    for g in groups[len(PARAMETER_GROUPS):]:
+    for g in groups:
         if g in overrides:
             scenario = with_parameter_group(scenario, g, _override_group(parameter_group(scenario, g), overrides[g], g))
-    changes = {g: _override_group(getattr(scenario, g), overrides[g], g) for g in PARAMETER_GROUPS if g in overrides}
+    changes = {}
     if "plant_schedule" in overrides:
         changes["plant_schedule"] = _schedule_from(overrides["plant_schedule"], "plant_schedule")
         changes["controller_schedule"] = changes["plant_schedule"]

@@ -225,14 +225,14 @@ def check_structure(scenario: Scenario, *, batched: bool = False) -> tuple[int, 
         if group not in own:
             raise ValueError(f"scenario.custom[{group!r}]: no registered controller reads a group {group!r}; "
                              f"known: {sorted(own)}")
-        if type(obj) is not own[group]:
-            raise ValueError(f"scenario.custom[{group!r}] must be a {own[group].__name__}; got {obj!r:.80}")
-        default = own[group]()
+        kind = own[group].gains_type
+        if type(obj) is not kind:
+            raise ValueError(f"scenario.custom[{group!r}] must be a {kind.__name__}; got {obj!r:.80}")
+        default = kind()
         for f in dataclasses.fields(obj):
             a = np.asarray(getattr(default, f.name))
-            leaves.append((getattr(obj, f.name), f"{group}.{f.name}",
-                           (a.ndim, "i" if np.issubdtype(a.dtype, np.integer) else "f", a.shape),
-                           f"{own[group].__name__}'s default"))
+            code = "i" if np.issubdtype(a.dtype, np.integer) else "f"
+            leaves.append((getattr(obj, f.name), f"{group}.{f.name}", (a.ndim, code, a.shape), f"{kind.__name__}'s default"))
     batch, where = (), None
     for value, path, (ndim, kind, shape), reference in leaves:
         if _is_tracer(value):
@@ -407,10 +407,10 @@ def validate_options(scenario: Scenario, config: SimConfig) -> None:
     controller.validate(scenario, config)
     if controller.gains_group != "baseline":  # unread by this controller, but its values must still be valid
         validate_baseline(scenario, config)
+    owners = custom_groups()
     for group in scenario.custom:  # another controller's own group, unread by this one: valid values too
-        owner = next((c for c in (CONTROLLERS[n] for n in CONTROLLERS) if c.gains_group == group), None)
-        if owner is not None and owner is not controller:
-            owner.validate(scenario, config)
+        if group in owners and group != controller.gains_group:
+            owners[group].validate(scenario, config)
     if config.lateral:
         validate_lateral(scenario.lateral)
 

@@ -386,7 +386,7 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
         "chunk_size_source": "explicit, rounded up to a multiple of block_width x devices" if chunk_size is not None
         else "one block per device", "block_width_source": width_source, "n_chunks": n_chunks,
         "devices": [str(d) for d in devices], "process_count": jax.process_count(),
-        **sweep_description(spec, config, base, width), "block_layout": layout, "provenance": sweep_provenance(manifest),
+        **sweep_description(spec, config, base, width), "block_layout": layout, "provenance": provenance(**manifest),  # the command line: the CLI's to fill in
     })
     return SweepResult(columns, arrays, summary)
 
@@ -415,7 +415,4 @@ def sweep_description(spec: SweepSpec, config: SimConfig, base: Scenario, block_
     }
 
 
-def sweep_provenance(manifest: dict) -> dict:
-    """``summary["provenance"]``: :func:`~quadswitch_jax.sim.provenance.provenance` with the manifest's inputs
-    (the command line is the CLI's to fill in)."""
-    return provenance(**manifest)
+

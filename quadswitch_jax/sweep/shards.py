@@ -22,6 +22,7 @@ import json
 from pathlib import Path
 
 from quadswitch_jax import outdir
+from quadswitch_jax.sim.provenance import provenance
 from quadswitch_jax.sweep.chunks import IDENTITY_KEYS, chunk_identity, identity_digest, json_roundtrip, read_chunk
 from quadswitch_jax.sweep.runner import (
     MANIFEST,
@@ -30,7 +31,6 @@ from quadswitch_jax.sweep.runner import (
     chunk_range,
     join_rows,
     mark_dropped,
-    sweep_provenance,
     run_sweep,
     shard_range,
     sweep_description,
@@ -158,7 +158,7 @@ def merge_shards(dirs) -> tuple[SweepResult, dict]:
         "chunk_sizes": [int(by_index[i][1]["chunk_size"]) for i in range(count)],
         "devices": sorted({str(x) for r in runs if r for x in r.get("devices", [])}),
         "warnings": sorted({w for r in runs if r for w in r.get("warnings", [])}),
-        **sweep_description(spec, config, base, int(first["block_width"])), "provenance": sweep_provenance(whole),
+        **sweep_description(spec, config, base, int(first["block_width"])), "provenance": provenance(**whole),
     })
     if timed:
         slowest = max(r["wall_time_s"] - (r.get("compile_time_s") or 0.0) for r in runs)
