@@ -804,6 +804,59 @@ def test_float32_gradient_through_the_rollout_matches_float64():
         assert err < 1e-5, (name, err)  # measured 2e-7 to 8e-7; a sign slip in d cos gives 2e-4
 
 
+# the tuner's variant blocks over two host devices, in a fresh process (the device count is fixed at JAX's start)
+_TWO_DEVICES = r"""
+import dataclasses, json
+import jax
+jax.config.update("jax_num_cpu_devices", 2)
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp, numpy as np
+from quadswitch_jax import tune
+from tests.test_tune import MISSION_CONFIG, mission_spec, short_mission
+devices = tuple(jax.devices())
+assert len(devices) == 2
+base, spec = short_mission(), mission_spec()
+config = tune.mission_config(dataclasses.replace(MISSION_CONFIG, t_final=0.8))  # past the gradient's start at 0.5 s
+params = jax.tree.map(lambda u: u + 0.05, tune.to_unconstrained(base.gains))  # off the base gains: ratios not all 1
+pool = tune.sample_pool(spec, base, 0, 4)
+ref = jnp.ones((4, len(tune.OBJECTIVE_METRICS)))  # ratios = the metrics themselves
+loss_spec = tune.MissionLoss(risk="cvar", cvar_fraction=0.5)  # an aggregate that mixes the variants
+(l1, a1), g1 = tune.mission_value_and_grad_jit(params, pool, ref, base, config, loss_spec)
+(l2, a2), g2 = tune.mission_value_and_grad_jit(params, pool, ref, base, config, loss_spec, devices=devices)
+tuned, _ = tune.with_tuned(params, pool, base, "gains")  # the early check's trees: the tuned leaves shared
+m1, d1 = tune.variant_metrics(tuned, base, config)
+m2, d2 = tune.variant_metrics(tuned, base, config, devices=devices)
+three, _ = tune.with_tuned(params, jax.tree.map(lambda x: x[:3], pool), base, "gains")  # 2 does not divide 3:
+m3 = tune.variant_metrics(three, base, config, devices=devices)[0]  # the batch stays whole
+out = {"loss": [float(l1), float(l2)], "costs": [np.asarray(a1.costs).tolist(), np.asarray(a2.costs).tolist()],
+       "grad": [{k: np.asarray(v).tolist() for k, v in g.items()} for g in (g1, g2)],
+       "metrics": [m1.tolist(), m2.tolist()], "diverged": [d1.tolist(), d2.tolist()], "three": m3.tolist(),
+       "split": len(a2.costs.sharding.device_set)}
+print(json.dumps(out))
+"""
+
+
+def test_variant_blocks_over_two_devices_give_the_one_device_loss_and_gradient():
+    """The tuner splits its mini-batch, pools and early check into one block per device (mission.over_devices):
+    on two host devices the loss, each variant's cost, the gradient (a CVaR aggregate, which mixes the
+    variants) and the metrics equal the one-device ones to float64 rounding; a batch the devices do not divide
+    stays whole."""
+    root = Path(__file__).resolve().parent.parent
+    proc = subprocess.run([sys.executable, "-c", _TWO_DEVICES], capture_output=True, text=True, timeout=600, cwd=root)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert r["split"] == 2  # the costs came back from both devices
+    np.testing.assert_allclose(*r["loss"], rtol=1e-12)
+    np.testing.assert_allclose(*r["costs"], rtol=1e-12)
+    np.testing.assert_allclose(*r["metrics"], rtol=1e-12)
+    np.testing.assert_allclose(r["three"], r["metrics"][0][:3], rtol=1e-12)
+    assert r["diverged"][0] == r["diverged"][1]
+    for k in r["grad"][0]:
+        g1, g2 = np.asarray(r["grad"][0][k]), np.asarray(r["grad"][1][k])
+        assert np.linalg.norm(g1) > 0
+        np.testing.assert_allclose(g2, g1, rtol=1e-10, atol=1e-12 * np.abs(g1).max())
+
+
 def test_pareto_front_points_are_loadable_and_non_dominated(mission_file, tmp_path, capsys):
     assert tune.thrust_weights(3) == pytest.approx((0.0, 0.01, 1.0))
     pts = [{"rms_e_z_m_q50": 1.0, "max_thrust_N_q50": 5.0}, {"rms_e_z_m_q50": 2.0, "max_thrust_N_q50": 1.0},

@@ -64,7 +64,6 @@ from quadswitch_jax.tune.loop import (
     make_optimizer,
     settings_to_dict,
     tune,
-    validation_guards,
 )
 from quadswitch_jax.tune.pools import SEED_OFFSETS, check_pools, early_config, mission_config, sample_pool
 from quadswitch_jax.tune.mission import (
@@ -105,6 +104,7 @@ from quadswitch_jax.tune.verdict import (
     realistic_setup,
     reported_metrics,
     thrust_limits,
+    validation_guards,
     verdict_from_summaries,
     write_verdict,
 )

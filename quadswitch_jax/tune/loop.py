@@ -40,7 +40,6 @@ from quadswitch_jax.tune.mission import (
     OBJECTIVE_METRICS,
     MissionLoss,
     MissionWeights,
-    guard_bound,
     mission_loss_jit,
     mission_value_and_grad_jit,
     noise_std,
@@ -58,6 +57,7 @@ from quadswitch_jax.tune.verdict import (
     DEFAULT_GUARDS,
     SATURATION_LIMITS,
     Verdict,
+    validation_guards,
     margin_report,
     realistic_setup,
     reported_metrics,
@@ -180,26 +180,10 @@ def make_optimizer(settings: TuneSettings) -> optax.GradientTransformation:
 
 
 def _take(tree, idx):
-    return jax.tree.map(lambda x: x[idx], tree)
-
-
-def _quantiles(x: np.ndarray) -> tuple[float, float]:
-    x = x[np.isfinite(x)]
-    return (float(np.quantile(x, 0.5)), float(np.quantile(x, 0.99))) if x.size else (math.nan, math.nan)
-
-
-def validation_guards(metrics: np.ndarray, diverged: np.ndarray, ref: np.ndarray, ref_diverged: np.ndarray,
-                      guards, tolerance: float) -> list[str]:
-    """Names of the guards the validation pool breaks: the verdict's rule (:func:`~quadswitch_jax.tune.mission.guard_bound`
-    on q50 and q99 of the live variants against the base gains' on the same pool; more divergences than the base)."""
-    failed = [] if int(diverged.sum()) <= int(ref_diverged.sum()) else ["failure_rate"]
-    for g in guards:
-        i = OBJECTIVE_METRICS.index(g)
-        for t, b in zip(_quantiles(metrics[~diverged, i]), _quantiles(ref[~ref_diverged, i])):
-            if math.isfinite(b) and not t <= guard_bound(b, tolerance, g):
-                failed.append(g)
-                break
-    return failed
+    """Rows ``idx`` of every leaf, taken on the host: indexing JAX arrays would compile a gather per leaf shape
+    (about 2 s of every tuning run)."""
+    idx = np.asarray(idx)
+    return jax.tree.map(lambda x: np.asarray(x)[idx], tree)
 
 
 @dataclasses.dataclass
@@ -324,7 +308,9 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
         stop_after: take at most this many optimiser steps in this call, checkpoint and return without a
             verdict (a time-boxed job; ``resume=True`` continues it exactly).
         plots: the verdict's figure.
-        devices: devices of the held-out sweeps (default all).
+        devices: devices of the held-out sweeps and of the training's and validation's variant blocks (default all;
+            the mini-batch, pools and early check split in one block per device when the device count divides them).
+            The tuned gains depend on the device count by float rounding only; a resume needs the same count.
         checked: the :func:`check_tune_inputs` of these same arguments, already run (None: run here).
     """
     from quadswitch_jax.sweep import run_sweep, spec_to_dict
@@ -340,13 +326,16 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
                             s.adt_margin * schedule_adt if switched else math.inf, s.adt_weight,
                             noise_std(base, config) if s.noise_headroom > 0 else None, float(s.noise_headroom))
 
+    # the pools' and mini-batches' variants split over the devices (one block each, mission.over_devices): on CPU
+    # each host device is a core, and a vmapped rollout of 8 variants costs about what one of 16 does
+    split = tuple(jax.devices()) if devices is None else tuple(devices) if isinstance(devices, (tuple, list)) else (devices,)
     train = sample_pool(spec, base, s.seed + SEED_OFFSETS["train"], s.n_train)
     val = sample_pool(spec, base, s.seed + SEED_OFFSETS["validation"], s.n_val)
     early_cfg = early_config(train_cfg)
     early = sample_pool(spec, base, s.seed + SEED_OFFSETS["early"], s.n_early) if s.n_early and early_cfg else None
-    early_base_diverged = None if early is None else int(variant_metrics(early, base, early_cfg)[1].sum())
-    ref_train, ref_train_div = variant_metrics(train, base, train_cfg, s.weights.growth_threshold)
-    ref_val, ref_val_div = variant_metrics(val, base, train_cfg, s.weights.growth_threshold)
+    early_base_diverged = None if early is None else int(variant_metrics(early, base, early_cfg, devices=split)[1].sum())
+    ref_train, ref_train_div = variant_metrics(train, base, train_cfg, s.weights.growth_threshold, split)
+    ref_val, ref_val_div = variant_metrics(val, base, train_cfg, s.weights.growth_threshold, split)
     for ref, div in ((ref_train, ref_train_div), (ref_val, ref_val_div)):  # a base variant that diverged has no reference
         if div.any():
             ref[div] = np.median(ref[~div], axis=0) if (~div).any() else 1.0
@@ -366,14 +355,15 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
         """The early check of a candidate the selection would choose (TuneSettings.n_early)."""
         if early is None:
             return True
-        return int(variant_metrics(with_tuned(p, early, base, group)[0], base, early_cfg)[1].sum()) <= early_base_diverged
+        diverged = variant_metrics(with_tuned(p, early, base, group)[0], base, early_cfg, devices=split)[1]
+        return int(diverged.sum()) <= early_base_diverged
 
     optimizer = make_optimizer(s)
     params = to_unconstrained(base_group, leaves)
     opt_state = optimizer.init(params)
 
     def evaluate(p):
-        loss, aux = mission_loss_jit(p, val, ref_val_j, base, train_cfg, loss_spec)
+        loss, aux = mission_loss_jit(p, val, ref_val_j, base, train_cfg, loss_spec, devices=split)
         metrics, diverged = np.asarray(aux.metrics), np.asarray(aux.diverged)
         failed = validation_guards(metrics, diverged, ref_val, ref_val_div, s.guards, s.guard_tolerance)
         return float(loss), float(aux.adt_threshold), failed, metrics
@@ -385,7 +375,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     identity = json.loads(json.dumps({  # JSON-canonical: what a checkpoint records reads back equal
         "settings": settings_to_dict(s), "spec": spec_to_dict(spec), "controller": controller.name, "leaves": list(leaves),
         "config": dataclasses.asdict(config), "base_scenario": scenario_files.scenario_to_dict(base),
-        "dtype": str(jnp.asarray(base.vehicle.mass).dtype)}))
+        "dtype": str(jnp.asarray(base.vehicle.mass).dtype), "devices": len(split)}))
 
     ckpt = None if out_dir is None else Path(out_dir) / CHECKPOINT_NAME
     if resume and (ckpt is None or not ckpt.exists()):
@@ -395,7 +385,8 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
         if meta.get("identity") != identity:
             differs = sorted(k for k in identity if meta.get("identity", {}).get(k) != identity[k])
             raise ValueError(f"{ckpt} was written by another tuning run ({', '.join(differs)} differ); "
-                             "resume needs the same settings, spec, controller, config, base scenario and dtype")
+                             "resume needs the same settings, spec, controller, config, base scenario, dtype and device count "
+                             "(--host-devices)")
         params, opt_state = trees["params"], trees["opt_state"]
         best = {"params": trees["best"], "val": meta["best_val"], "step": meta["best_step"]}
         history, start, bad_evals, stopped = meta["history"], meta["step"], meta["bad_evals"], meta["stopped"]
@@ -415,7 +406,8 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
         if stopped:
             break
         idx = jax.random.choice(jax.random.fold_in(key, k), s.n_train, (s.batch_size,), replace=False)
-        (loss, aux), grad = mission_value_and_grad_jit(params, _take(train, idx), ref_train_j[idx], base, train_cfg, loss_spec)
+        (loss, aux), grad = mission_value_and_grad_jit(params, _take(train, idx), _take(ref_train_j, idx), base, train_cfg,
+                                                       loss_spec, devices=split)
         gnorm = float(optax.tree.norm(grad))
         finite = math.isfinite(float(loss)) and math.isfinite(gnorm)
         if finite:  # never let a non-finite gradient into Adam's moments
@@ -455,7 +447,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     adt_ok = bool(dwell_time_suffices(schedule_adt, adt_after)) if switched else True
     check = None
     if step_check and finished:
-        few = _take(val, jnp.arange(min(4, s.n_val)))
+        few = _take(val, np.arange(min(4, s.n_val)))
         tuned_val, _ = with_tuned(best["params"], few, base, group)
         check = step_size_check(tuned_val, base, train_cfg)
     verdict = columns = None

@@ -49,11 +49,12 @@ from quadswitch_jax.core.metrics import (
     init_metrics,
     update_metrics,
 )
-from quadswitch_jax.sim.rollout import rollout_batch
+from quadswitch_jax.sim.rollout import batch_in_axes, batch_size, rollout_batch
 from quadswitch_jax.core.switching import adt_threshold
 from quadswitch_jax.tune.tracking_cost import adt_penalty, aggregate
 from quadswitch_jax.sweep.metrics import metric_names
-from quadswitch_jax.tune.reparam import with_tuned
+from quadswitch_jax.sim.params import parameter_group
+from quadswitch_jax.tune.reparam import to_gains, with_tuned
 
 OBJECTIVE_METRICS = metric_names("rms_e_z_m", "rms_e_phi_rad", "rms_e_theta_rad", "rms_e_psi_rad", "max_e_z_m",
                                  "max_e_att_rad", "max_thrust_N", "effort_T_N2s")
@@ -335,12 +336,11 @@ def noise_headroom(scenario, config, noise_std, sigmas: float, fraction: float) 
     return jnp.sum(h * h)
 
 
-def mission_loss(params: dict, variants, reference, base, config, spec: MissionLoss = MissionLoss()):
-    """Loss of the free parameters on a batch of variants (leading axis; ``reference`` ``(B, M)`` their
-    metrics under the base gains) and :class:`MissionAux`. Pure: jit and grad it."""
-    scn, tuned = with_tuned(params, variants, base, spec.group)
-    observer = cached_observer(spec.weights)
-    out = rollout_batch(scn, config, base, observer)
+def _variant_terms(params: dict, variants, reference, base, config, spec: MissionLoss):
+    """Each variant's part of :func:`mission_loss`: ``(costs, ratios, diverged, metrics, headroom, noise)``, every
+    one with the leading variant axis (no term mixes variants, so a block of variants is computed alone)."""
+    scn, _ = with_tuned(params, variants, base, spec.group)
+    out = rollout_batch(scn, config, base, cached_observer(spec.weights))
     costs, ratios = mission_cost(out.metrics, reference, config, spec.weights)
     noise = jnp.zeros_like(costs)
     if spec.noise_std is not None and spec.weights.headroom_weight:
@@ -348,32 +348,71 @@ def mission_loss(params: dict, variants, reference, base, config, spec: MissionL
         noise = jax.vmap(lambda v: noise_headroom(v, config, spec.noise_std, spec.noise_sigmas,
                                                   spec.weights.headroom_fraction), in_axes=(batched,))(scn)
         costs = costs + spec.weights.headroom_weight * noise
-    live = ~out.metrics.standard.diverged
-    loss = aggregate(costs, spec.risk, spec.cvar_fraction) + guard_penalty(ratios, live, spec.weights)
+    standard = out.metrics.standard
+    return costs, ratios, standard.diverged, mission_metrics(standard, config), out.metrics.headroom, noise
+
+
+def over_devices(fn, devices):
+    """``fn(params, base, variants, *rows)`` with the variants (the leaves with a leading axis more than
+    ``base``'s; a tuned, shared leaf has none) and the ``(B, ...)`` rows split into one equal block per device of
+    ``devices`` (a ``shard_map``; each block computed alone, its outputs joined along the variant axis), or ``fn``
+    itself for one device or a batch the devices do not divide. Only the tuner's per-variant terms go through
+    it (:func:`mission_loss`, :func:`variant_metrics`): their sums over variants stay outside, so the gradient is
+    the one-device gradient up to float rounding (tested)."""
+    if devices is None or len(devices) < 2:
+        return fn
+
+    def split(params, base, variants, *rows):
+        from jax.sharding import Mesh, PartitionSpec
+
+        if batch_size(variants, base) % len(devices):
+            return fn(params, base, variants, *rows)
+        shared, blocks = PartitionSpec(), PartitionSpec("variants")
+        axes = jax.tree.map(lambda axis: shared if axis is None else blocks, batch_in_axes(variants, base))
+        mesh = Mesh(np.array(devices, dtype=object), ("variants",))
+        return jax.shard_map(fn, mesh=mesh, in_specs=(shared, shared, axes) + (blocks,) * len(rows), out_specs=blocks,
+                             check_vma=False)(params, base, variants, *rows)
+
+    return split
+
+
+def mission_loss(params: dict, variants, reference, base, config, spec: MissionLoss = MissionLoss(), devices=None):
+    """Loss of the free parameters on a batch of variants (leading axis; ``reference`` ``(B, M)`` their
+    metrics under the base gains) and :class:`MissionAux`. Pure: jit and grad it. ``devices``: the variants
+    split over these devices (:func:`over_devices`; None: computed where they are)."""
+    terms = over_devices(lambda p, b, v, r: _variant_terms(p, v, r, b, config, spec), devices)
+    costs, ratios, diverged, metrics, headroom, noise = terms(params, base, variants, reference)
+    loss = aggregate(costs, spec.risk, spec.cvar_fraction) + guard_penalty(ratios, ~diverged, spec.weights)
     if spec.group == "gains":
+        tuned = to_gains(params, parameter_group(base, spec.group))
         loss = loss + adt_penalty(tuned, spec.adt_limit, spec.adt_weight)  # zero for an infinite limit
         threshold = adt_threshold(tuned).threshold
     else:
         threshold = jnp.full((), jnp.inf, costs.dtype)
-    metrics = mission_metrics(out.metrics.standard, config)
-    return loss, MissionAux(costs, metrics, out.metrics.standard.diverged, threshold, out.metrics.headroom, noise)
+    return loss, MissionAux(costs, metrics, diverged, threshold, headroom, noise)
 
 
-mission_loss_jit = jax.jit(mission_loss, static_argnames=("config", "spec"))
+mission_loss_jit = jax.jit(mission_loss, static_argnames=("config", "spec", "devices"))
 """``mission_loss`` compiled per (config, spec, shapes)."""
 
-mission_value_and_grad_jit = jax.jit(jax.value_and_grad(mission_loss, has_aux=True), static_argnames=("config", "spec"))
+mission_value_and_grad_jit = jax.jit(jax.value_and_grad(mission_loss, has_aux=True),
+                                     static_argnames=("config", "spec", "devices"))
 """``(loss, aux), grad`` of :func:`mission_loss` with respect to the free parameters."""
 
 
-def variant_metrics(variants, base, config, growth_threshold: float = 5.0):
-    """``(B, M)`` metrics and ``(B,)`` diverged of a batch under its own gains (NumPy; jitted inside)."""
-    out = _forward(variants, base, config, growth_threshold)
+def variant_metrics(variants, base, config, growth_threshold: float = 5.0, devices=None):
+    """``(B, M)`` metrics and ``(B,)`` diverged of a batch under its own gains (NumPy; jitted inside; ``devices``:
+    split over them, :func:`over_devices`)."""
+    out = _forward(variants, base, config, growth_threshold, devices)
     return np.array(out[0]), np.array(out[1])  # writable copies
 
 
-@functools.partial(jax.jit, static_argnames=("config", "growth_threshold"))
-def _forward(variants, base, config, growth_threshold):
+@functools.partial(jax.jit, static_argnames=("config", "growth_threshold", "devices"))
+def _forward(variants, base, config, growth_threshold, devices):
     observer = cached_observer(MissionWeights(growth_threshold=growth_threshold))
-    out = rollout_batch(variants, config, base, observer)
-    return mission_metrics(out.metrics.standard, config), out.metrics.standard.diverged
+
+    def one_block(_, b, v):
+        out = rollout_batch(v, config, b, observer)
+        return mission_metrics(out.metrics.standard, config), out.metrics.standard.diverged
+
+    return over_devices(one_block, devices)(None, base, variants)

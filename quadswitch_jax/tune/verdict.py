@@ -289,3 +289,22 @@ def _figure(verdict: Verdict, base_columns: dict, tuned_columns: dict, path: Pat
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def _quantiles(x: np.ndarray) -> tuple[float, float]:
+    x = x[np.isfinite(x)]
+    return (float(np.quantile(x, 0.5)), float(np.quantile(x, 0.99))) if x.size else (math.nan, math.nan)
+
+
+def validation_guards(metrics: np.ndarray, diverged: np.ndarray, ref: np.ndarray, ref_diverged: np.ndarray,
+                      guards, tolerance: float) -> list[str]:
+    """Names of the guards the validation pool breaks: the verdict's rule (:func:`~quadswitch_jax.tune.mission.guard_bound`
+    on q50 and q99 of the live variants against the base gains' on the same pool; more divergences than the base)."""
+    failed = [] if int(diverged.sum()) <= int(ref_diverged.sum()) else ["failure_rate"]
+    for g in guards:
+        i = mission.OBJECTIVE_METRICS.index(g)
+        for t, b in zip(_quantiles(metrics[~diverged, i]), _quantiles(ref[~ref_diverged, i])):
+            if math.isfinite(b) and not t <= mission.guard_bound(b, tolerance, g):
+                failed.append(g)
+                break
+    return failed
