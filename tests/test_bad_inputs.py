@@ -52,7 +52,7 @@ def naming(name: str) -> str:
 COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"  # jax._src.dispatch.BACKEND_COMPILE_EVENT
 VALIDATION_PROGRAMS = frozenset({
     "lyapunov_bounds",  # (9e), (9f): sim/validation.py's one jitted check
-    "sample_variants", "_threefry_seed",  # drawing a sweep's or the tuner's variants to check each one
+    "_sample_variants", "_threefry_seed",  # drawing a sweep's or the tuner's variants to check each one
     "stage", "convert_element_type", "broadcast_in_dim",  # single eager operations (building the paper scenario)
 })
 """The programs a refusal may compile (measured: every refusal in this file compiles at most these, from a

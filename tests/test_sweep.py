@@ -157,6 +157,21 @@ def test_chunked_equals_unchunked_and_same_seed_same_result():
     # a variant depends on its index only: variants 2..5 of a sweep are the same draws
     sub = sw.sample_variants(sw.resolve_spec(spec, base), base, jax.random.key(7), np.arange(2, 6))
     np.testing.assert_array_equal(np.asarray(sub.vehicle.mass[:, 0]), whole.columns["mass_1_kg"][2:])
+    # a spec that differs only in its numbers (the arm's range, the airframe's mass) is the same program with other
+    # arguments: nothing compiles, and the draws are its own (the same uniforms through its bounds, hand-derived)
+    from tests.test_bad_inputs import compiled_programs
+
+    wider = json.loads(json.dumps(FULL_SPEC))
+    wider["params"]["vehicle.arm"] = {"dist": "uniform", "low": 0.1, "high": 0.3}
+    wider["payload"]["airframe_mass"] = {"dist": "uniform", "low": 2.0, "high": 2.2}
+    with compiled_programs() as names:
+        new = sw.run_sweep(sw.spec_from_dict(wider), 6, 7, config, base, chunk_size=6, block_width=2, progress=False)
+    assert names == []
+    u = (whole.columns["vehicle.arm"] - 0.18) / 0.04
+    np.testing.assert_allclose(new.columns["vehicle.arm"], 0.1 + 0.2 * u, rtol=1e-6)
+    assert np.all(new.columns["mass_1_kg"] >= 2.0) and np.all(new.columns["mass_1_kg"] <= 2.2)
+    for name in ("disturbance.pulse_height[3]", "controller_delay_s"):  # the distributions left as they were
+        np.testing.assert_array_equal(new.columns[name], whole.columns[name])
 
 
 def test_resimulate_reproduces_the_sweeps_row_of_that_variant():

@@ -16,10 +16,10 @@ import numpy as np
 from quadswitch_jax.sim.params import Scenario, SimConfig
 from quadswitch_jax.sim.rollout import rollout
 from quadswitch_jax.sweep.metrics import finalize, make_observer
-from quadswitch_jax.sweep.sampling import sample_variant
+from quadswitch_jax.sweep.sampling import join_spec, sample_variant, split_spec
 from quadswitch_jax.sweep.spec import SweepSpec
 
-EXECUTABLES: dict = {}  # compiled block executables, by spec, config, layout, block width, base signature and devices
+EXECUTABLES: dict = {}  # compiled block executables, by spec skeleton, config, layout, block width, base signature, devices
 
 
 def _variant_outputs(spec, config, base, key, index):
@@ -29,25 +29,26 @@ def _variant_outputs(spec, config, base, key, index):
     return finalize(res.metrics, scn, config, spec)
 
 
-def varying_leaves(spec: SweepSpec, base: Scenario) -> list[bool]:
+def varying_leaves(skeleton: SweepSpec, numbers, base: Scenario) -> list[bool]:
     """Which leaves of a sampled variant depend on its index (the rest are the same in every variant):
-    read from ``sample_variant``'s jaxpr, nothing computed."""
+    read from ``sample_variant``'s jaxpr for the spec ``join_spec(skeleton, numbers)``, nothing computed."""
     from quadswitch_jax.batch_last.evaluator import batched_flags
 
-    closed = jax.make_jaxpr(lambda b, k, i: jax.tree.leaves(sample_variant(spec, b, k, i)))(
-        base, jax.random.key(0), jnp.int32(0))
+    closed = jax.make_jaxpr(lambda b, k, i, x: jax.tree.leaves(sample_variant(join_spec(skeleton, x), b, k, i)))(
+        base, jax.random.key(0), jnp.int32(0), numbers)
     n_in = len(jax.tree.leaves(base)) + 1
-    return batched_flags(closed.jaxpr, [False] * n_in + [True])
+    return batched_flags(closed.jaxpr, [False] * n_in + [True] + [False] * len(jax.tree.leaves(numbers)))
 
 
-def block_batch_last(spec, config, base, key, indices):
+def block_batch_last(skeleton, config, base, key, numbers, indices):
     """One block, batch-last: the variants drawn by ``jax.vmap`` (its gathers and scatters stay there), the
     closed loop evaluated with the variants on the minor axis over only the leaves that vary
     (:func:`~quadswitch_jax.batch_last.evaluator.vmap_batch_last`), the columns by ``jax.vmap``."""
     from quadswitch_jax.batch_last.evaluator import vmap_batch_last
 
+    spec = join_spec(skeleton, numbers)
     drawn = jax.vmap(lambda i: sample_variant(spec, base, key, i))(indices)
-    flags = varying_leaves(spec, base)
+    flags = varying_leaves(skeleton, numbers, base)
     treedef = jax.tree.structure(base)
     scenarios = jax.tree.unflatten(treedef, [x if f else x[0] for x, f in zip(jax.tree.leaves(drawn), flags)])
     axes = jax.tree.unflatten(treedef, [0 if f else None for f in flags])
@@ -68,11 +69,13 @@ def default_layout(platform: str) -> str:
     return BLOCK_LAYOUT.get(platform, "vmap")
 
 
-def block_function(spec: SweepSpec, config: SimConfig, layout: str = "batch_last"):
-    """The block function for (spec, config, layout): ``(base, key, indices) -> rows`` on one device."""
+def block_function(skeleton: SweepSpec, config: SimConfig, layout: str = "batch_last"):
+    """The block function for (spec skeleton, config, layout): ``(base, key, numbers, indices) -> rows`` on one
+    device, ``numbers`` the spec's (:func:`~quadswitch_jax.sweep.sampling.split_spec`)."""
     if layout == "batch_last":
-        return lambda base, key, indices: block_batch_last(spec, config, base, key, indices)
-    return lambda base, key, indices: jax.vmap(lambda i: _variant_outputs(spec, config, base, key, i))(indices)
+        return lambda base, key, numbers, indices: block_batch_last(skeleton, config, base, key, numbers, indices)
+    return lambda base, key, numbers, indices: jax.vmap(
+        lambda i: _variant_outputs(join_spec(skeleton, numbers), config, base, key, i))(indices)
 
 
 def _mesh(devices: tuple):
@@ -93,17 +96,22 @@ def executable(spec, config, base, width: int, devices, layout: str = "batch_las
     """The executable of one block of ``width`` variants on each of ``devices`` (a device or a tuple of them):
     ``(base, key, indices)`` with ``len(devices) x width`` indices, block j on device j. One compile for all the
     devices: a ``shard_map`` of the one-device block, whose body is that block's program on every device (no
-    SPMD partitioning of the loop), so a row does not depend on the device count (tested)."""
+    SPMD partitioning of the loop), so a row does not depend on the device count (tested). The program is the
+    spec's skeleton's (:func:`~quadswitch_jax.sweep.sampling.split_spec`): its distribution parameters are an
+    argument, bound here, so specs that differ only in them share it (and its compiled form)."""
     from jax.sharding import PartitionSpec
 
     devices = tuple(devices) if isinstance(devices, (tuple, list)) else (devices,)
-    sig = (spec, config, layout, width, jax.tree.structure(base),
+    skeleton, numbers = split_spec(spec)
+    numbers = place(devices, tuple(np.asarray(x, jnp.asarray(base.vehicle.mass).dtype) for x in numbers))
+    sig = (skeleton, config, layout, width, jax.tree.structure(base),
            tuple((np.shape(x), str(jnp.asarray(x).dtype)) for x in jax.tree.leaves(base)), devices)
     if sig not in EXECUTABLES:
         shared, split = PartitionSpec(), PartitionSpec("variants")
-        block = jax.shard_map(block_function(spec, config, layout), mesh=_mesh(devices), in_specs=(shared, shared, split),
-                              out_specs=split, check_vma=False)
-        args = (place(devices, base), place(devices, jax.random.key(0)),
+        block = jax.shard_map(block_function(skeleton, config, layout), mesh=_mesh(devices),
+                              in_specs=(shared, shared, shared, split), out_specs=split, check_vma=False)
+        args = (place(devices, base), place(devices, jax.random.key(0)), numbers,
                 place(devices, np.zeros(width * len(devices), np.int32), split=True))
         EXECUTABLES[sig] = jax.jit(block).lower(*args).compile()
-    return EXECUTABLES[sig]
+    compiled = EXECUTABLES[sig]
+    return lambda base, key, indices: compiled(base, key, numbers, indices)

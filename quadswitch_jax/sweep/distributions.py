@@ -92,7 +92,9 @@ def check_dist(d: Dist, where: str, shape, positive=False, nonnegative=False, no
 def draw_dist(d: Dist, key, shape, dtype, nominal=None):
     """One draw of ``d`` with the target ``shape`` (``relative``: times ``nominal``)."""
     dshape = () if d.shared else tuple(shape)
-    f = lambda x: jnp.asarray(np.asarray(x, np.float64), dtype)  # noqa: E731
+    def f(x):  # a number or list from the spec, or its traced value (sampling.join_spec): the same float64 rounded
+        return jnp.asarray(x).astype(dtype) if isinstance(x, jax.Array) else jnp.asarray(np.asarray(x, np.float64), dtype)
+
     k = d.kind
     if k == "fixed":
         x = jnp.broadcast_to(f(d.value), shape)

@@ -21,13 +21,14 @@ import functools
 import zlib
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from quadswitch_jax.sim.params import Scenario, parameter_group, with_parameter_group
 from quadswitch_jax.core.switching import Schedule
-from quadswitch_jax.sweep.distributions import draw_dist
+from quadswitch_jax.sweep.distributions import KINDS, draw_dist
 from quadswitch_jax.sweep.parameter_paths import scenario_leaf, parse_path
 
-from quadswitch_jax.sweep.spec import PayloadModel, ScheduleSpec, SweepSpec
+from quadswitch_jax.sweep.spec import PayloadModel, ScheduleSpec, SweepSpec, map_dists
 
 
 def _stable_id(name: str) -> int:
@@ -128,7 +129,46 @@ def sample_variant(spec: SweepSpec, base: Scenario, key, index) -> Scenario:
     return scn
 
 
-@functools.partial(jax.jit, static_argnames="spec")
+@dataclasses.dataclass(frozen=True)
+class Slot:
+    """Where a distribution's parameter sits in a spec's numbers (:func:`split_spec`): index and shape."""
+
+    index: int
+    shape: tuple
+
+
+def split_spec(spec: SweepSpec) -> tuple[SweepSpec, tuple]:
+    """``(skeleton, numbers)``: the spec with each distribution parameter (low, high, mean, ...) replaced by its
+    :class:`Slot`, and those parameters as float64 arrays. The skeleton (which paths, which distributions, the
+    schedules' dwell time, the settle band) is what a compiled program depends on; the numbers are its
+    arguments, so sweeps that differ only in them (another spread, another nominal range) share one program."""
+    numbers: list = []
+
+    def slots(d):
+        held = {}
+        for name in KINDS.get(d.kind, ()):
+            value = np.asarray(getattr(d, name), np.float64)
+            held[name] = Slot(len(numbers), value.shape)
+            numbers.append(value)
+        return dataclasses.replace(d, **held)
+
+    return map_dists(spec, slots), tuple(numbers)
+
+
+def join_spec(skeleton: SweepSpec, numbers) -> SweepSpec:
+    """The spec of :func:`split_spec`'s ``skeleton`` holding ``numbers`` (arrays, traced inside a program)."""
+    return map_dists(skeleton, lambda d: dataclasses.replace(
+        d, **{name: numbers[getattr(d, name).index] for name in KINDS.get(d.kind, ())}))
+
+
 def sample_variants(spec: SweepSpec, base: Scenario, key, indices) -> Scenario:
-    """Variants ``indices`` as one batched Scenario (every leaf with a leading axis)."""
+    """Variants ``indices`` as one batched Scenario (every leaf with a leading axis); compiled once per spec
+    skeleton (:func:`split_spec`)."""
+    skeleton, numbers = split_spec(spec)
+    return _sample_variants(skeleton, base, key, indices, numbers)
+
+
+@functools.partial(jax.jit, static_argnames="skeleton")
+def _sample_variants(skeleton: SweepSpec, base: Scenario, key, indices, numbers) -> Scenario:
+    spec = join_spec(skeleton, numbers)
     return jax.vmap(lambda i: sample_variant(spec, base, key, i))(indices)

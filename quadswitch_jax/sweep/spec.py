@@ -139,3 +139,19 @@ def resolve_spec(spec: SweepSpec, base: Scenario) -> SweepSpec:
         thr = float(adt_threshold(base.gains).threshold)
         spec = dataclasses.replace(spec, schedule=dataclasses.replace(s, dwell_time=s.dwell_factor * thr))
     return spec
+
+
+def map_dists(spec: SweepSpec, fn) -> SweepSpec:
+    """``spec`` with every :class:`Dist` it holds (parameters, payload model, controller delay) replaced by
+    ``fn(dist)``, in one fixed order (:func:`~quadswitch_jax.sweep.sampling.split_spec` numbers them by it)."""
+    params = tuple((path, fn(d)) for path, d in spec.params)
+    payload = spec.payload
+    if payload is not None:
+        payload = PayloadModel(fn(payload.airframe_mass), fn(payload.airframe_inertia),
+                               tuple(dataclasses.replace(p, mass=fn(p.mass), offset=fn(p.offset), size=fn(p.size))
+                                     for p in payload.payloads))
+    schedule = spec.schedule
+    if schedule is not None and schedule.controller_delay is not None:
+        schedule = dataclasses.replace(schedule, controller_delay=fn(schedule.controller_delay))
+    return dataclasses.replace(spec, params=params, payload=payload, schedule=schedule)
+
