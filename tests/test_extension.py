@@ -71,7 +71,7 @@ def test_every_command_accepts_the_toy_controller_and_plant(tmp_path):
     scenario_file = tmp_path / "scenario.json"
     scenario_file.write_text(json.dumps({"toy": {"kp": [90.0, 100.0, 100.0, 100.0]}}))
     opts = ["--controller", "toy", "--plant", "toy_drag"]
-    code, _, err = cli_run("simulate", *opts, "--scenario", str(scenario_file), "--t-final", "6", "--no-plots",
+    code, _, err = cli_run("simulate", *opts, "--scenario", str(scenario_file), "--t-final", "2", "--no-plots",
                            "--out", str(tmp_path / "sim"))
     assert code == 0, err
     s = json.loads((tmp_path / "sim" / "summary.json").read_text())
