@@ -251,21 +251,26 @@ def test_mission_objective_terms_are_the_sweeps_metrics():
     assert float(loss) == pytest.approx(sum(weights.metrics) + hinge, rel=1e-12)  # no ADT penalty (limit inf)
 
 
+def mission_gradient_case():
+    """The finite-difference test's inputs (its programs shared with the two-device test): the short mission
+    with generic gains, 4 pool variants (masses and inertias drawn, every leaf batched), the tuner's config
+    without its cut at the window's start (checked on its own below), the tuner's objective (its ADT term:
+    test_adt_penalty_... checks that gradient) and the default leaves k1, k2, d, alpha."""
+    base = short_mission()
+    base = dataclasses.replace(base, gains=generic_gains(base.gains, seed=2))
+    variants = tune.sample_pool(mission_spec(), base, 5, 4)
+    config = dataclasses.replace(tune.mission_config(MISSION_CONFIG), gradient_start=0.0)
+    return base, variants, config, tune.MissionLoss(), tune.to_unconstrained(base.gains)
+
+
 def test_mission_objective_gradient_matches_central_finite_differences():
     """The gradient the tuner descends (its objective, config, default leaves and batch of 4 pool variants)
     against central differences in float64, over the whole short mission: metrics from 0.5 s, the yaw pulse
     on [1, 2) s, the switches at 1.2 and 2.2 s. Three random directions per leaf: one over every subsystem,
     one over subsystem 2's row only (active on [1.2, 2.2) s) and one over subsystem 3's (from 2.2 s), whose
     gradients exist only through the switches."""
-    base = short_mission()
-    base = dataclasses.replace(base, gains=generic_gains(base.gains, seed=2))
-    variants = tune.sample_pool(mission_spec(), base, 5, 4)  # masses and inertias drawn, every leaf batched
-    # the whole run's gradient: the tuner's cut at the window's start (checked on its own below) left out
-    config = dataclasses.replace(tune.mission_config(MISSION_CONFIG), gradient_start=0.0)
-    ref, _ = tune.variant_metrics(variants, base, config)
-    ref = jnp.asarray(ref)
-    spec = tune.MissionLoss()  # the tuner's on this mission (the ADT term: test_adt_penalty_... checks its gradient)
-    params = tune.to_unconstrained(base.gains)  # the default leaves k1, k2, d, alpha
+    base, variants, config, spec, params = mission_gradient_case()
+    ref = jnp.asarray(tune.variant_metrics(variants, base, config)[0])
     assert set(params) == set(tune.default_leaves("switched_adaptive"))
     (loss, aux), grad = tune.mission_value_and_grad_jit(params, variants, ref, base, config, spec)
     assert not np.asarray(aux.diverged).any() and np.isfinite(float(loss))
@@ -536,7 +541,7 @@ def mission_file(tmp_path_factory):
 
 
 TUNE_ARGS = ["--n-train", "8", "--n-val", "4", "--n-test", "8", "--batch-size", "4", "--eval-every", "2",
-             "--lr", "0.1", "--quiet"]
+             "--lr", "0.1", "--n-early", "64", "--quiet"]  # an early check of 64: vmapped (1024 compiles batch-last)
 TUNE_STEPS = 4
 
 
@@ -706,7 +711,7 @@ def test_resume_continues_exactly(tuned, tmp_path):
     verdict and step re-check come after the training and do not touch it)."""
     base = short_mission()
     settings = tune.TuneSettings(n_train=8, n_val=4, n_test=0, batch_size=4, steps=TUNE_STEPS, eval_every=2,
-                                 learning_rate=0.1)  # the fixture's TUNE_ARGS, without its held-out sweep
+                                 learning_rate=0.1, n_early=64)  # the fixture's TUNE_ARGS, without its held-out sweep
     kw = dict(progress=False, step_check=False)
     out, _ = tuned
     direct = json.loads((out / "history.json").read_text())["history"]
@@ -806,55 +811,62 @@ def test_float32_gradient_through_the_rollout_matches_float64():
 
 # the tuner's variant blocks over two host devices, in a fresh process (the device count is fixed at JAX's start)
 _TWO_DEVICES = r"""
-import dataclasses, json
+import json
 import jax
 jax.config.update("jax_num_cpu_devices", 2)
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp, numpy as np
 from quadswitch_jax import tune
-from tests.test_tune import MISSION_CONFIG, mission_spec, short_mission
+from tests.test_tune import mission_gradient_case
 devices = tuple(jax.devices())
 assert len(devices) == 2
-base, spec = short_mission(), mission_spec()
-config = tune.mission_config(dataclasses.replace(MISSION_CONFIG, t_final=0.8))  # past the gradient's start at 0.5 s
-params = jax.tree.map(lambda u: u + 0.05, tune.to_unconstrained(base.gains))  # off the base gains: ratios not all 1
-pool = tune.sample_pool(spec, base, 0, 4)
-ref = jnp.ones((4, len(tune.OBJECTIVE_METRICS)))  # ratios = the metrics themselves
-loss_spec = tune.MissionLoss(risk="cvar", cvar_fraction=0.5)  # an aggregate that mixes the variants
-(l1, a1), g1 = tune.mission_value_and_grad_jit(params, pool, ref, base, config, loss_spec)
-(l2, a2), g2 = tune.mission_value_and_grad_jit(params, pool, ref, base, config, loss_spec, devices=devices)
-tuned, _ = tune.with_tuned(params, pool, base, "gains")  # the early check's trees: the tuned leaves shared
-m1, d1 = tune.variant_metrics(tuned, base, config)
-m2, d2 = tune.variant_metrics(tuned, base, config, devices=devices)
-three, _ = tune.with_tuned(params, jax.tree.map(lambda x: x[:3], pool), base, "gains")  # 2 does not divide 3:
-m3 = tune.variant_metrics(three, base, config, devices=devices)[0]  # the batch stays whole
-out = {"loss": [float(l1), float(l2)], "costs": [np.asarray(a1.costs).tolist(), np.asarray(a2.costs).tolist()],
-       "grad": [{k: np.asarray(v).tolist() for k, v in g.items()} for g in (g1, g2)],
-       "metrics": [m1.tolist(), m2.tolist()], "diverged": [d1.tolist(), d2.tolist()], "three": m3.tolist(),
-       "split": len(a2.costs.sharding.device_set)}
-print(json.dumps(out))
+base, variants, config, spec, params = mission_gradient_case()
+ref, _ = tune.variant_metrics(variants, base, config, devices=devices)
+(loss, aux), grad = tune.mission_value_and_grad_jit(params, variants, jnp.asarray(ref), base, config, spec, devices=devices)
+tuned, _ = tune.with_tuned(params, variants, base, "gains")  # the early check's trees: the tuned leaves shared
+metrics, _ = tune.variant_metrics(tuned, base, config, devices=devices)
+print(json.dumps({"ref": ref.tolist(), "loss": float(loss), "costs": np.asarray(aux.costs).tolist(),
+                  "metrics": metrics.tolist(), "grad": {k: np.asarray(v).tolist() for k, v in grad.items()},
+                  "split": [len(x.sharding.device_set) for x in (aux.costs, aux.metrics)]}))
 """
 
 
 def test_variant_blocks_over_two_devices_give_the_one_device_loss_and_gradient():
-    """The tuner splits its mini-batch, pools and early check into one block per device (mission.over_devices):
-    on two host devices the loss, each variant's cost, the gradient (a CVaR aggregate, which mixes the
-    variants) and the metrics equal the one-device ones to float64 rounding; a batch the devices do not divide
-    stays whole."""
+    """The tuner splits its mini-batch, pools and early check into one block per device (mission.over_devices).
+    On two host devices (a fresh process) the finite-difference test's case gives this process's one-device
+    reference metrics, loss, per-variant costs and gradient to float64 rounding, and the tuned variants'
+    metrics with the tuned leaves shared (the early check's trees) equal the loss's own metrics."""
     root = Path(__file__).resolve().parent.parent
-    proc = subprocess.run([sys.executable, "-c", _TWO_DEVICES], capture_output=True, text=True, timeout=600, cwd=root)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    r = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert r["split"] == 2  # the costs came back from both devices
-    np.testing.assert_allclose(*r["loss"], rtol=1e-12)
-    np.testing.assert_allclose(*r["costs"], rtol=1e-12)
-    np.testing.assert_allclose(*r["metrics"], rtol=1e-12)
-    np.testing.assert_allclose(r["three"], r["metrics"][0][:3], rtol=1e-12)
-    assert r["diverged"][0] == r["diverged"][1]
-    for k in r["grad"][0]:
-        g1, g2 = np.asarray(r["grad"][0][k]), np.asarray(r["grad"][1][k])
-        assert np.linalg.norm(g1) > 0
-        np.testing.assert_allclose(g2, g1, rtol=1e-10, atol=1e-12 * np.abs(g1).max())
+    proc = subprocess.Popen([sys.executable, "-c", _TWO_DEVICES], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=root)
+    base, variants, config, spec, params = mission_gradient_case()  # this process's side meanwhile (one device)
+    ref = tune.variant_metrics(variants, base, config)[0]
+    (loss, aux), grad = tune.mission_value_and_grad_jit(params, variants, jnp.asarray(ref), base, config, spec)
+    out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err[-3000:]
+    r = json.loads(out.strip().splitlines()[-1])
+    assert r["split"] == [2, 2]  # computed on both devices
+    np.testing.assert_allclose(r["ref"], ref, rtol=1e-12)
+    np.testing.assert_allclose(r["loss"], float(loss), rtol=1e-12)
+    np.testing.assert_allclose(r["costs"], np.asarray(aux.costs), rtol=1e-12)
+    np.testing.assert_allclose(r["metrics"], np.asarray(aux.metrics), rtol=1e-12)
+    for k, g in grad.items():
+        g = np.asarray(g)
+        assert np.linalg.norm(g) > 0
+        np.testing.assert_allclose(r["grad"][k], g, rtol=1e-10, atol=1e-12 * np.abs(g).max())
+
+
+def test_variant_blocks_fall_back_to_one_block_when_the_devices_do_not_divide_the_batch():
+    from quadswitch_jax.tune.mission import over_devices
+
+    device = jax.devices()[0]
+    calls = []
+    fn = lambda p, b, v, r: calls.append(1) or v["x"] * 2 + r  # noqa: E731
+    assert over_devices(fn, None) is fn and over_devices(fn, (device,)) is fn  # one device: fn itself
+    split = over_devices(fn, (device, device))  # two "devices", three variants: never split (no mesh built)
+    out = split(None, {"x": np.zeros(2)}, {"x": np.ones((3, 2))}, np.ones((3, 2)))
+    np.testing.assert_array_equal(out, np.full((3, 2), 3.0))
+    assert calls == [1]
 
 
 def test_pareto_front_points_are_loadable_and_non_dominated(mission_file, tmp_path, capsys):
