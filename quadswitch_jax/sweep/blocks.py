@@ -78,6 +78,13 @@ def block_function(skeleton: SweepSpec, config: SimConfig, layout: str = "batch_
         lambda i: _variant_outputs(join_spec(skeleton, numbers), config, base, key, i))(indices)
 
 
+def device_tuple(devices=None) -> tuple:
+    """``devices`` (a device, a list or tuple of them, or None: ``jax.local_devices()``, this process's) as a tuple."""
+    if devices is None:
+        return tuple(jax.local_devices())
+    return tuple(devices) if isinstance(devices, (tuple, list)) else (devices,)
+
+
 def _mesh(devices: tuple):
     from jax.sharding import Mesh
 
@@ -101,7 +108,7 @@ def executable(spec, config, base, width: int, devices, layout: str = "batch_las
     argument, bound here, so specs that differ only in them share it (and its compiled form)."""
     from jax.sharding import PartitionSpec
 
-    devices = tuple(devices) if isinstance(devices, (tuple, list)) else (devices,)
+    devices = device_tuple(devices)
     skeleton, numbers = split_spec(spec)
     numbers = place(devices, tuple(np.asarray(x, jnp.asarray(base.vehicle.mass).dtype) for x in numbers))
     sig = (skeleton, config, layout, width, jax.tree.structure(base),

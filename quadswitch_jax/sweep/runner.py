@@ -40,7 +40,7 @@ from quadswitch_jax.sim.provenance import provenance, versions
 from quadswitch_jax.core.switching import adt_threshold
 from quadswitch_jax.progress import Progress
 from quadswitch_jax.sweep.chunks import FORMAT_VERSION, chunk_identity, check_resume, read_chunk, write_chunk
-from quadswitch_jax.sweep.blocks import BLOCK_LAYOUTS, default_layout, executable, place
+from quadswitch_jax.sweep.blocks import BLOCK_LAYOUTS, default_layout, device_tuple, executable, place
 from quadswitch_jax.sweep.spec import SweepSpec
 from quadswitch_jax.sweep.spec_checks import check_variants, validate_spec
 from quadswitch_jax.sweep.spec_json import spec_to_dict
@@ -261,7 +261,7 @@ def run_sweep(spec: SweepSpec, n: int, seed: int, config: SimConfig, base: Scena
     if shard is None and jax.process_count() > 1:
         raise ValueError(f"{jax.process_count()} JAX processes are running: give each its shard, "
                          "shard=(jax.process_index(), jax.process_count()) (or use sweep.run_distributed)")
-    devices = tuple(jax.local_devices() if devices is None else devices)
+    devices = device_tuple(devices)
     foreign = [d for d in devices if d.process_index != jax.process_index()]
     if foreign:
         raise ValueError(f"devices must belong to this process (jax.local_devices()); got {foreign[:2]}: "

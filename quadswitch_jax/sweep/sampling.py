@@ -131,7 +131,8 @@ def sample_variant(spec: SweepSpec, base: Scenario, key, index) -> Scenario:
 
 @dataclasses.dataclass(frozen=True)
 class Slot:
-    """Where a distribution's parameter sits in a spec's numbers (:func:`split_spec`): index and shape."""
+    """Where a distribution's parameter sits in a spec's numbers (:func:`split_spec`): its index, and its shape,
+    which a compiled program depends on (so it is part of the skeleton's identity)."""
 
     index: int
     shape: tuple

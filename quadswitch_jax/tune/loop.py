@@ -314,6 +314,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
         checked: the :func:`check_tune_inputs` of these same arguments, already run (None: run here).
     """
     from quadswitch_jax.sweep import run_sweep, spec_to_dict
+    from quadswitch_jax.sweep.blocks import device_tuple
 
     s = settings
     base, spec, leaves, realistic = checked if checked is not None else check_tune_inputs(base, config, s, spec)
@@ -328,7 +329,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
 
     # the pools' and mini-batches' variants split over the devices (one block each, mission.over_devices): on CPU
     # each host device is a core, and a vmapped rollout of 8 variants costs about what one of 16 does
-    split = tuple(jax.devices()) if devices is None else tuple(devices) if isinstance(devices, (tuple, list)) else (devices,)
+    split = device_tuple(devices)
     train = sample_pool(spec, base, s.seed + SEED_OFFSETS["train"], s.n_train)
     val = sample_pool(spec, base, s.seed + SEED_OFFSETS["validation"], s.n_val)
     early_cfg = early_config(train_cfg)
