@@ -1,10 +1,10 @@
 """A sweep's block: what one compiled call computes for a block of variants on each device, and how it is
 compiled and fed (docs/sweeps.md, "Scale" and "Determinism").
 
-A block draws its variants with ``jax.vmap`` of the sampler, then evaluates the closed loop either
-batch-last (:func:`~quadswitch_jax.batch_last.evaluator.vmap_batch_last` over only the scenario leaves that
-vary; the CPU default) or with ``jax.vmap``, and its columns with ``jax.vmap`` of ``finalize``. One
-executable serves all of a process's devices: a ``shard_map`` of the one-device block (:func:`executable`).
+A block's variants are drawn by the sampler's own program (the one that checks them); a compiled block then
+evaluates the closed loop either batch-last (:func:`~quadswitch_jax.batch_last.evaluator.vmap_batch_last` over
+only the scenario leaves that vary; the CPU default) or with ``jax.vmap``, and its columns with ``jax.vmap`` of
+``finalize``. One executable serves all of a process's devices: a ``shard_map`` of the one-device block (:func:`executable`).
 """
 
 from __future__ import annotations
@@ -16,45 +16,43 @@ import numpy as np
 from quadswitch_jax.sim.params import Scenario, SimConfig
 from quadswitch_jax.sim.rollout import rollout
 from quadswitch_jax.sweep.metrics import finalize, make_observer
-from quadswitch_jax.sweep.sampling import join_spec, sample_variant, split_spec
+from quadswitch_jax.sweep.sampling import draw_leaves, drawn_avals, drawn_leaves, split_spec, varying_leaves
 from quadswitch_jax.sweep.spec import SweepSpec
 
 EXECUTABLES: dict = {}  # compiled block executables, by spec skeleton, config, layout, block width, base signature, devices
 
 
-def _variant_outputs(spec, config, base, key, index):
-    """One variant's rows (the vmapped block's body)."""
-    scn = sample_variant(spec, base, key, index)
-    res = rollout(scn, config, make_observer(spec.settle_band))
-    return finalize(res.metrics, scn, config, spec)
+def block_scenarios(base: Scenario, drawn, flags):
+    """A block's variants from its drawn leaves: ``(scenarios, in_axes)``, the leaves that vary batched (axis 0),
+    those the spec fixes (the same in every variant) and the base's own unbatched. ``flags``: (varying, drawn) per
+    leaf (:func:`~quadswitch_jax.sweep.sampling.varying_leaves`, :func:`~quadswitch_jax.sweep.sampling.drawn_leaves`)."""
+    varying, drawn_flags = flags
+    it = iter(drawn)
+    leaves, axes = [], []
+    for leaf, v, d in zip(jax.tree.leaves(base), varying, drawn_flags):
+        x = next(it) if d else leaf
+        leaves.append(x if v else (x[0] if d else x))
+        axes.append(0 if v else None)
+    treedef = jax.tree.structure(base)
+    return jax.tree.unflatten(treedef, leaves), jax.tree.unflatten(treedef, axes)
 
 
-def varying_leaves(skeleton: SweepSpec, numbers, base: Scenario) -> list[bool]:
-    """Which leaves of a sampled variant depend on its index (the rest are the same in every variant):
-    read from ``sample_variant``'s jaxpr for the spec ``join_spec(skeleton, numbers)``, nothing computed."""
-    from quadswitch_jax.batch_last.evaluator import batched_flags
-
-    closed = jax.make_jaxpr(lambda b, k, i, x: jax.tree.leaves(sample_variant(join_spec(skeleton, x), b, k, i)))(
-        base, jax.random.key(0), jnp.int32(0), numbers)
-    n_in = len(jax.tree.leaves(base)) + 1
-    return batched_flags(closed.jaxpr, [False] * n_in + [True] + [False] * len(jax.tree.leaves(numbers)))
-
-
-def block_batch_last(skeleton, config, base, key, numbers, indices):
-    """One block, batch-last: the variants drawn by ``jax.vmap`` (its gathers and scatters stay there), the
-    closed loop evaluated with the variants on the minor axis over only the leaves that vary
-    (:func:`~quadswitch_jax.batch_last.evaluator.vmap_batch_last`), the columns by ``jax.vmap``."""
+def block_batch_last(skeleton, config, flags, base, drawn):
+    """One block, batch-last: the closed loop evaluated with the variants on the minor axis over only the leaves
+    that vary (:func:`~quadswitch_jax.batch_last.evaluator.vmap_batch_last`), the columns by ``jax.vmap``."""
     from quadswitch_jax.batch_last.evaluator import vmap_batch_last
 
-    spec = join_spec(skeleton, numbers)
-    drawn = jax.vmap(lambda i: sample_variant(spec, base, key, i))(indices)
-    flags = varying_leaves(skeleton, numbers, base)
-    treedef = jax.tree.structure(base)
-    scenarios = jax.tree.unflatten(treedef, [x if f else x[0] for x, f in zip(jax.tree.leaves(drawn), flags)])
-    axes = jax.tree.unflatten(treedef, [0 if f else None for f in flags])
-    observer = make_observer(spec.settle_band)
-    metrics = vmap_batch_last(lambda s: rollout(s, config, observer).metrics, axes, indices.shape[0])(scenarios)
-    return jax.vmap(lambda m, s: finalize(m, s, config, spec), in_axes=(0, axes))(metrics, scenarios)
+    scenarios, axes = block_scenarios(base, drawn, flags)
+    observer = make_observer(skeleton.settle_band)
+    metrics = vmap_batch_last(lambda s: rollout(s, config, observer).metrics, axes, drawn[0].shape[0])(scenarios)
+    return jax.vmap(lambda m, s: finalize(m, s, config, skeleton), in_axes=(0, axes))(metrics, scenarios)
+
+
+def block_vmap(skeleton, config, flags, base, drawn):
+    """One block with ``jax.vmap`` of a variant's rollout and columns."""
+    scenarios, axes = block_scenarios(base, drawn, flags)
+    observer = make_observer(skeleton.settle_band)
+    return jax.vmap(lambda s: finalize(rollout(s, config, observer).metrics, s, config, skeleton), in_axes=(axes,))(scenarios)
 
 
 BLOCK_LAYOUTS = ("batch_last", "vmap")
@@ -69,13 +67,11 @@ def default_layout(platform: str) -> str:
     return BLOCK_LAYOUT.get(platform, "vmap")
 
 
-def block_function(skeleton: SweepSpec, config: SimConfig, layout: str = "batch_last"):
-    """The block function for (spec skeleton, config, layout): ``(base, key, numbers, indices) -> rows`` on one
-    device, ``numbers`` the spec's (:func:`~quadswitch_jax.sweep.sampling.split_spec`)."""
-    if layout == "batch_last":
-        return lambda base, key, numbers, indices: block_batch_last(skeleton, config, base, key, numbers, indices)
-    return lambda base, key, numbers, indices: jax.vmap(
-        lambda i: _variant_outputs(join_spec(skeleton, numbers), config, base, key, i))(indices)
+def block_function(skeleton: SweepSpec, config: SimConfig, flags, layout: str = "batch_last"):
+    """The block function for (spec skeleton, config, leaf flags, layout): ``(base, drawn) -> rows`` on one device,
+    ``drawn`` the block's drawn leaves (:func:`~quadswitch_jax.sweep.sampling.draw_leaves`)."""
+    fn = block_batch_last if layout == "batch_last" else block_vmap
+    return lambda base, drawn: fn(skeleton, config, flags, base, drawn)
 
 
 def device_tuple(devices=None) -> tuple:
@@ -101,24 +97,31 @@ def place(devices: tuple, x, split: bool = False):
 
 def executable(spec, config, base, width: int, devices, layout: str = "batch_last"):
     """The executable of one block of ``width`` variants on each of ``devices`` (a device or a tuple of them):
-    ``(base, key, indices)`` with ``len(devices) x width`` indices, block j on device j. One compile for all the
-    devices: a ``shard_map`` of the one-device block, whose body is that block's program on every device (no
-    SPMD partitioning of the loop), so a row does not depend on the device count (tested). The program is the
-    spec's skeleton's (:func:`~quadswitch_jax.sweep.sampling.split_spec`): its distribution parameters are an
-    argument, bound here, so specs that differ only in them share it (and its compiled form)."""
+    ``(base, key, indices)`` with ``len(devices) x width`` indices, block j on device j. The variants are drawn
+    first, by the sampler's own program (:func:`~quadswitch_jax.sweep.sampling.draw_leaves`: the one that checks
+    them, fills a tuner's pools and re-simulates a variant, so each variant is the same numbers everywhere); the
+    compiled block evaluates their closed loops and columns. One compile for all the devices: a ``shard_map`` of
+    the one-device block, whose body is that block's program on every device (no SPMD partitioning of the loop),
+    so a row does not depend on the device count (tested). The program is the spec's skeleton's
+    (:func:`~quadswitch_jax.sweep.sampling.split_spec`): specs that differ only in their distributions' numbers
+    share it (and its compiled form)."""
     from jax.sharding import PartitionSpec
 
     devices = device_tuple(devices)
     skeleton, numbers = split_spec(spec)
-    numbers = place(devices, tuple(np.asarray(x, jnp.asarray(base.vehicle.mass).dtype) for x in numbers))
+    flags = (varying_leaves(skeleton, numbers, base), drawn_leaves(skeleton, numbers, base))
     sig = (skeleton, config, layout, width, jax.tree.structure(base),
            tuple((np.shape(x), str(jnp.asarray(x).dtype)) for x in jax.tree.leaves(base)), devices)
     if sig not in EXECUTABLES:
         shared, split = PartitionSpec(), PartitionSpec("variants")
-        block = jax.shard_map(block_function(skeleton, config, layout), mesh=_mesh(devices),
-                              in_specs=(shared, shared, shared, split), out_specs=split, check_vma=False)
-        args = (place(devices, base), place(devices, jax.random.key(0)), numbers,
-                place(devices, np.zeros(width * len(devices), np.int32), split=True))
-        EXECUTABLES[sig] = jax.jit(block).lower(*args).compile()
+        block = jax.shard_map(block_function(skeleton, config, flags, layout), mesh=_mesh(devices),
+                              in_specs=(shared, split), out_specs=split, check_vma=False)
+        drawn = [np.zeros((width * len(devices),) + shape, dtype) for shape, dtype in drawn_avals(skeleton, numbers, base)]
+        EXECUTABLES[sig] = jax.jit(block).lower(place(devices, base), place(devices, drawn, split=True)).compile()
     compiled = EXECUTABLES[sig]
-    return lambda base, key, indices: compiled(base, key, numbers, indices)
+
+    def run(base, key, indices):
+        drawn = draw_leaves(spec, base, key, indices)
+        return compiled(place(devices, base), place(devices, drawn, split=True))
+
+    return run

@@ -40,7 +40,7 @@ from quadswitch_jax.sim.provenance import provenance, versions
 from quadswitch_jax.core.switching import adt_threshold
 from quadswitch_jax.progress import Progress
 from quadswitch_jax.sweep.chunks import FORMAT_VERSION, chunk_identity, check_resume, read_chunk, write_chunk
-from quadswitch_jax.sweep.blocks import BLOCK_LAYOUTS, default_layout, device_tuple, executable, place
+from quadswitch_jax.sweep.blocks import BLOCK_LAYOUTS, default_layout, device_tuple, executable
 from quadswitch_jax.sweep.spec import SweepSpec
 from quadswitch_jax.sweep.spec_checks import check_variants, validate_spec
 from quadswitch_jax.sweep.spec_json import spec_to_dict
@@ -195,14 +195,14 @@ class SweepResult(NamedTuple):
 
 
 def _run_chunk(exe, inputs, devices: tuple, start: int, stop: int, width: int) -> dict:
-    """Rows ``start .. stop-1``: calls of one block of ``width`` variants per device (``exe`` on the placed
-    ``inputs``), dispatched together so the devices run at once, the last call padded with copies of variant
-    ``stop - 1``."""
+    """Rows ``start .. stop-1``: calls of one block of ``width`` variants per device (``exe`` on ``inputs``, the
+    base scenario and key), dispatched together so the devices run at once, the last call padded with copies of
+    variant ``stop - 1``."""
     unit = width * len(devices)
     pending = []
     for j in range(-(-(stop - start) // unit)):
         idx = np.minimum(np.arange(start + j * unit, start + (j + 1) * unit, dtype=np.int32), stop - 1)
-        pending.append(exe(*inputs, place(devices, idx, split=True)))
+        pending.append(exe(*inputs, idx))
     blocks = [jax.tree.map(np.asarray, r) for r in pending]
     return jax.tree.map(lambda *x: np.concatenate(x)[: stop - start], *blocks)
 
@@ -345,7 +345,7 @@ def _run(spec, n, seed, config, base, out_dir, chunk_size, memory_budget, resume
     if len(done) < n_chunks:  # compiled before the manifest is written: a failure here leaves none
         exe = executable(spec, config, base, width, devices, layout)
     compile_s = time.perf_counter() - t0
-    inputs = (place(devices, base), place(devices, jax.random.key(seed)))
+    inputs = (base, jax.random.key(seed))
     if fresh and out_dir is not None:  # the inputs are good: now the sweep is recorded
         (out_dir / "chunks").mkdir(parents=True, exist_ok=True)
         outdir.write_json(mpath, manifest)

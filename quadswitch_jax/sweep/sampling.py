@@ -162,14 +162,85 @@ def join_spec(skeleton: SweepSpec, numbers) -> SweepSpec:
         d, **{name: numbers[getattr(d, name).index] for name in KINDS.get(d.kind, ())}))
 
 
-def sample_variants(spec: SweepSpec, base: Scenario, key, indices) -> Scenario:
-    """Variants ``indices`` as one batched Scenario (every leaf with a leading axis); compiled once per spec
-    skeleton (:func:`split_spec`)."""
+SAMPLE_BLOCK = 1024
+"""Variants drawn per compiled call of :func:`sample_variants`: every call (a sweep's checks, a tuner's pools, a
+re-simulated variant) runs the one program of the spec's skeleton at this shape, its last block padded with
+copies of the last index (a variant's draws depend only on its index, so the padding changes none)."""
+
+
+def varying_leaves(skeleton: SweepSpec, numbers, base: Scenario) -> tuple[bool, ...]:
+    """Which leaves of a sampled variant depend on its index (the rest are the same in every variant): read
+    from ``sample_variant``'s jaxpr for the spec ``join_spec(skeleton, numbers)``, nothing computed."""
+    return _leaf_flags(skeleton, *_signature(base, numbers))[0]
+
+
+def drawn_leaves(skeleton: SweepSpec, numbers, base: Scenario) -> tuple[bool, ...]:
+    """Which leaves of a sampled variant the spec sets (those that vary and those it fixes to another value); the
+    others are the base's own, untouched (read from ``sample_variant``'s jaxpr, nothing computed)."""
+    return _leaf_flags(skeleton, *_signature(base, numbers))[1]
+
+
+def drawn_avals(skeleton: SweepSpec, numbers, base: Scenario) -> tuple[tuple[tuple, str], ...]:
+    """``(shape, dtype)`` of one variant's value of each leaf :func:`drawn_leaves` names (a random schedule's
+    leaves have its own length, not the base's)."""
+    return _leaf_flags(skeleton, *_signature(base, numbers))[2]
+
+
+def _signature(base, numbers):
+    avals = tuple((np.shape(x), str(jnp.asarray(x).dtype)) for x in jax.tree.leaves(base))
+    return jax.tree.structure(base), avals, tuple(np.shape(x) for x in numbers)
+
+
+@functools.lru_cache(maxsize=64)
+def _leaf_flags(skeleton, treedef, avals, shapes) -> tuple:
+    """(varying, set by the spec) per leaf and the drawn leaves' (shape, dtype), kept per skeleton and shapes (tracing a sampler costs ~0.1-0.5 s)."""
+    from quadswitch_jax.batch_last.evaluator import batched_flags
+
+    base = jax.tree.unflatten(treedef, [jax.ShapeDtypeStruct(s, d) for s, d in avals])
+    numbers = tuple(jax.ShapeDtypeStruct(s, jnp.float64 if jax.config.jax_enable_x64 else jnp.float32) for s in shapes)
+    closed = jax.make_jaxpr(lambda b, k, i, x: jax.tree.leaves(sample_variant(join_spec(skeleton, x), b, k, i)))(
+        base, jax.random.key(0), jnp.int32(0), numbers)
+    jaxpr, n_in = closed.jaxpr, len(avals) + 1
+    varying = tuple(batched_flags(jaxpr, [False] * n_in + [True] + [False] * len(shapes)))
+    untouched = tuple(out is inp for out, inp in zip(jaxpr.outvars, jaxpr.invars[:len(avals)]))
+    drawn = tuple(v or not u for v, u in zip(varying, untouched))
+    out = tuple((tuple(v.aval.shape), str(v.aval.dtype)) for v, d in zip(jaxpr.outvars, drawn) if d)
+    return varying, drawn, out
+
+
+def draw_leaves(spec: SweepSpec, base: Scenario, key, indices) -> list[np.ndarray]:
+    """The leaves the spec sets (:func:`drawn_leaves`) of the variants ``indices``, batched, as host arrays: one
+    program per spec skeleton (:func:`split_spec`) at :data:`SAMPLE_BLOCK` variants, the last block padded with
+    copies of the last index. ``base`` and ``key`` as made (not placed on a device mesh)."""
     skeleton, numbers = split_spec(spec)
-    return _sample_variants(skeleton, base, key, indices, numbers)
+    flags = drawn_leaves(skeleton, numbers, base)
+    indices = np.asarray(indices, np.int32).reshape(-1)
+    parts = []
+    for lo in range(0, max(indices.size, 1), SAMPLE_BLOCK):
+        idx = indices[lo:lo + SAMPLE_BLOCK]
+        pad = np.full(SAMPLE_BLOCK, idx[-1] if idx.size else 0, np.int32)
+        pad[:idx.size] = idx
+        parts.append([np.asarray(x)[:idx.size] for x in _sample_variants(skeleton, flags, base, key, pad, numbers)])
+    return [np.concatenate(xs) for xs in zip(*parts)]
 
 
-@functools.partial(jax.jit, static_argnames="skeleton")
-def _sample_variants(skeleton: SweepSpec, base: Scenario, key, indices, numbers) -> Scenario:
+def sample_variants(spec: SweepSpec, base: Scenario, key, indices) -> Scenario:
+    """Variants ``indices`` as one batched Scenario (every leaf with a leading axis): the leaves the spec sets
+    from :func:`draw_leaves` (one program per spec skeleton), the others the base's, repeated on the host."""
+    skeleton, numbers = split_spec(spec)
+    flags = drawn_leaves(skeleton, numbers, base)
+    n = np.size(indices)
+    drawn = iter(draw_leaves(spec, base, key, indices))
+    leaves = []
+    for leaf, f in zip(jax.tree.leaves(base), flags):
+        x = jnp.asarray(leaf)
+        leaves.append(jnp.asarray(next(drawn)) if f else jnp.asarray(np.broadcast_to(np.asarray(x), (n,) + x.shape), x.dtype))
+    return jax.tree.unflatten(jax.tree.structure(base), leaves)
+
+
+@functools.partial(jax.jit, static_argnames=("skeleton", "flags"))
+def _sample_variants(skeleton: SweepSpec, flags: tuple, base: Scenario, key, indices, numbers) -> list:
+    """The leaves of the variants ``indices`` that the spec sets (``flags``), batched."""
     spec = join_spec(skeleton, numbers)
-    return jax.vmap(lambda i: sample_variant(spec, base, key, i))(indices)
+    drawn = jax.tree.leaves(jax.vmap(lambda i: sample_variant(spec, base, key, i))(indices))
+    return [x for x, f in zip(drawn, flags) if f]

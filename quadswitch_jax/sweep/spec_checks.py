@@ -18,7 +18,7 @@ from quadswitch_jax.sim.params import Scenario, SimConfig, custom_groups, parame
 from quadswitch_jax.sim.validation import NONNEGATIVE_LEAVES, POSITIVE_LEAVES, invalid_variants, validate, validate_config
 from quadswitch_jax.sweep.distributions import check_dist
 from quadswitch_jax.sweep.parameter_paths import parse_path, scenario_leaf
-from quadswitch_jax.sweep.sampling import sample_variants
+from quadswitch_jax.sweep.sampling import SAMPLE_BLOCK, sample_variants
 from quadswitch_jax.sweep.spec import GROUPS, ScheduleSpec, SweepSpec, resolve_spec
 
 
@@ -155,7 +155,7 @@ def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: 
 INVALID_MODES = ("refuse", "drop")
 """What a sweep does with sampled variants that break a rule: refuse the sweep (the default) or drop them
 (left out of every statistic, counted as ``n_invalid``, their rows flagged in the ``invalid`` column)."""
-VARIANT_BLOCK = 1024
+VARIANT_BLOCK = SAMPLE_BLOCK
 """Variants sampled and checked at once by :func:`check_variants`: one compiled shape for every n (the last
 block is padded with copies of the last variant), and bounded memory."""
 
