@@ -32,7 +32,7 @@ from quadswitch_jax.controllers.base import (
     Measurement,
     xi_norm,
 )
-from quadswitch_jax.core.checks import check_positive, check_shape, pytree_dataclass
+from quadswitch_jax.core.checks import check_positive, check_shape, leaf, pytree_dataclass
 from quadswitch_jax.core.fastmath import sincos, stack
 
 
@@ -54,12 +54,12 @@ class BaselineGains:
         nominal_inertia: ``(3,)`` kg m^2, the (Ixx, Iyy, Izz) they assume (paper phase 1).
     """
 
-    kp: jax.Array = dataclasses.field(default_factory=lambda: jnp.full(4, 120.0))
-    kd: jax.Array = dataclasses.field(default_factory=lambda: jnp.full(4, 100.0))
-    ki: jax.Array = dataclasses.field(default_factory=lambda: jnp.full(4, 50.0))
-    integral_limit: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray([0.1, 0.01, 0.01, 0.01]))
-    nominal_mass: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(1.5))
-    nominal_inertia: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray([1.69e-5, 1.69e-5, 3.38e-5]))
+    kp: jax.Array = dataclasses.field(default_factory=lambda: leaf(np.full(4, 120.0)))
+    kd: jax.Array = dataclasses.field(default_factory=lambda: leaf(np.full(4, 100.0)))
+    ki: jax.Array = dataclasses.field(default_factory=lambda: leaf(np.full(4, 50.0)))
+    integral_limit: jax.Array = dataclasses.field(default_factory=lambda: leaf([0.1, 0.01, 0.01, 0.01]))
+    nominal_mass: jax.Array = dataclasses.field(default_factory=lambda: leaf(1.5))
+    nominal_inertia: jax.Array = dataclasses.field(default_factory=lambda: leaf([1.69e-5, 1.69e-5, 3.38e-5]))
 
 
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 
@@ -27,9 +26,18 @@ def pytree_dataclass(cls):
     return jax.tree_util.register_dataclass(dataclasses.dataclass(frozen=True)(cls))
 
 
+def leaf(value, dtype=None) -> jax.Array:
+    """``value`` (a number, list or NumPy array) as a device array of ``dtype`` (default: the default float, float32
+    or float64 under ``jax_enable_x64``), strongly typed. Made on the host and put on the device as it is:
+    ``jnp.asarray``/``jnp.zeros`` of a Python value run a small conversion program (compiled once per shape and
+    dtype, ~20-60 ms each on CPU, ~0.7 s for a preset), ``jax.device_put`` of a NumPy array runs none. The values
+    are the same (NumPy rounds a float64 to float32 as XLA does)."""
+    return jax.device_put(np.asarray(value, jax.dtypes.canonicalize_dtype(np.float64 if dtype is None else dtype)))
+
+
 def zeros(*shape):
     """A ``default_factory`` for a zero leaf of ``shape``."""
-    return lambda: jnp.zeros(shape)
+    return lambda: leaf(np.zeros(shape))
 
 
 def arr(x) -> np.ndarray:

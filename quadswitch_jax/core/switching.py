@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from quadswitch_jax.core.checks import require
+from quadswitch_jax.core.checks import leaf, require
 from quadswitch_jax.core.linalg import lyapunov_bounds
 
 DEFAULT_CHATTER_BOUND = 2.0
@@ -62,7 +62,7 @@ def make_schedule(switch_times, subsystems, *, pad_to: int | None = None) -> Sch
         extra = pad_to - times.size
         times = np.concatenate([times, np.full(extra, np.inf)])
         modes = np.concatenate([modes, np.full(extra, modes[-1], dtype=np.int32)])
-    return Schedule(jnp.asarray(times), jnp.asarray(modes, dtype=jnp.int32))
+    return Schedule(leaf(times), leaf(modes, np.int32))
 
 
 def validate_schedule(schedule: Schedule, n_subsystems: int, name: str = "schedule") -> None:
@@ -121,6 +121,9 @@ def adt_threshold(gains) -> AdtThreshold:
     varrho = jnp.min(b.varrho_sigma, axis=-1)
     kappa = gains.kappa_fraction * varrho
     return AdtThreshold(jnp.log(mu) / kappa, mu, varrho, kappa)
+
+
+_adt_threshold_jit = jax.jit(adt_threshold)  # one program for a concrete check (eagerly: ~12 small ones, ~0.9 s cold)
 
 
 def finite_switch_times(schedule: Schedule, t_final: float | None = None) -> np.ndarray:
@@ -194,7 +197,7 @@ class AdtCheck(NamedTuple):
 def check_adt(gains, schedule: Schedule, t_final: float, chatter_bound: float = DEFAULT_CHATTER_BOUND) -> AdtCheck:
     """(10) for one unbatched scenario: vartheta* of ``gains`` against the ADT of ``schedule``'s switches before
     ``t_final`` with chatter bound N0 (NumPy, outside any trace)."""
-    th = adt_threshold(gains)
+    th = _adt_threshold_jit(gains)
     adt = schedule_average_dwell_time(finite_switch_times(schedule, t_final), chatter_bound)
     return AdtCheck(float(th.threshold), float(th.mu), float(th.varrho), float(th.kappa), chatter_bound, adt,
                     bool(dwell_time_suffices(adt, float(th.threshold))))

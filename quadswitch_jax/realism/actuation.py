@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from quadswitch_jax.core.checks import check_positive, check_shape, pytree_dataclass, require
+from quadswitch_jax.core.checks import check_positive, check_shape, leaf, pytree_dataclass, require
 from quadswitch_jax.core.fastmath import stack
 
 from quadswitch_jax.registry import ACTUATIONS  # noqa: E402  (the option values, readable without JAX)
@@ -59,12 +59,12 @@ class ActuatorParams:
         motor_time_constant: ``()`` s, first-order lag of each rotor's thrust (0: no lag), >= 0.
     """
 
-    thrust_min: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(0.0))
-    thrust_max: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(40.0))
-    torque_max: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray([5.0, 5.0, 0.5]))
-    rotor_thrust_max: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(10.0))
-    yaw_coefficient: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(0.016))
-    motor_time_constant: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(0.02))
+    thrust_min: jax.Array = dataclasses.field(default_factory=lambda: leaf(0.0))
+    thrust_max: jax.Array = dataclasses.field(default_factory=lambda: leaf(40.0))
+    torque_max: jax.Array = dataclasses.field(default_factory=lambda: leaf([5.0, 5.0, 0.5]))
+    rotor_thrust_max: jax.Array = dataclasses.field(default_factory=lambda: leaf(10.0))
+    yaw_coefficient: jax.Array = dataclasses.field(default_factory=lambda: leaf(0.016))
+    motor_time_constant: jax.Array = dataclasses.field(default_factory=lambda: leaf(0.02))
 
 
 

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from quadswitch_jax.core.checks import (
+    leaf,
     check_positive,
     check_shape,
     pytree_dataclass,
@@ -44,9 +45,9 @@ class LateralParams:
     """
 
     position_ref: jax.Array = dataclasses.field(default_factory=zeros(2))
-    kp: jax.Array = dataclasses.field(default_factory=lambda: jnp.full(2, 0.02))
-    kd: jax.Array = dataclasses.field(default_factory=lambda: jnp.full(2, 0.2))
-    max_tilt: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(0.2))
+    kp: jax.Array = dataclasses.field(default_factory=lambda: leaf(np.full(2, 0.02)))
+    kd: jax.Array = dataclasses.field(default_factory=lambda: leaf(np.full(2, 0.2)))
+    max_tilt: jax.Array = dataclasses.field(default_factory=lambda: leaf(0.2))
 
 
 

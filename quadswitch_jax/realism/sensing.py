@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from quadswitch_jax.core.threefry import step_normals
-from quadswitch_jax.core.checks import check_shape, pytree_dataclass, require, zeros
+from quadswitch_jax.core.checks import check_shape, leaf, pytree_dataclass, require, zeros
 from quadswitch_jax.core.state import PlantState
 
 from quadswitch_jax.registry import SENSORS  # noqa: E402  (the option values, readable without JAX)
@@ -45,7 +45,7 @@ class SensorParams:
     accel_noise_std: jax.Array = dataclasses.field(default_factory=zeros(4))
     accel_bias: jax.Array = dataclasses.field(default_factory=zeros(4))
     state_noise_std: jax.Array = dataclasses.field(default_factory=zeros(12))
-    seed: jax.Array = dataclasses.field(default_factory=lambda: jnp.zeros((), jnp.int32))
+    seed: jax.Array = dataclasses.field(default_factory=lambda: leaf(0, np.int32))
 
 
 

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from quadswitch_jax.controllers.baselines import BaselineGains
-from quadswitch_jax.core.checks import pytree_dataclass
+from quadswitch_jax.core.checks import leaf, pytree_dataclass
 from quadswitch_jax.core.state import AdaptiveState, PlantState
 from quadswitch_jax.core.switching import Schedule
 from quadswitch_jax.realism.actuation import ActuatorParams
@@ -85,7 +85,7 @@ windows, gust sources), empty by default; a scenario file gives its rows (``sim.
 
 def _table(*shape, dtype=None):
     """An empty profile table: a field whose default has 0 rows (it adds no operations)."""
-    return dataclasses.field(default_factory=lambda: jnp.zeros(shape, dtype), metadata=TABLE)
+    return dataclasses.field(default_factory=lambda: leaf(np.zeros(shape), dtype), metadata=TABLE)
 
 
 def table_fields(group) -> tuple[str, ...]:

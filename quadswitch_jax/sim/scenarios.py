@@ -37,6 +37,7 @@ from quadswitch_jax.sim.params import (
     VehicleParams,
 )
 from quadswitch_jax.core.profiles import SEGMENT_KINDS, gust_grid, mission_schedule
+from quadswitch_jax.core.checks import leaf
 from quadswitch_jax.core.state import AdaptiveState, PlantState
 from quadswitch_jax.core.switching import make_schedule
 from quadswitch_jax.realism.sensing import SensorParams
@@ -47,10 +48,10 @@ PAPER_SUBSYSTEMS = (1, 2, 3, 2, 1)
 
 def paper_vehicle(arm: float = 0.2, gravity: float = 9.81) -> VehicleParams:
     return VehicleParams(
-        mass=jnp.asarray([1.5, 1.6, 1.7]),
-        inertia=jnp.asarray([[1.69e-5, 1.69e-5, 3.38e-5], [0.011, 0.010, 1.27e-4], [0.032, 0.030, 2.20e-4]]),
-        arm=jnp.asarray(arm),
-        gravity=jnp.asarray(gravity),
+        mass=leaf([1.5, 1.6, 1.7]),
+        inertia=leaf([[1.69e-5, 1.69e-5, 3.38e-5], [0.011, 0.010, 1.27e-4], [0.032, 0.030, 2.20e-4]]),
+        arm=leaf(arm),
+        gravity=leaf(gravity),
     )
 
 
@@ -58,50 +59,50 @@ def paper_gains(boundary_layer: float = 0.1) -> GainParams:
     n = 3
     ones4 = np.ones((n, 4))
     return GainParams(
-        k1=jnp.asarray(np.array([120.0, 150.0, 200.0])[:, None] * ones4),
-        k2=jnp.asarray(np.array([100.0, 120.0, 140.0])[:, None] * ones4),
-        q=jnp.asarray(2.0 * np.ones((n, 8))),
-        d=jnp.asarray(np.tile([2.0, 1e-4, 1e-4, 1e-4], (n, 1))),
-        alpha=jnp.asarray(0.6 * ones4),
-        eps=jnp.asarray(np.full(n, 0.005)),
-        eps_bar=jnp.asarray(np.full(n, 0.005)),
-        boundary_layer=jnp.asarray(boundary_layer),
-        kappa_fraction=jnp.asarray(0.9),
+        k1=leaf(np.array([120.0, 150.0, 200.0])[:, None] * ones4),
+        k2=leaf(np.array([100.0, 120.0, 140.0])[:, None] * ones4),
+        q=leaf(2.0 * np.ones((n, 8))),
+        d=leaf(np.tile([2.0, 1e-4, 1e-4, 1e-4], (n, 1))),
+        alpha=leaf(0.6 * ones4),
+        eps=leaf(np.full(n, 0.005)),
+        eps_bar=leaf(np.full(n, 0.005)),
+        boundary_layer=leaf(boundary_layer),
+        kappa_fraction=leaf(0.9),
     )
 
 
 def paper_adaptive_init() -> AdaptiveState:
     return AdaptiveState(
-        theta_hat=jnp.asarray(np.tile([1.2, 1.3, 1.4, 1.5], (3, 1))),
-        zeta=jnp.ones(3),
-        gamma=jnp.ones(3),
+        theta_hat=leaf(np.tile([1.2, 1.3, 1.4, 1.5], (3, 1))),
+        zeta=leaf(np.ones(3)),
+        gamma=leaf(np.ones(3)),
     )
 
 
 def paper_disturbance(pulse_height: float = 2e-4, pulse_start: float = 20.0, pulse_width: float = 5.0) -> DisturbanceParams:
     return DisturbanceParams(
-        sine_amplitude=jnp.asarray([0.05, 0.0, 0.0, 0.0]),
-        sine_frequency=jnp.asarray([0.5, 0.0, 0.0, 0.0]),
-        pulse_height=jnp.asarray([0.0, 0.0, 0.0, pulse_height]),
-        pulse_start=jnp.asarray(pulse_start),
-        pulse_width=jnp.asarray(pulse_width),
+        sine_amplitude=leaf([0.05, 0.0, 0.0, 0.0]),
+        sine_frequency=leaf([0.5, 0.0, 0.0, 0.0]),
+        pulse_height=leaf([0.0, 0.0, 0.0, pulse_height]),
+        pulse_start=leaf(pulse_start),
+        pulse_width=leaf(pulse_width),
     )
 
 
 def paper_reference() -> ReferenceParams:
     return ReferenceParams(
-        offset=jnp.asarray([2.0, 0.0, 0.0, 0.0]),
-        amplitude=jnp.asarray([1.0, 0.0, 0.0, 0.0]),
-        frequency=jnp.asarray([0.1, 0.0, 0.0, 0.0]),
+        offset=leaf([2.0, 0.0, 0.0, 0.0]),
+        amplitude=leaf([1.0, 0.0, 0.0, 0.0]),
+        frequency=leaf([0.1, 0.0, 0.0, 0.0]),
     )
 
 
 def paper_initial() -> PlantState:
     return PlantState(
-        position=jnp.asarray([0.1, 0.1, 0.0]),
-        euler=jnp.asarray([0.1, 0.1, 0.1]),
-        velocity=jnp.zeros(3),
-        euler_rates=jnp.zeros(3),
+        position=leaf([0.1, 0.1, 0.0]),
+        euler=leaf([0.1, 0.1, 0.1]),
+        velocity=leaf(np.zeros(3)),
+        euler_rates=leaf(np.zeros(3)),
     )
 
 
@@ -143,10 +144,10 @@ def realistic_sensors(seed: int = 0) -> SensorParams:
     0.1 deg on attitude, 2 cm/s on velocity, 0.3 deg/s on the Euler rates.
     """
     return SensorParams(
-        accel_noise_std=jnp.full(4, 0.05),
-        accel_bias=jnp.asarray([0.02, 0.005, 0.005, 0.005]),
-        state_noise_std=jnp.asarray([0.01] * 3 + [np.radians(0.1)] * 3 + [0.02] * 3 + [np.radians(0.3)] * 3),
-        seed=jnp.asarray(seed, jnp.int32),
+        accel_noise_std=leaf(np.full(4, 0.05)),
+        accel_bias=leaf([0.02, 0.005, 0.005, 0.005]),
+        state_noise_std=leaf([0.01] * 3 + [np.radians(0.1)] * 3 + [0.02] * 3 + [np.radians(0.3)] * 3),
+        seed=leaf(seed, np.int32),
     )
 
 
@@ -203,15 +204,15 @@ def vertical_operation_scenario(gust_std: float = 0.05, gust_seed: int = 0, grou
         values[values[:, 0] == 0.0, 0] = GROUND_OFFSET
     kinds = np.array([SEGMENT_KINDS[k[2]] for k in VERTICAL_OPERATION_KNOTS[:-1]], np.int32)
     plant, controller = mission_schedule(times, [k[3] for k in VERTICAL_OPERATION_KNOTS[:-1]])
-    zero4 = jnp.zeros(4)
-    reference = ReferenceParams(offset=zero4, amplitude=zero4, frequency=zero4, knot_time=jnp.asarray(times),
-                                knot_value=jnp.asarray(values), segment_kind=jnp.asarray(kinds))
+    zero4 = leaf(np.zeros(4))
+    reference = ReferenceParams(offset=zero4, amplitude=zero4, frequency=zero4, knot_time=leaf(times),
+                                knot_value=leaf(values), segment_kind=leaf(kinds, np.int32))
     disturbance = DisturbanceParams(
-        sine_amplitude=zero4, sine_frequency=zero4, pulse_height=zero4, pulse_start=jnp.asarray(0.0),
-        pulse_width=jnp.asarray(0.0), gust_std=jnp.asarray([[gust_std, 0.0, 0.0, 0.0]]),
-        gust_time_scale=jnp.asarray([2.0]), gust_seed=jnp.asarray([gust_seed], jnp.int32),
-        gust_frequency=jnp.asarray(VERTICAL_OPERATION_GUST_GRID))
-    initial = PlantState(position=jnp.zeros(3), euler=jnp.zeros(3), velocity=jnp.zeros(3), euler_rates=jnp.zeros(3))
+        sine_amplitude=zero4, sine_frequency=zero4, pulse_height=zero4, pulse_start=leaf(0.0),
+        pulse_width=leaf(0.0), gust_std=leaf([[gust_std, 0.0, 0.0, 0.0]]),
+        gust_time_scale=leaf([2.0]), gust_seed=leaf([gust_seed], np.int32),
+        gust_frequency=leaf(VERTICAL_OPERATION_GUST_GRID))
+    initial = PlantState(position=leaf(np.zeros(3)), euler=leaf(np.zeros(3)), velocity=leaf(np.zeros(3)), euler_rates=leaf(np.zeros(3)))
     return strongly_typed(Scenario(vehicle=paper_vehicle(), gains=paper_gains(), adaptive_init=paper_adaptive_init(),
                                    disturbance=disturbance, reference=reference, initial=initial,
                                    plant_schedule=plant, controller_schedule=controller))
