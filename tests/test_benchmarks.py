@@ -135,3 +135,19 @@ def test_ab_command_times_whole_commands_of_both_trees(tmp_path):
     assert "speed-up B/A" in proc.stderr
     bad = subprocess.run([sys.executable, str(BENCH / "ab_command.py"), "--baseline", "HEAD"], capture_output=True, text=True)
     assert bad.returncode == 2 and "give the command after --" in bad.stderr
+
+
+def test_suite_compile_profile_counts_a_compile_after_a_cache_hit_as_a_load():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_suite_compiles", BENCH / "suite_compiles.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    lines = ["t1\tjaxpr_trace_duration\tf\t0.5", "t1\tmiss\t-\t0", "t1\tbackend_compile_duration\tjit(f)\t2.0",
+             "t2\thit\t-\t0", "t2\tbackend_compile_duration\tjit(f)\t0.25", "t2\tbackend_compile_duration\tjit(g)\t1.0",
+             "t2\tjaxpr_to_mlir_module_duration\tjit(g)\t0.125", "a torn line"]
+    agg = module.aggregate(lines)
+    assert agg["tests"]["t1"] == {"compile_s": 2.0, "compiles": 1, "load_s": 0.0, "loads": 0, "trace_lower_s": 0.5}
+    assert agg["tests"]["t2"] == {"compile_s": 1.0, "compiles": 1, "load_s": 0.25, "loads": 1, "trace_lower_s": 0.125}
+    assert agg["programs"] == {"jit(f)": {"compile_s": 2.0, "compiles": 1, "tests": 1},
+                               "jit(g)": {"compile_s": 1.0, "compiles": 1, "tests": 1}}
