@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import numpy as np
 
 from quadswitch_jax.analysis.jacobian import checked_layout, radius_function
@@ -21,6 +22,10 @@ def format_ms(t) -> str:
     return "-" if t is None else f"{t * 1e3:.4g} ms"
 
 
+
+_initial_trim = jax.jit(lambda scenario, config, sigma: trim_point(scenario, config, sigma, adaptive="initial"),
+                        static_argnums=(1, 2))
+"""The warning's trim as one program (run eagerly, its small operations compile ~20 programs of their own)."""
 
 WARNING_MARGIN = 0.2
 """:func:`stability_warning` fires when dt > (1 - WARNING_MARGIN) x the predicted edge of a phase."""
@@ -57,7 +62,7 @@ def stability_warning(scenario: Scenario, config: SimConfig, *, margin: float = 
     bounds = (min(DEFAULT_DT_BOUNDS[0], dt / 10.0), max(DEFAULT_DT_BOUNDS[1], 2.0 * dt))
     worst = None
     for sigma in visited_phases(scenario, config):
-        trim = trim_point(scenario, config, sigma, adaptive="initial")
+        trim = _initial_trim(scenario, config, sigma)
         layout, _ = checked_layout(trim, config, sigma, include_adaptive=False, dt=dt)
         edge = search_edge(radius_function(trim, config, layout), bounds, rtol=1e-3)
         limit = 0.0 if edge.dt_edge is None else edge.dt_edge
