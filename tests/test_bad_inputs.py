@@ -52,6 +52,7 @@ def naming(name: str) -> str:
 COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"  # jax._src.dispatch.BACKEND_COMPILE_EVENT
 VALIDATION_PROGRAMS = frozenset({
     "lyapunov_bounds",  # (9e), (9f): sim/validation.py's one jitted check
+    "adt_threshold",  # vartheta* of (10), one program: a spec's require_adt and dwell_factor
     "_sample_variants", "_threefry_seed",  # drawing a sweep's or the tuner's variants to check each one
     "stage", "convert_element_type", "broadcast_in_dim",  # single eager operations (building the paper scenario)
 })

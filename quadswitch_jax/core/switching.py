@@ -123,7 +123,8 @@ def adt_threshold(gains) -> AdtThreshold:
     return AdtThreshold(jnp.log(mu) / kappa, mu, varrho, kappa)
 
 
-_adt_threshold_jit = jax.jit(adt_threshold)  # one program for a concrete check (eagerly: ~12 small ones, ~0.9 s cold)
+adt_threshold_jit = jax.jit(adt_threshold)
+"""``adt_threshold`` as one program, for concrete gains (eagerly: ~12 small programs, ~0.9 s with a cold cache)."""
 
 
 def finite_switch_times(schedule: Schedule, t_final: float | None = None) -> np.ndarray:
@@ -197,7 +198,7 @@ class AdtCheck(NamedTuple):
 def check_adt(gains, schedule: Schedule, t_final: float, chatter_bound: float = DEFAULT_CHATTER_BOUND) -> AdtCheck:
     """(10) for one unbatched scenario: vartheta* of ``gains`` against the ADT of ``schedule``'s switches before
     ``t_final`` with chatter bound N0 (NumPy, outside any trace)."""
-    th = _adt_threshold_jit(gains)
+    th = adt_threshold_jit(gains)
     adt = schedule_average_dwell_time(finite_switch_times(schedule, t_final), chatter_bound)
     return AdtCheck(float(th.threshold), float(th.mu), float(th.varrho), float(th.kappa), chatter_bound, adt,
                     bool(dwell_time_suffices(adt, float(th.threshold))))
