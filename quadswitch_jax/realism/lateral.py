@@ -21,9 +21,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from quadswitch_jax.core.checks import (
-    leaf,
     check_positive,
     check_shape,
+    leaf,
     pytree_dataclass,
     require,
     zeros,

@@ -193,7 +193,8 @@ def _signature(base, numbers):
 
 @functools.lru_cache(maxsize=64)
 def _leaf_flags(skeleton, treedef, avals, shapes) -> tuple:
-    """(varying, set by the spec) per leaf and the drawn leaves' (shape, dtype), kept per skeleton and shapes (tracing a sampler costs ~0.1-0.5 s)."""
+    """(varying, set by the spec) per leaf and the drawn leaves' (shape, dtype), kept per skeleton and shapes
+    (tracing a sampler costs ~0.1-0.5 s)."""
     from quadswitch_jax.batch_last.evaluator import batched_flags
 
     base = jax.tree.unflatten(treedef, [jax.ShapeDtypeStruct(s, d) for s, d in avals])
@@ -213,7 +214,10 @@ def draw_leaves(spec: SweepSpec, base: Scenario, key, indices) -> list[np.ndarra
     program per spec skeleton (:func:`split_spec`) at :data:`SAMPLE_BLOCK` variants, the last block padded with
     copies of the last index. ``base`` and ``key`` as made (not placed on a device mesh)."""
     skeleton, numbers = split_spec(spec)
-    flags = drawn_leaves(skeleton, numbers, base)
+    return _draw(skeleton, numbers, drawn_leaves(skeleton, numbers, base), base, key, indices)
+
+
+def _draw(skeleton, numbers, flags, base, key, indices) -> list[np.ndarray]:
     indices = np.asarray(indices, np.int32).reshape(-1)
     parts = []
     for lo in range(0, max(indices.size, 1), SAMPLE_BLOCK):
@@ -226,11 +230,11 @@ def draw_leaves(spec: SweepSpec, base: Scenario, key, indices) -> list[np.ndarra
 
 def sample_variants(spec: SweepSpec, base: Scenario, key, indices) -> Scenario:
     """Variants ``indices`` as one batched Scenario (every leaf with a leading axis): the leaves the spec sets
-    from :func:`draw_leaves` (one program per spec skeleton), the others the base's, repeated on the host."""
+    from :func:`draw_leaves`' program, the others the base's, repeated on the host."""
     skeleton, numbers = split_spec(spec)
     flags = drawn_leaves(skeleton, numbers, base)
     n = np.size(indices)
-    drawn = iter(draw_leaves(spec, base, key, indices))
+    drawn = iter(_draw(skeleton, numbers, flags, base, key, indices))
     leaves = []
     for leaf, f in zip(jax.tree.leaves(base), flags):
         x = jnp.asarray(leaf)

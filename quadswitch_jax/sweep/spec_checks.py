@@ -155,15 +155,14 @@ def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: 
 INVALID_MODES = ("refuse", "drop")
 """What a sweep does with sampled variants that break a rule: refuse the sweep (the default) or drop them
 (left out of every statistic, counted as ``n_invalid``, their rows flagged in the ``invalid`` column)."""
-VARIANT_BLOCK = SAMPLE_BLOCK
-"""Variants sampled and checked at once by :func:`check_variants`: one compiled shape for every n (the last
-block is padded with copies of the last variant), and bounded memory."""
 
 
 def check_variants(spec: SweepSpec, base: Scenario, config: SimConfig, n: int, seed: int, *, invalid: str = "refuse",
                    what: str = "sampled variants", start: int = 0) -> tuple[np.ndarray, list[dict]]:
-    """Check every variant start..n-1 (a shard's; default all) that ``seed`` draws from ``spec`` (vectorised, :data:`VARIANT_BLOCK` at a
-    time) against every rule of :func:`quadswitch_jax.validate`, before anything runs.
+    """Check every variant start..n-1 (a shard's; default all) that ``seed`` draws from ``spec`` (vectorised,
+    :data:`~quadswitch_jax.sweep.sampling.SAMPLE_BLOCK` at a time: one compiled shape for every n, the last block
+    padded with copies of the last variant, and bounded memory) against every rule of :func:`quadswitch_jax.validate`,
+    before anything runs.
 
     Args:
         invalid: ``"refuse"``: raise ``ValueError`` when any variant is invalid, naming how many, an example
@@ -180,9 +179,9 @@ def check_variants(spec: SweepSpec, base: Scenario, config: SimConfig, n: int, s
     spec = resolve_spec(spec, base)
     bad, rules = np.zeros(n - start, bool), []
     key = jax.random.key(seed)
-    for lo in range(start, n, VARIANT_BLOCK):
-        hi = min(lo + VARIANT_BLOCK, n)
-        idx = np.minimum(np.arange(lo, lo + VARIANT_BLOCK), n - 1).astype(np.int32)  # one compiled shape
+    for lo in range(start, n, SAMPLE_BLOCK):
+        hi = min(lo + SAMPLE_BLOCK, n)
+        idx = np.minimum(np.arange(lo, lo + SAMPLE_BLOCK), n - 1).astype(np.int32)  # one compiled shape
         try:
             mask, found = invalid_variants(sample_variants(spec, base, key, jnp.asarray(idx)), config, rows=hi - lo)
         except ValueError as err:  # a rule that holds for every variant (e.g. an option that ignores a sampled group)
