@@ -41,6 +41,23 @@ def test_zero_noise_is_bit_identical_to_ideal_sensors(paper):
     np.testing.assert_allclose(a.state.accel_meas, b.state.accel_meas, rtol=1e-15, atol=1e-300)
 
 
+def test_noise_switched_off_draws_nothing_and_equals_zero_std(paper):
+    """Noise std None (the linearisation's frozen scenario): the bias alone, the same run as zero std, and no
+    random bits in the program (no uint32 operation: the Threefry generator is absent)."""
+    from quadswitch_jax.analysis import frozen_scenario
+
+    biased = dataclasses.replace(realistic_sensors(), accel_noise_std=jnp.zeros(4), state_noise_std=jnp.zeros(12))
+    off = dataclasses.replace(biased, accel_noise_std=None, state_noise_std=None)
+    config = qs.paper_config(t_final=2.0, sensors="noisy")
+    zero = qs.rollout_jit(dataclasses.replace(paper, sensor=biased), config=config)
+    none = qs.rollout_jit(dataclasses.replace(paper, sensor=off), config=config)  # unvalidated: an internal form
+    leaves_equal((zero.trajectory.state.plant, zero.final), (none.trajectory.state.plant, none.final))
+    for scn, draws in ((dataclasses.replace(paper, sensor=realistic_sensors()), True),
+                       (frozen_scenario(dataclasses.replace(paper, sensor=realistic_sensors()), 0), False)):
+        text = str(jax.make_jaxpr(lambda s: qs.rollout(s, config))(scn))
+        assert ("uint32" in text) == draws
+
+
 def test_noise_is_reproducible_from_its_seed_and_changes_with_it(paper):
     scn = dataclasses.replace(paper, sensor=realistic_sensors(seed=3))
     a, b = run(scn, sensors="noisy"), run(scn, sensors="noisy")

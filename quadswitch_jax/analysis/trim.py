@@ -6,8 +6,8 @@ on time any more, so that the closed-loop one-step map x_{k+1} = F(x_k) is auton
 * both switching signals held at the payload phase sigma (no switch ever: ``switch_times = +inf``);
 * the reference q_d held at its value q_d(t_trim) (amplitude 0: q_d' = q_d'' = 0, a hover);
 * the disturbance d of (1) off (``disturbance="off"``, the default) or held at d(t_trim) (``"trim"``);
-* sensor noise off (standard deviations 0: the noise is additive, it does not change the Jacobian);
-  a sensor bias is kept.
+* sensor noise off (standard deviations ``None``: nothing drawn, so the map's program has no noise
+  generator in it; the noise is additive, it does not change the Jacobian); a sensor bias is kept.
 
 The trim state x* (:func:`trim_point`): the plant at q = q_d + e*, zero rates, where e* = (e_z*, 0, 0, 0)
 is the controller registry's ``static_error`` (for the adaptive law (5a) with rho ~ 0,
@@ -151,7 +151,7 @@ def frozen_scenario(scenario: Scenario, sigma: int, *, t_trim: float = 0.0, dist
 
     The reference becomes the constant q_d(t_trim) (every term of ``reference`` evaluated there, then
     only the offset kept); the disturbance 0 or the constant d(t_trim) (every term evaluated, held as
-    an always-on pulse); sensor noise standard deviations 0.
+    an always-on pulse); sensor noise switched off (standard deviations ``None``: nothing drawn).
 
     Args:
         scenario: one (unbatched) scenario.
@@ -168,8 +168,7 @@ def frozen_scenario(scenario: Scenario, sigma: int, *, t_trim: float = 0.0, dist
                         sine_frequency=jnp.zeros_like(dist.sine_frequency), pulse_height=held,
                         pulse_start=jnp.zeros_like(dist.pulse_start),
                         pulse_width=jnp.full_like(dist.pulse_width, jnp.inf))
-    sensor = dataclasses.replace(scenario.sensor, accel_noise_std=jnp.zeros_like(scenario.sensor.accel_noise_std),
-                                 state_noise_std=jnp.zeros_like(scenario.sensor.state_noise_std))
+    sensor = dataclasses.replace(scenario.sensor, accel_noise_std=None, state_noise_std=None)
     return dataclasses.replace(scenario, reference=frozen_ref, disturbance=frozen_dist, sensor=sensor,
                                plant_schedule=constant_schedule(scenario.plant_schedule, sigma),
                                controller_schedule=constant_schedule(scenario.controller_schedule, sigma))

@@ -49,6 +49,14 @@ class SensorParams:
 
 
 
+def noise_off(sensor: SensorParams) -> bool:
+    """Whether the noise is switched off in the program itself: both standard deviations ``None``, nothing
+    drawn (the linearisation's frozen scenario, ``quadswitch_jax.analysis.frozen_scenario``: its one-step map
+    does not depend on the noise, and its programs compile without the generator). Such a run equals one
+    with zero standard deviations; it is not a scenario ``validate`` accepts."""
+    return sensor.accel_noise_std is None and sensor.state_noise_std is None
+
+
 def validate_sensor(sensor: SensorParams) -> tuple[np.ndarray, np.ndarray]:
     """Shapes, finiteness and non-negative noise scales; returns (accel_noise_std, accel_bias) as NumPy."""
     accel_std = check_shape("sensor.accel_noise_std", sensor.accel_noise_std, (4,))
@@ -69,7 +77,10 @@ def step_noise(sensor: SensorParams, step, dtype):
 
 
 def measure(plant: PlantState, accel, sensor: SensorParams, step) -> tuple[PlantState, jax.Array]:
-    """(measured plant state, measured q'') at step ``step`` from the truth and the delayed true q''."""
+    """(measured plant state, measured q'') at step ``step`` from the truth and the delayed true q''
+    (the bias alone when the noise is switched off, :func:`noise_off`)."""
+    if noise_off(sensor):
+        return plant, accel + sensor.accel_bias
     dtype = plant.position.dtype
     state_n, accel_n = step_noise(sensor, step, dtype)
     noise = sensor.state_noise_std * state_n
