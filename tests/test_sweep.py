@@ -174,6 +174,16 @@ def test_chunked_equals_unchunked_and_same_seed_same_result():
         np.testing.assert_array_equal(new.columns[name], whole.columns[name])
 
 
+def test_resimulate_many_rows_are_resimulate_bit_for_bit():
+    base, config = qs.paper_scenario(), _config(t_final=1.0, save_every=5)
+    spec = sw.spec_from_dict(FULL_SPEC)
+    batch, many = sw.resimulate_many(spec, 11, [3, 0], config, base)
+    for row, i in enumerate((3, 0)):
+        scn, one = sw.resimulate(spec, 11, i, config, base)
+        for a, b in zip(jax.tree.leaves((scn, one)), jax.tree.leaves(jax.tree.map(lambda x: x[row], (batch, many)))):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def test_resimulate_reproduces_the_sweeps_row_of_that_variant():
     base, config = qs.paper_scenario(), _config(t_final=2.0)
     spec = sw.spec_from_dict(FULL_SPEC)

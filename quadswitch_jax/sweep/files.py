@@ -5,8 +5,6 @@
 
 from __future__ import annotations
 
-import functools
-
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -93,27 +91,34 @@ def resimulate(spec: SweepSpec, seed: int, index: int, config: SimConfig, base: 
     base = paper_scenario() if base is None else base
     spec = resolve_spec(spec, base)
     batch = sample_variants(spec, base, jax.random.key(seed), jnp.asarray([index], jnp.int32))
-    scn = jax.tree.map(lambda x: x[0], batch)
+    scn = _row(batch, np.int32(0))
     return scn, rollout_jit(scn, config, observer or make_observer(spec.settle_band))
 
 
-@functools.partial(jax.jit, static_argnames=("config", "observer"))
-def _rollout_many(scenarios, config, observer):
-    from quadswitch_jax.sim.rollout import rollout
-
-    return jax.vmap(lambda s: rollout(s, config, observer))(scenarios)
+@jax.jit
+def _row(batch, i):
+    """Variant ``i`` of a batch (one program for every index; eager indexing compiles one per leaf shape)."""
+    return jax.tree.map(lambda x: x[i], batch)
 
 
 def resimulate_many(spec: SweepSpec, seed: int, indices, config: SimConfig, base: Scenario | None = None,
                     observer=None):
-    """:func:`resimulate` of several variants in one vmapped call (one compile for all of them): returns
-    ``(scenarios, RolloutResult)``, every leaf with a leading axis over ``indices``."""
+    """:func:`resimulate` of several variants: returns ``(scenarios, RolloutResult)``, every leaf with a leading
+    axis over ``indices`` (the results as NumPy arrays). The variants are drawn in one call and run one after
+    the other through :func:`resimulate`'s program, so each row is :func:`resimulate`'s run bit for bit; for
+    the few variants of the worst-case figures this compiles faster than a vmapped batch's program
+    (docs/benchmarks.md)."""
+    from quadswitch_jax.sim.rollout import rollout_jit
     from quadswitch_jax.sim.scenarios import paper_scenario
 
     base = paper_scenario() if base is None else base
     spec = resolve_spec(spec, base)
-    batch = sample_variants(spec, base, jax.random.key(seed), jnp.asarray(indices, jnp.int32).reshape(-1))
-    return batch, _rollout_many(batch, config, observer or make_observer(spec.settle_band))
+    indices = np.asarray(indices, np.int32).reshape(-1)
+    batch = sample_variants(spec, base, jax.random.key(seed), jnp.asarray(indices))
+    observer = observer or make_observer(spec.settle_band)
+    host = jax.device_get(batch)  # each variant sliced on the host (no gather program; the sampler's leaves are strongly typed)
+    runs = jax.device_get([rollout_jit(jax.tree.map(lambda x, i=i: x[i], host), config, observer) for i in range(indices.size)])
+    return batch, jax.tree.map(lambda *leaves: np.stack(leaves), *runs)  # on the host: no stacking program
 
 
 def worst_variants(columns: dict, metric: str = "max_e_z_m", k: int = 3, include_diverged: bool = True) -> list[int]:

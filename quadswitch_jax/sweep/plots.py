@@ -104,7 +104,10 @@ def save_worst_cases(spec, seed, indices, config, base, out_dir, columns=None, f
     paths = []
     if not len(indices):
         return paths
-    _, many = resimulate_many(spec, seed, [first + int(i) for i in indices], config, base)
+    from quadswitch_jax.core.metrics import STANDARD
+
+    # the figures read the trajectories only: the rollout's own metrics, not the sweep's (a smaller program)
+    _, many = resimulate_many(spec, seed, [first + int(i) for i in indices], config, base, observer=STANDARD)
     for rank, i in enumerate(indices, start=1):
         v = first + int(i)
         traj = jax.tree.map(lambda x, r=rank: np.asarray(x[r - 1]), many.trajectory)
