@@ -305,14 +305,21 @@ def _write_results(args, result, out, spec, seed, config, base, plots: bool = Tr
         sweep.write_outputs(result, out)
         summary["output_write_s"] = time.perf_counter() - t0  # metrics.npz, metrics.csv, summary.json
     if plots and not args.no_plots:
+        from concurrent.futures import ThreadPoolExecutor
+
         from quadswitch_jax.sweep import plots as sweep_plots
 
-        sweep_plots.save_sweep_figures(result.columns, out)
         first = sweep.first_variant(summary)  # rows of a shard keep the sweep's variant indices
         worst = sweep.worst_variants(result.columns, args.worst_metric, args.worst)
-        if worst:
-            cfg = dataclasses.replace(config, save_every=max(1, config.n_steps // 2000))
-            sweep_plots.save_worst_cases(spec, seed, worst, cfg, base, out, result.columns, first=first)
+        cfg = dataclasses.replace(config, save_every=max(1, config.n_steps // 2000))
+        # the sweep's figures drawn (Python) while the worst cases' replay compiles and runs (XLA, without the GIL);
+        # Matplotlib is used by one thread at a time: the worst cases' figures come after both
+        with ThreadPoolExecutor(1) as pool:
+            figures = pool.submit(sweep_plots.save_sweep_figures, result.columns, out)
+            trajectories = sweep_plots.replay_worst_cases(spec, seed, worst, cfg, base, first)
+            figures.result()
+        sweep_plots.save_worst_cases(spec, seed, worst, cfg, base, out, result.columns, first=first,
+                                     trajectories=trajectories)
         summary["worst_variants"] = [first + i for i in worst]
     outdir.write_json(out / "summary.json", summary)
 

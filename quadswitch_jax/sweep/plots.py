@@ -94,23 +94,33 @@ def save_sweep_figures(columns, out_dir) -> list[Path]:
     return paths
 
 
-def save_worst_cases(spec, seed, indices, config, base, out_dir, columns=None, first: int = 0) -> list[Path]:
-    """Re-simulate the rows ``indices`` of ``columns`` (variant ``first + i``: a shard's rows start at its
-    first variant) with a saved trajectory and write their error and switching figures
-    (``worst_<rank>_variant<v>_errors.png``, ``..._switching.png``)."""
+def replay_worst_cases(spec, seed, indices, config, base, first: int = 0):
+    """The saved trajectories of the rows ``indices`` (variant ``first + i``), re-simulated; None for no rows."""
+    from quadswitch_jax.core.metrics import STANDARD
     from quadswitch_jax.sweep.files import resimulate_many
 
+    if not len(indices):
+        return None
+    # the figures read the trajectories only: the rollout's own metrics, not the sweep's (a smaller program)
+    _, many = resimulate_many(spec, seed, [first + int(i) for i in indices], config, base, observer=STANDARD)
+    return many.trajectory
+
+
+def save_worst_cases(spec, seed, indices, config, base, out_dir, columns=None, first: int = 0,
+                     trajectories=None) -> list[Path]:
+    """Re-simulate the rows ``indices`` of ``columns`` (variant ``first + i``: a shard's rows start at its
+    first variant) with a saved trajectory and write their error and switching figures
+    (``worst_<rank>_variant<v>_errors.png``, ``..._switching.png``); ``trajectories``: those of
+    :func:`replay_worst_cases`, already run."""
     out = Path(out_dir)
     paths = []
     if not len(indices):
         return paths
-    from quadswitch_jax.core.metrics import STANDARD
-
-    # the figures read the trajectories only: the rollout's own metrics, not the sweep's (a smaller program)
-    _, many = resimulate_many(spec, seed, [first + int(i) for i in indices], config, base, observer=STANDARD)
+    if trajectories is None:
+        trajectories = replay_worst_cases(spec, seed, indices, config, base, first)
     for rank, i in enumerate(indices, start=1):
         v = first + int(i)
-        traj = jax.tree.map(lambda x, r=rank: np.asarray(x[r - 1]), many.trajectory)
+        traj = jax.tree.map(lambda x, r=rank: np.asarray(x[r - 1]), trajectories)
         tag = f"worst_{rank}_variant{v}"
         title = f"variant {v}"
         if columns is not None and bool(np.asarray(columns["diverged"])[i]):
