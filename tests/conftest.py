@@ -43,3 +43,37 @@ def paper_run(paper):
     """The full 60 s paper scenario in float64 at the default step (shared by several tests)."""
     config = qs.paper_config(save_every=100)
     return qs.simulate(paper, config), config
+
+
+# Long standalone tests (subprocesses and notebook kernels: no in-process programs to share) move to the front
+# of the two halves of the collection, the longest first, alternately. With `-n 2 --dist worksteal` each worker
+# takes one half from its front and steals from the back of the other's, so the long tests start early and the
+# run ends on short ones, not on a notebook that one worker starts when the other is nearly done. Seconds:
+# their cold cost on a 2-core AMD EPYC (docs/testing.md, "Where the time goes"); a name that no longer matches
+# moves nothing.
+SLOW_FIRST = (
+    ("test_notebooks.py::test_notebook_runs_and_is_committed_without_outputs[03_gain_tuning.ipynb]", 86),
+    ("test_notebooks.py::test_notebook_runs_and_is_committed_without_outputs[02_monte_carlo.ipynb]", 80),
+    ("test_notebooks.py::test_notebook_runs_and_is_committed_without_outputs[04_baselines.ipynb]", 74),
+    ("test_benchmarks.py::test_benchmark_measuring_functions_run_in_float32", 40),
+    ("test_extension.py::test_every_command_accepts_the_toy_controller_and_plant", 36),
+    ("test_outputs.py::test_cli_one_writer_and_kill_9_then_resume_on_two_host_devices", 36),
+    ("test_cli_options.py::test_simulate_with_every_model_option", 30),
+    ("test_benchmarks.py::test_device_check_runs_in_smoke_mode_on_cpu", 22),
+)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """Order the collection for two workers (:data:`SLOW_FIRST`); every other test keeps its place."""
+    cost = {name: seconds for name, seconds in SLOW_FIRST}
+    slow = sorted((i for i in items if i.nodeid.split("/")[-1] in cost), key=lambda i: -cost[i.nodeid.split("/")[-1]])
+    if not slow:
+        return
+    rest = [i for i in items if i.nodeid.split("/")[-1] not in cost]
+    halves, load = ([], []), [0.0, 0.0]
+    for item in slow:  # longest first, each to the lighter half
+        k = int(load[1] < load[0])
+        halves[k].append(item)
+        load[k] += cost[item.nodeid.split("/")[-1]]
+    first = len(items) // 2 - len(halves[0])  # xdist gives the first worker len // 2 tests
+    items[:] = halves[0] + rest[:first] + halves[1] + rest[first:]
