@@ -242,7 +242,16 @@ def sample_variants(spec: SweepSpec, base: Scenario, key, indices) -> Scenario:
     return jax.tree.unflatten(jax.tree.structure(base), leaves)
 
 
-@functools.partial(jax.jit, static_argnames=("skeleton", "flags"))
+SAMPLER_COMPILE_OPTIONS = {"xla_backend_optimization_level": 0}
+"""XLA options of the sampler program: it runs once per :data:`SAMPLE_BLOCK` variants (milliseconds), so its compile
+is its cost, and XLA CPU's backend at level 0 compiles it in about half the time (the default spec: 0.7 against
+1.3-1.7 s with a cold cache). Its draws are level 3's bit for bit on the specs compared (the default, one with
+per-variant indexed leaves, a payload model with random schedules: every column of 64 variants' rows equal,
+docs/benchmarks.md); and since every check, block, pool and re-simulation draws through this one program, a
+variant is the same numbers everywhere whatever the options."""
+
+
+@functools.partial(jax.jit, static_argnames=("skeleton", "flags"), compiler_options=SAMPLER_COMPILE_OPTIONS)
 def _sample_variants(skeleton: SweepSpec, flags: tuple, base: Scenario, key, indices, numbers) -> list:
     """The leaves of the variants ``indices`` that the spec sets (``flags``), batched."""
     spec = join_spec(skeleton, numbers)
