@@ -312,7 +312,7 @@ def _write_results(args, result, out, spec, seed, config, base, plots: bool = Tr
         first = sweep.first_variant(summary)  # rows of a shard keep the sweep's variant indices
         worst = sweep.worst_variants(result.columns, args.worst_metric, args.worst)
         cfg = dataclasses.replace(config, save_every=max(1, config.n_steps // 2000))
-        # the sweep's figures drawn (Python) while the worst cases' replay compiles and runs (XLA, without the GIL);
+        # the sweep's figures drawn (Python) while the worst cases' replay compiles and runs (XLA, mostly without the GIL);
         # Matplotlib is used by one thread at a time: the worst cases' figures come after both
         with ThreadPoolExecutor(1) as pool:
             figures = pool.submit(sweep_plots.save_sweep_figures, result.columns, out)

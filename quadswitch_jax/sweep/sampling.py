@@ -247,7 +247,7 @@ SAMPLER_COMPILE_OPTIONS = {"xla_backend_optimization_level": 0}
 is its cost, and XLA CPU's backend at level 0 compiles it in about half the time (the default spec: 0.7 against
 1.3-1.7 s with a cold cache). Its draws differ from level 3's by rounding only (sums and products contracted or
 not): 3000 variants of four specs compared, at most 2.3e-7 of a leaf's largest value in float32 (13 % of the
-default spec's masses and inertias by one unit in the last place) and 2e-14 in float64 (docs/benchmarks.md).
+default spec's masses and inertias by one unit in the last place) and 2e-14 in float64 (docs/sweeps.md).
 Every check, block, pool and re-simulation draws through this one program, so a variant is the same numbers
 everywhere."""
 
