@@ -65,15 +65,16 @@ SLOW_FIRST = (
 
 def pytest_collection_modifyitems(session, config, items):
     """Order the collection for two workers (:data:`SLOW_FIRST`); every other test keeps its place."""
-    cost = {name: seconds for name, seconds in SLOW_FIRST}
-    slow = sorted((i for i in items if i.nodeid.split("/")[-1] in cost), key=lambda i: -cost[i.nodeid.split("/")[-1]])
+    cost = dict(SLOW_FIRST)
+    seconds = {i: cost.get(i.nodeid.split("/")[-1]) for i in items}
+    slow = sorted((i for i in items if seconds[i] is not None), key=lambda i: -seconds[i])
     if not slow:
         return
-    rest = [i for i in items if i.nodeid.split("/")[-1] not in cost]
+    rest = [i for i in items if seconds[i] is None]
     halves, load = ([], []), [0.0, 0.0]
     for item in slow:  # longest first, each to the lighter half
         k = int(load[1] < load[0])
         halves[k].append(item)
-        load[k] += cost[item.nodeid.split("/")[-1]]
+        load[k] += seconds[item]
     first = len(items) // 2 - len(halves[0])  # xdist gives the first worker len // 2 tests
     items[:] = halves[0] + rest[:first] + halves[1] + rest[first:]

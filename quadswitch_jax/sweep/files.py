@@ -91,14 +91,15 @@ def resimulate(spec: SweepSpec, seed: int, index: int, config: SimConfig, base: 
     base = paper_scenario() if base is None else base
     spec = resolve_spec(spec, base)
     batch = sample_variants(spec, base, jax.random.key(seed), jnp.asarray([index], jnp.int32))
-    scn = _row(batch, np.int32(0))
+    scn = _row(jax.device_get(batch), 0)
     return scn, rollout_jit(scn, config, observer or make_observer(spec.settle_band))
 
 
-@jax.jit
-def _row(batch, i):
-    """Variant ``i`` of a batch (one program for every index; eager indexing compiles one per leaf shape)."""
-    return jax.tree.map(lambda x: x[i], batch)
+def _row(host_batch, i: int):
+    """Variant ``i`` of a batch held on the host, as device arrays: sliced by NumPy and put on the device, so no
+    program is compiled (eager indexing compiles one per leaf shape); the same avals as the batch's leaves
+    (``sample_variants`` returns strongly typed leaves)."""
+    return jax.tree.map(lambda x: jnp.asarray(x[i]), host_batch)
 
 
 def resimulate_many(spec: SweepSpec, seed: int, indices, config: SimConfig, base: Scenario | None = None,
@@ -116,8 +117,8 @@ def resimulate_many(spec: SweepSpec, seed: int, indices, config: SimConfig, base
     indices = np.asarray(indices, np.int32).reshape(-1)
     batch = sample_variants(spec, base, jax.random.key(seed), jnp.asarray(indices))
     observer = observer or make_observer(spec.settle_band)
-    host = jax.device_get(batch)  # each variant sliced on the host (no gather program; the sampler's leaves are strongly typed)
-    runs = jax.device_get([rollout_jit(jax.tree.map(lambda x, i=i: x[i], host), config, observer) for i in range(indices.size)])
+    host = jax.device_get(batch)
+    runs = jax.device_get([rollout_jit(_row(host, i), config, observer) for i in range(indices.size)])
     return batch, jax.tree.map(lambda *leaves: np.stack(leaves), *runs)  # on the host: no stacking program
 
 

@@ -246,11 +246,11 @@ SAMPLER_COMPILE_OPTIONS = {"xla_backend_optimization_level": 0}
 """XLA options of the sampler program: it runs once per :data:`SAMPLE_BLOCK` variants (milliseconds), so its compile
 is its cost, and XLA CPU's backend at level 0 compiles it in about half the time (the default spec: 0.7 against
 1.3-1.7 s with a cold cache); it runs 3-5x slower (3.1 against 1.1 ms per call for the default spec, 9.2 against
-1.9 ms for a payload model: a million variants' draws take 3-9 s instead of 1-2 s). Its draws differ from level 3's by rounding only (sums and products contracted or
-not): 3000 variants of four specs compared, at most 2.3e-7 of a leaf's largest value in float32 (13 % of the
-default spec's masses and inertias by one unit in the last place) and 2e-14 in float64 (docs/sweeps.md).
-Every check, block, pool and re-simulation draws through this one program, so a variant is the same numbers
-everywhere."""
+1.9 ms for a payload model: a million variants' draws take 3-9 s instead of 1-2 s). Its draws differ from level
+3's by rounding only (sums and products contracted or not): 3000 variants of four specs compared, at most 2.3e-7
+of a leaf's largest value in float32 (13 % of the default spec's masses and inertias by one unit in the last
+place) and 2e-14 in float64 (docs/sweeps.md). Every check, block, pool and re-simulation draws through this one
+program, so a variant is the same numbers everywhere."""
 
 
 @functools.partial(jax.jit, static_argnames=("skeleton", "flags"), compiler_options=SAMPLER_COMPILE_OPTIONS)
