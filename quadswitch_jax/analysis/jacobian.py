@@ -111,12 +111,20 @@ def dt_free_config(config: SimConfig) -> SimConfig:
 jacobian_traced = jax.jit(jax.jacfwd(flat_step), static_argnames=("config",))
 _step_traced = jax.jit(flat_step, static_argnames=("config",))
 
+QUICK_COMPILE_OPTIONS = {"xla_backend_optimization_level": 0}
+"""XLA CPU's backend optimisation level 0 for :data:`jacobian_quick`: half the compile (~1.0 against ~1.9 s), a
+few times slower per call (milliseconds). In float64 it gives level 3's Jacobian to rounding (tested); in
+float32 the spectral radius it gives departed from level 3's by up to 0.5 % at some dt (docs/benchmarks.md), so
+it is meant for float64 only (as the stability warning runs it)."""
+jacobian_quick = jax.jit(jax.jacfwd(flat_step), static_argnames=("config",), compiler_options=QUICK_COMPILE_OPTIONS)
+""":data:`jacobian_traced` compiled at :data:`QUICK_COMPILE_OPTIONS` (the stability warning's, in float64)."""
 
-def full_jacobian(trim: Trim, config: SimConfig, dt: float) -> np.ndarray:
+
+def full_jacobian(trim: Trim, config: SimConfig, dt: float, *, program=jacobian_traced) -> np.ndarray:
     """dF/dx on the full flat state at the trim, as a float64 NumPy array (jitted; dt traced: one compile
-    serves every dt)."""
+    serves every dt); ``program``: :data:`jacobian_traced` or :data:`jacobian_quick`."""
     v = flat_state(trim.state)
-    return np.asarray(jacobian_traced(v, jnp.asarray(dt, v.dtype), trim.scenario, trim.state, config=dt_free_config(config)),
+    return np.asarray(program(v, jnp.asarray(dt, v.dtype), trim.scenario, trim.state, config=dt_free_config(config)),
                       np.float64)
 
 
@@ -359,12 +367,14 @@ class Linearization(NamedTuple):
         return float(np.max(np.abs(np.linalg.eigvals(self.jacobian)))) if self.jacobian.size else 0.0
 
 
-def checked_layout(trim: Trim, config: SimConfig, sigma: int, *, include_adaptive: bool, dt: float):
-    """(layout, notes): :func:`state_layout`, keeping x, y, x', y' when a kept state depends on them."""
+def checked_layout(trim: Trim, config: SimConfig, sigma: int, *, include_adaptive: bool, dt: float,
+                   program=jacobian_traced):
+    """(layout, notes): :func:`state_layout`, keeping x, y, x', y' when a kept state depends on them
+    (``program``: as in :func:`full_jacobian`)."""
     layout = state_layout(trim.state, config, sigma, include_adaptive=include_adaptive)
     notes = []
     if layout.dropped_lateral:
-        j = full_jacobian(trim, config, dt)
+        j = full_jacobian(trim, config, dt, program=program)
         others = np.setdiff1d(layout.kept, layout.lateral)
         coupling = float(np.max(np.abs(j[np.ix_(others, layout.lateral)]))) if others.size else 0.0
         if coupling != 0.0:
@@ -402,12 +412,14 @@ def linearize(scenario: Scenario, config: SimConfig, sigma: int, *, adaptive="in
     return Linearization(j, layout.kept_labels, float(dt), trim, layout, defect, notes)
 
 
-def radius_function(trim: Trim, config: SimConfig, layout: StateLayout) -> Callable[[float], float]:
-    """dt -> spectral radius of the kept one-step Jacobian at ``trim`` (the trim does not depend on dt)."""
+def radius_function(trim: Trim, config: SimConfig, layout: StateLayout, *,
+                    program=jacobian_traced) -> Callable[[float], float]:
+    """dt -> spectral radius of the kept one-step Jacobian at ``trim`` (the trim does not depend on dt;
+    ``program``: as in :func:`full_jacobian`)."""
     idx = np.ix_(layout.kept, layout.kept)
 
     def radius(dt: float) -> float:
-        j = full_jacobian(trim, config, dt)[idx]
+        j = full_jacobian(trim, config, dt, program=program)[idx]
         return float(np.max(np.abs(np.linalg.eigvals(j)))) if j.size else 0.0
 
     return radius

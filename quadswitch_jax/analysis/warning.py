@@ -7,13 +7,14 @@ from __future__ import annotations
 import math
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-from quadswitch_jax.analysis.jacobian import checked_layout, radius_function
+from quadswitch_jax.analysis.jacobian import checked_layout, jacobian_quick, radius_function
 from quadswitch_jax.analysis.stability import DEFAULT_DT_BOUNDS, search_edge
 from quadswitch_jax.analysis.trim import check_sigma, trim_point
 from quadswitch_jax.core.switching import finite_switch_times
-from quadswitch_jax.sim.params import Scenario, SimConfig
+from quadswitch_jax.sim.params import Scenario, SimConfig, as_dtype
 from quadswitch_jax.sim.validation import validate
 
 
@@ -23,9 +24,10 @@ def format_ms(t) -> str:
 
 
 
-_initial_trim = jax.jit(lambda scenario, config, sigma: trim_point(scenario, config, sigma, adaptive="initial"),
-                        static_argnums=(1, 2))
-"""The warning's trim as one program (run eagerly, its small operations compile ~20 programs of their own)."""
+_initial_trims = jax.jit(lambda scenario, config, sigmas: [trim_point(scenario, config, s, adaptive="initial")
+                                                            for s in sigmas], static_argnums=(1, 2))
+"""The warning's trims of the phases ``sigmas`` (a tuple) as one program (run eagerly, a trim's small operations
+compile ~20 programs of their own; one program per phase compiled three instead of one)."""
 
 WARNING_MARGIN = 0.2
 """:func:`stability_warning` fires when dt > (1 - WARNING_MARGIN) x the predicted edge of a phase."""
@@ -50,9 +52,11 @@ def stability_warning(scenario: Scenario, config: SimConfig, *, margin: float = 
     the plant schedule visits before ``t_final``, or within ``margin`` (20 %) of it; ``None`` otherwise.
 
     The edge of each phase is that of :func:`design_report` with the adaptive states frozen at their
-    initial values (9f) (no run needed) and the disturbance off: linearised about the hover trim. Costs
-    one compile of the Jacobian (about a second) plus ~60 Jacobians per phase. Validates the
-    scenario and config first (``ValueError``); one unbatched scenario (pass a sweep's base scenario).
+    initial values (9f) (no run needed) and the disturbance off: linearised about the hover trim. Computed in
+    float64 whatever the run's width (the scenario cast, ``jax.enable_x64`` around it: the model's edge, not
+    float32's rounding of it), with :data:`~quadswitch_jax.analysis.jacobian.jacobian_quick` (compiled at XLA's
+    level 0: ~1 s) and ~50 Jacobians per phase. Validates the scenario and config first (``ValueError``); one
+    unbatched scenario (pass a sweep's base scenario).
     """
     check_concrete(scenario, config)
     check_sigma(scenario, 0, "scenario")
@@ -60,16 +64,27 @@ def stability_warning(scenario: Scenario, config: SimConfig, *, margin: float = 
         raise ValueError(f"margin must lie in [0, 1); got {margin!r}")
     dt = float(config.dt)
     bounds = (min(DEFAULT_DT_BOUNDS[0], dt / 10.0), max(DEFAULT_DT_BOUNDS[1], 2.0 * dt))
+    phases = tuple(visited_phases(scenario, config))
+    with jax.enable_x64(True):
+        edges = [_phase_edge(trim, config, sigma, dt, bounds)
+                 for sigma, trim in zip(phases, _initial_trims(as_dtype(scenario, jnp.float64), config, phases))]
     worst = None
-    for sigma in visited_phases(scenario, config):
-        trim = _initial_trim(scenario, config, sigma)
-        layout, _ = checked_layout(trim, config, sigma, include_adaptive=False, dt=dt)
-        edge = search_edge(radius_function(trim, config, layout), bounds, rtol=1e-3)
+    for sigma, edge in zip(phases, edges):
         limit = 0.0 if edge.dt_edge is None else edge.dt_edge
         ratio = math.inf if limit == 0.0 else dt / limit
         if worst is None or ratio > worst[0]:
             worst = (ratio, sigma, edge)
     ratio, sigma, edge = worst
+    return _message(ratio, sigma, edge, dt, margin)
+
+
+def _phase_edge(trim, config: SimConfig, sigma: int, dt: float, bounds):
+    """The edge of one phase from its trim, with the quick Jacobian (float64: called under ``jax.enable_x64``)."""
+    layout, _ = checked_layout(trim, config, sigma, include_adaptive=False, dt=dt, program=jacobian_quick)
+    return search_edge(radius_function(trim, config, layout, program=jacobian_quick), bounds, rtol=1e-3)
+
+
+def _message(ratio: float, sigma: int, edge, dt: float, margin: float) -> str | None:
     where = "linearised about hover with the adaptive states at (9f); quadswitch analyze, docs/analysis.md"
     if edge.status == "unstable_throughout":
         return (f"the sampled closed loop of payload phase {sigma + 1} is predicted unstable at every control period "
