@@ -312,14 +312,16 @@ def _write_results(args, result, out, spec, seed, config, base, plots: bool = Tr
         first = sweep.first_variant(summary)  # rows of a shard keep the sweep's variant indices
         worst = sweep.worst_variants(result.columns, args.worst_metric, args.worst)
         cfg = dataclasses.replace(config, save_every=max(1, config.n_steps // 2000))
-        # the sweep's figures drawn (Python) while the worst cases' replay compiles and runs (XLA, mostly without the GIL);
-        # Matplotlib is used by one thread at a time: the worst cases' figures come after both
+        # one thread draws (Python, Matplotlib used by it alone): the sweep's figures while the worst cases' replay
+        # compiles and is dispatched here (XLA, mostly without the GIL), then each worst case as soon as its own
+        # run is done, while the next ones run
         with ThreadPoolExecutor(1) as pool:
             figures = pool.submit(sweep_plots.save_sweep_figures, result.columns, out)
             trajectories = sweep_plots.replay_worst_cases(spec, seed, worst, cfg, base, first)
+            worst_figures = pool.submit(sweep_plots.save_worst_cases, spec, seed, worst, cfg, base, out, result.columns,
+                                        first=first, trajectories=trajectories)
             figures.result()
-        sweep_plots.save_worst_cases(spec, seed, worst, cfg, base, out, result.columns, first=first,
-                                     trajectories=trajectories)
+            worst_figures.result()
         summary["worst_variants"] = [first + i for i in worst]
     outdir.write_json(out / "summary.json", summary)
 

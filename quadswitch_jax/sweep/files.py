@@ -109,6 +109,14 @@ def resimulate_many(spec: SweepSpec, seed: int, indices, config: SimConfig, base
     the other through :func:`resimulate`'s program, so each row is :func:`resimulate`'s run bit for bit; for
     the few variants of the worst-case figures this compiles faster than a vmapped batch's program
     (docs/benchmarks.md)."""
+    batch, runs = dispatch_many(spec, seed, indices, config, base, observer)
+    return batch, jax.tree.map(lambda *leaves: np.stack(leaves), *jax.device_get(runs))  # stacked on the host
+
+
+def dispatch_many(spec: SweepSpec, seed: int, indices, config: SimConfig, base: Scenario | None = None,
+                  observer=None):
+    """``(scenarios, [RolloutResult per index])``: the runs of :func:`resimulate_many` dispatched and not waited
+    for (JAX's asynchronous dispatch), so that the caller can use each one as it completes."""
     from quadswitch_jax.sim.rollout import rollout_jit
     from quadswitch_jax.sim.scenarios import paper_scenario
 
@@ -118,8 +126,7 @@ def resimulate_many(spec: SweepSpec, seed: int, indices, config: SimConfig, base
     batch = sample_variants(spec, base, jax.random.key(seed), jnp.asarray(indices))
     observer = observer or make_observer(spec.settle_band)
     host = jax.device_get(batch)
-    runs = jax.device_get([rollout_jit(_row(host, i), config, observer) for i in range(indices.size)])
-    return batch, jax.tree.map(lambda *leaves: np.stack(leaves), *runs)  # on the host: no stacking program
+    return batch, [rollout_jit(_row(host, i), config, observer) for i in range(indices.size)]
 
 
 def worst_variants(columns: dict, metric: str = "max_e_z_m", k: int = 3, include_diverged: bool = True) -> list[int]:

@@ -95,15 +95,16 @@ def save_sweep_figures(columns, out_dir) -> list[Path]:
 
 
 def replay_worst_cases(spec, seed, indices, config, base, first: int = 0):
-    """The saved trajectories of the rows ``indices`` (variant ``first + i``), re-simulated; None for no rows."""
+    """The saved trajectories of the rows ``indices`` (variant ``first + i``), re-simulated: a list, one per row,
+    each dispatched and not waited for (:func:`~quadswitch_jax.sweep.files.dispatch_many`); None for no rows."""
     from quadswitch_jax.core.metrics import STANDARD
-    from quadswitch_jax.sweep.files import resimulate_many
+    from quadswitch_jax.sweep.files import dispatch_many
 
     if not len(indices):
         return None
     # the figures read the trajectories only: the rollout's own metrics, not the sweep's (a smaller program)
-    _, many = resimulate_many(spec, seed, [first + int(i) for i in indices], config, base, observer=STANDARD)
-    return many.trajectory
+    _, runs = dispatch_many(spec, seed, [first + int(i) for i in indices], config, base, observer=STANDARD)
+    return [run.trajectory for run in runs]
 
 
 def save_worst_cases(spec, seed, indices, config, base, out_dir, columns=None, first: int = 0,
@@ -111,16 +112,16 @@ def save_worst_cases(spec, seed, indices, config, base, out_dir, columns=None, f
     """Re-simulate the rows ``indices`` of ``columns`` (variant ``first + i``: a shard's rows start at its
     first variant) with a saved trajectory and write their error and switching figures
     (``worst_<rank>_variant<v>_errors.png``, ``..._switching.png``); ``trajectories``: those of
-    :func:`replay_worst_cases`, already run."""
+    :func:`replay_worst_cases`, already dispatched (each figure waits for its own run only)."""
     out = Path(out_dir)
     paths = []
     if not len(indices):
         return paths
     if trajectories is None:
         trajectories = replay_worst_cases(spec, seed, indices, config, base, first)
-    for rank, i in enumerate(indices, start=1):
+    for rank, (i, trajectory) in enumerate(zip(indices, trajectories), start=1):
         v = first + int(i)
-        traj = jax.tree.map(lambda x, r=rank: np.asarray(x[r - 1]), trajectories)
+        traj = jax.device_get(trajectory)
         tag = f"worst_{rank}_variant{v}"
         title = f"variant {v}"
         if columns is not None and bool(np.asarray(columns["diverged"])[i]):
