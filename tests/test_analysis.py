@@ -59,7 +59,6 @@ def test_jacobian_matches_central_differences(paper, options):
     assert ("psi_ddot_delay1" in lin.labels) == (config.accel_delay == 1)
 
 
-
 def test_the_warnings_quick_jacobian_is_the_analysis_one_in_float64(paper):
     """The stability warning's Jacobian program (XLA level 0, float64) against the analysis' (level 3) with
     rotors and a controller delay, at dt across the phase-1 edge (6.5-6.8 ms); and the warning computes in
@@ -75,8 +74,10 @@ def test_the_warnings_quick_jacobian_is_the_analysis_one_in_float64(paper):
     edge = an.stability_edge(paper, config, 0, rtol=1e-3)  # float64, the analysis' own program, the warning's tolerance
     dt = 0.8 * edge.dt_edge * 1.01  # within 20 % of the edge
     near = qs.paper_config(dt=dt, t_final=1000 * dt, actuation="rotors", accel_delay=1)
-    message = an.stability_warning(qs.as_dtype(paper, np.float32), near)
+    with jax.enable_x64(False):  # a float32 process (the suite runs with float64 on): the warning turns it on
+        message = an.stability_warning(qs.as_dtype(paper, np.float32), near)
     assert message is not None and f"({edge.dt_edge * 1e3:.4g} ms;" in message and "phase 1" in message
+
 
 def _pd_matrix(kp, kd, dt):
     """The ZOH'd double integrator e'' = u, u_k = -Kp e_k - Kd e'_k held over [t_k, t_k + dt]:

@@ -9,6 +9,9 @@ states at (9f) and the disturbance off (as :func:`~quadswitch_jax.analysis.warni
   choose.
 * :func:`phase_edges` -- the largest stable control period of each phase (grid and bisection), for the
   verdict's report.
+
+Both use the analysis' level-3 Jacobian at the scenario's width (a float32 tune: float32), where the warning
+computes in float64; near an edge the two can differ by float32's rounding (docs/analysis.md).
 """
 
 from __future__ import annotations

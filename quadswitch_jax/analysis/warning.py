@@ -14,7 +14,7 @@ from quadswitch_jax.analysis.jacobian import checked_layout, jacobian_quick, rad
 from quadswitch_jax.analysis.stability import DEFAULT_DT_BOUNDS, search_edge
 from quadswitch_jax.analysis.trim import check_sigma, trim_point
 from quadswitch_jax.core.switching import finite_switch_times
-from quadswitch_jax.sim.params import Scenario, SimConfig, as_dtype
+from quadswitch_jax.sim.params import Scenario, SimConfig
 from quadswitch_jax.sim.validation import validate
 
 
@@ -53,7 +53,7 @@ def stability_warning(scenario: Scenario, config: SimConfig, *, margin: float = 
 
     The edge of each phase is that of :func:`design_report` with the adaptive states frozen at their
     initial values (9f) (no run needed) and the disturbance off: linearised about the hover trim. Computed in
-    float64 whatever the run's width (the scenario cast, ``jax.enable_x64`` around it: the model's edge, not
+    float64 whatever the run's width (the scenario cast on the host, ``jax.enable_x64`` around it: the model's edge, not
     float32's rounding of it), with :data:`~quadswitch_jax.analysis.jacobian.jacobian_quick` (compiled at XLA's
     level 0: ~1 s) and ~50 Jacobians per phase. Validates the scenario and config first (``ValueError``); one
     unbatched scenario (pass a sweep's base scenario).
@@ -66,8 +66,8 @@ def stability_warning(scenario: Scenario, config: SimConfig, *, margin: float = 
     bounds = (min(DEFAULT_DT_BOUNDS[0], dt / 10.0), max(DEFAULT_DT_BOUNDS[1], 2.0 * dt))
     phases = tuple(visited_phases(scenario, config))
     with jax.enable_x64(True):
-        edges = [_phase_edge(trim, config, sigma, dt, bounds)
-                 for sigma, trim in zip(phases, _initial_trims(as_dtype(scenario, jnp.float64), config, phases))]
+        trims = _initial_trims(_float64_on_host(scenario), config, phases)
+        edges = [_phase_edge(trim, config, sigma, dt, bounds) for sigma, trim in zip(phases, trims)]
     worst = None
     for sigma, edge in zip(phases, edges):
         limit = 0.0 if edge.dt_edge is None else edge.dt_edge
@@ -78,8 +78,21 @@ def stability_warning(scenario: Scenario, config: SimConfig, *, margin: float = 
     return _message(ratio, sigma, edge, dt, margin)
 
 
+def _float64_on_host(scenario: Scenario) -> Scenario:
+    """The scenario's floating leaves as float64 NumPy arrays (cast on the host: casting device arrays compiles a
+    conversion program per leaf shape), the others as they are; float64 only under ``jax.enable_x64``."""
+    def cast(x):
+        x = np.asarray(x)
+        return x.astype(np.float64) if np.issubdtype(x.dtype, np.floating) else x
+
+    return jax.tree.map(cast, scenario)
+
+
 def _phase_edge(trim, config: SimConfig, sigma: int, dt: float, bounds):
-    """The edge of one phase from its trim, with the quick Jacobian (float64: called under ``jax.enable_x64``)."""
+    """The edge of one phase from its trim, with the quick Jacobian (float64 only: called under ``jax.enable_x64``)."""
+    dtype = trim.state.plant.position.dtype
+    if dtype != jnp.float64:  # level 0 is exact only in float64 (QUICK_COMPILE_OPTIONS)
+        raise RuntimeError(f"the stability warning's trim must be float64 (jax.enable_x64 around it); got {dtype}")
     layout, _ = checked_layout(trim, config, sigma, include_adaptive=False, dt=dt, program=jacobian_quick)
     return search_edge(radius_function(trim, config, layout, program=jacobian_quick), bounds, rtol=1e-3)
 

@@ -316,12 +316,17 @@ def _write_results(args, result, out, spec, seed, config, base, plots: bool = Tr
         # compiles and is dispatched here (XLA, mostly without the GIL), then each worst case as soon as its own
         # run is done, while the next ones run
         with ThreadPoolExecutor(1) as pool:
-            figures = pool.submit(sweep_plots.save_sweep_figures, result.columns, out)
-            trajectories = sweep_plots.replay_worst_cases(spec, seed, worst, cfg, base, first)
-            worst_figures = pool.submit(sweep_plots.save_worst_cases, spec, seed, worst, cfg, base, out, result.columns,
-                                        first=first, trajectories=trajectories)
-            figures.result()
-            worst_figures.result()
+            jobs = [pool.submit(sweep_plots.save_sweep_figures, result.columns, out)]
+            try:
+                trajectories = sweep_plots.replay_worst_cases(spec, seed, worst, cfg, base, first)
+            finally:
+                jobs[0].exception()  # the sweep's figures finished (their error, if any, raised below) before leaving
+            jobs.append(pool.submit(sweep_plots.save_worst_cases, spec, seed, worst, cfg, base, out, result.columns,
+                                    first=first, trajectories=trajectories))
+            errors = [job.exception() for job in jobs]  # both waited for; the first error raised
+        for error in errors:
+            if error is not None:
+                raise error
         summary["worst_variants"] = [first + i for i in worst]
     outdir.write_json(out / "summary.json", summary)
 

@@ -95,8 +95,9 @@ def save_sweep_figures(columns, out_dir) -> list[Path]:
 
 
 def replay_worst_cases(spec, seed, indices, config, base, first: int = 0):
-    """The saved trajectories of the rows ``indices`` (variant ``first + i``), re-simulated: a list, one per row,
-    each dispatched and not waited for (:func:`~quadswitch_jax.sweep.files.dispatch_many`); None for no rows."""
+    """The saved trajectories of the rows ``indices`` (variant ``first + i``), re-simulated: a list of
+    ``Trajectory`` pytrees, one per row in order, each dispatched and not waited for
+    (:func:`~quadswitch_jax.sweep.files.dispatch_many`); None for no rows."""
     from quadswitch_jax.core.metrics import STANDARD
     from quadswitch_jax.sweep.files import dispatch_many
 
@@ -111,15 +112,15 @@ def save_worst_cases(spec, seed, indices, config, base, out_dir, columns=None, f
                      trajectories=None) -> list[Path]:
     """Re-simulate the rows ``indices`` of ``columns`` (variant ``first + i``: a shard's rows start at its
     first variant) with a saved trajectory and write their error and switching figures
-    (``worst_<rank>_variant<v>_errors.png``, ``..._switching.png``); ``trajectories``: those of
-    :func:`replay_worst_cases`, already dispatched (each figure waits for its own run only)."""
+    (``worst_<rank>_variant<v>_errors.png``, ``..._switching.png``); ``trajectories``: the list of
+    :func:`replay_worst_cases`, one per index, already dispatched (each figure waits for its own run only)."""
     out = Path(out_dir)
     paths = []
     if not len(indices):
         return paths
     if trajectories is None:
         trajectories = replay_worst_cases(spec, seed, indices, config, base, first)
-    for rank, (i, trajectory) in enumerate(zip(indices, trajectories), start=1):
+    for rank, (i, trajectory) in enumerate(zip(indices, trajectories, strict=True), start=1):
         v = first + int(i)
         traj = jax.device_get(trajectory)
         tag = f"worst_{rank}_variant{v}"
