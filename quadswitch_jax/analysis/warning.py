@@ -26,8 +26,8 @@ def format_ms(t) -> str:
 
 _initial_trims = jax.jit(lambda scenario, config, sigmas: [trim_point(scenario, config, s, adaptive="initial")
                                                             for s in sigmas], static_argnums=(1, 2))
-"""The warning's trims of the phases ``sigmas`` (a tuple) as one program (run eagerly, a trim's small operations
-compile ~20 programs of their own; one program per phase compiled three instead of one)."""
+"""The warning's trims of the phases ``sigmas`` (a tuple) as one program: run eagerly, a trim's small operations
+would compile ~20 programs of their own, and one program per phase would compile three."""
 
 WARNING_MARGIN = 0.2
 """:func:`stability_warning` fires when dt > (1 - WARNING_MARGIN) x the predicted edge of a phase."""
@@ -53,10 +53,10 @@ def stability_warning(scenario: Scenario, config: SimConfig, *, margin: float = 
 
     The edge of each phase is that of :func:`design_report` with the adaptive states frozen at their
     initial values (9f) (no run needed) and the disturbance off: linearised about the hover trim. Computed in
-    float64 whatever the run's width (the scenario cast on the host, ``jax.enable_x64`` around it: the model's edge, not
-    float32's rounding of it), with :data:`~quadswitch_jax.analysis.jacobian.jacobian_quick` (compiled at XLA's
-    level 0: ~1 s) and ~50 Jacobians per phase. Validates the scenario and config first (``ValueError``); one
-    unbatched scenario (pass a sweep's base scenario).
+    float64 whatever the run's width (the scenario cast on the host, ``jax.enable_x64`` around it: the
+    model's edge, not float32's rounding of it), with :data:`~quadswitch_jax.analysis.jacobian.jacobian_quick`
+    (compiled at XLA's level 0: ~1 s) and ~50 Jacobians per phase. Validates the scenario and config first
+    (``ValueError``); one unbatched scenario (pass a sweep's base scenario).
     """
     check_concrete(scenario, config)
     check_sigma(scenario, 0, "scenario")
@@ -89,7 +89,7 @@ def _float64_on_host(scenario: Scenario) -> Scenario:
 
 
 def _phase_edge(trim, config: SimConfig, sigma: int, dt: float, bounds):
-    """The edge of one phase from its trim, with the quick Jacobian (float64 only: called under ``jax.enable_x64``)."""
+    """The edge of one phase from its trim, with the quick Jacobian (float64 only: under ``jax.enable_x64``)."""
     dtype = trim.state.plant.position.dtype
     if dtype != jnp.float64:  # level 0 is exact only in float64 (QUICK_COMPILE_OPTIONS)
         raise RuntimeError(f"the stability warning's trim must be float64 (jax.enable_x64 around it); got {dtype}")
