@@ -14,7 +14,7 @@ from quadswitch_jax.analysis.jacobian import checked_layout, jacobian_quick, rad
 from quadswitch_jax.analysis.stability import DEFAULT_DT_BOUNDS, search_edge
 from quadswitch_jax.analysis.trim import check_sigma, trim_point
 from quadswitch_jax.core.switching import finite_switch_times
-from quadswitch_jax.sim.params import Scenario, SimConfig
+from quadswitch_jax.sim.params import Scenario, SimConfig, as_dtype
 from quadswitch_jax.sim.validation import validate
 
 
@@ -24,10 +24,12 @@ def format_ms(t) -> str:
 
 
 
-_initial_trims = jax.jit(lambda scenario, config, sigmas: [trim_point(scenario, config, s, adaptive="initial")
-                                                            for s in sigmas], static_argnums=(1, 2))
-"""The warning's trims of the phases ``sigmas`` (a tuple) as one program: run eagerly, a trim's small operations
-would compile ~20 programs of their own, and one program per phase would compile three."""
+_initial_trims = jax.jit(lambda scenario, config, sigmas: [trim_point(as_dtype(scenario, jnp.float64), config, s,
+                                                                       adaptive="initial") for s in sigmas],
+                         static_argnums=(1, 2))
+"""The warning's trims of the phases ``sigmas`` (a tuple) as one program, from the scenario cast to float64 in it
+(under ``jax.enable_x64``; cast eagerly, each leaf shape would compile a conversion): run eagerly, a trim's small
+operations would compile ~20 programs of their own, and one program per phase would compile three."""
 
 WARNING_MARGIN = 0.2
 """:func:`stability_warning` fires when dt > (1 - WARNING_MARGIN) x the predicted edge of a phase."""
@@ -53,7 +55,7 @@ def stability_warning(scenario: Scenario, config: SimConfig, *, margin: float = 
 
     The edge of each phase is that of :func:`design_report` with the adaptive states frozen at their
     initial values (9f) (no run needed) and the disturbance off: linearised about the hover trim. Computed in
-    float64 whatever the run's width (the scenario cast on the host, ``jax.enable_x64`` around it: the
+    float64 whatever the run's width (the scenario cast in the trims' program, ``jax.enable_x64`` around it: the
     model's edge, not float32's rounding of it), with :data:`~quadswitch_jax.analysis.jacobian.jacobian_quick`
     (compiled at XLA's level 0: ~1 s) and ~50 Jacobians per phase. Validates the scenario and config first
     (``ValueError``); one unbatched scenario (pass a sweep's base scenario).
@@ -66,7 +68,7 @@ def stability_warning(scenario: Scenario, config: SimConfig, *, margin: float = 
     bounds = (min(DEFAULT_DT_BOUNDS[0], dt / 10.0), max(DEFAULT_DT_BOUNDS[1], 2.0 * dt))
     phases = tuple(visited_phases(scenario, config))
     with jax.enable_x64(True):
-        trims = _initial_trims(_float64_on_host(scenario), config, phases)
+        trims = _initial_trims(scenario, config, phases)
         edges = [_phase_edge(trim, config, sigma, dt, bounds) for sigma, trim in zip(phases, trims)]
     worst = None
     for sigma, edge in zip(phases, edges):
@@ -76,16 +78,6 @@ def stability_warning(scenario: Scenario, config: SimConfig, *, margin: float = 
             worst = (ratio, sigma, edge)
     ratio, sigma, edge = worst
     return _message(ratio, sigma, edge, dt, margin)
-
-
-def _float64_on_host(scenario: Scenario) -> Scenario:
-    """The scenario's floating leaves as float64 NumPy arrays (cast on the host: casting device arrays compiles a
-    conversion program per leaf shape), the others as they are; float64 only under ``jax.enable_x64``."""
-    def cast(x):
-        x = np.asarray(x)
-        return x.astype(np.float64) if np.issubdtype(x.dtype, np.floating) else x
-
-    return jax.tree.map(cast, scenario)
 
 
 def _phase_edge(trim, config: SimConfig, sigma: int, dt: float, bounds):

@@ -85,14 +85,8 @@ def load_metrics(out) -> dict:
 def resimulate(spec: SweepSpec, seed: int, index: int, config: SimConfig, base: Scenario | None = None, observer=None):
     """Re-run variant ``index`` of a sweep with its trajectory saved (``config.save_every``), via
     :func:`quadswitch_jax.sim.rollout`: returns ``(scenario, RolloutResult)``."""
-    from quadswitch_jax.sim.rollout import rollout_jit
-    from quadswitch_jax.sim.scenarios import paper_scenario
-
-    base = paper_scenario() if base is None else base
-    spec = resolve_spec(spec, base)
-    batch = sample_variants(spec, base, jax.random.key(seed), jnp.asarray([index], jnp.int32))
-    scn = _row(jax.device_get(batch), 0)
-    return scn, rollout_jit(scn, config, observer or make_observer(spec.settle_band))
+    batch, (run,) = dispatch_many(spec, seed, [index], config, base, observer)
+    return _row(jax.device_get(batch), 0), run
 
 
 def _row(host_batch, i: int):
