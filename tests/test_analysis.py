@@ -201,17 +201,19 @@ def gains_beyond_the_edge(paper, tmp_path_factory):
     return path
 
 
-WORK = {"simulate": "quadswitch_jax.cli.simulate._simulate_into", "sweep": "quadswitch_jax.cli.sweep._sweep_into",
+WORK = {"simulate": "quadswitch_jax.cli.simulate._run", "sweep": "quadswitch_jax.cli.sweep._sweep_into",
         "tune": "quadswitch_jax.cli.tune._tune_into"}
-"""Each command's first piece of work, entered after every check and the warning (stopped here by the test)."""
+"""Each command's first piece of work, entered after every check and the warning (stopped here by the test):
+simulate's run, whose rollout compiles while the warning is computed; sweep's and tune's first function."""
 
 
 @pytest.mark.parametrize("command", ["simulate", "sweep", "tune"])
 def test_each_command_warns_beyond_the_edge_before_its_work(command, gains_beyond_the_edge, tmp_path, monkeypatch):
     """simulate, sweep and tune print the stability warning on stderr, after their checks and before any work,
     for gains beyond the predicted edge, and print none for the paper's gains. Each is stopped where its work
-    starts (the function that runs it raises a ValueError: exit 2), so no rollout is compiled; 6 s visits phase 1
-    only, on the config test_warning_for_a_known_divergence compiles the Jacobian for."""
+    starts (the function that runs it raises a ValueError: exit 2): no rollout runs (simulate's compiles, while its
+    warning is computed in a thread); 6 s visits phase 1 only, on the config test_warning_for_a_known_divergence
+    compiles the Jacobian for."""
     def stop(*args, **kwargs):
         raise ValueError("stopped where the work starts")
 
@@ -265,6 +267,34 @@ def test_the_clis_stability_warning_is_kept_beside_the_compiled_programs(paper, 
     finally:
         jax.config.update("jax_enable_compilation_cache", before)
 
+
+
+def test_the_stability_warning_computed_in_a_thread_is_the_one_in_line(paper, gains_beyond_the_edge, monkeypatch,
+                                                                       capsys):
+    """``simulate``'s warning, begun in a thread while its rollout compiles, is the in-line one (the same text,
+    printed once, by ``wait()`` in the caller); an error of the thread's analysis is raised by ``wait()``. Nothing
+    kept: the compilation cache off here."""
+    from quadswitch_jax.cli import inputs
+    from quadswitch_jax.sim import scenario_files
+
+    monkeypatch.setattr(inputs, "compilation_cache_root", lambda: None)
+    beyond = scenario_files.apply_gains_file(paper, gains_beyond_the_edge)
+    config = qs.paper_config(t_final=6.0)
+    in_line = inputs.stability_note(beyond, config)
+    assert in_line.startswith("control period dt = 1 ms is beyond the predicted stability edge of payload phase 1")
+    capsys.readouterr()
+    wait = inputs.stability_note_started(beyond, config)
+    assert capsys.readouterr().err == ""  # nothing printed before wait()
+    assert wait() == in_line
+    assert capsys.readouterr().err == f"warning: {in_line}\n"
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("the analysis failed")
+
+    monkeypatch.setattr("quadswitch_jax.analysis.stability_warning", broken)
+    wait = inputs.stability_note_started(beyond, config)
+    with pytest.raises(RuntimeError, match="the analysis failed"):
+        wait()
 
 def test_report_and_command(paper, tmp_path):
     report = an.design_report(paper, qs.paper_config(), sigmas=[0])

@@ -84,26 +84,64 @@ def stability_note(scenario, config) -> str | None:
     20 % of, the largest stable control period predicted for a payload phase the schedule visits), printed;
     returned (None when clear). Its result is kept beside the compiled programs (:func:`stability_cache_file`),
     so a command run again on the same inputs does not trace and linearise the loop again."""
-    import json
+    return stability_note_started(scenario, config, thread=False)()
 
+
+def stability_note_started(scenario, config, *, thread: bool = True):
+    """:func:`stability_note` begun now, in a thread (``thread``), for a command that compiles its own program
+    meanwhile (``simulate``): XLA compiles mostly without the GIL, so the warning's trace and compile overlap the
+    command's on a second core (docs/benchmarks.md). Returns ``wait()``, which joins the thread, prints the warning
+    and returns it (None when clear), raising the thread's error if it had one: the caller calls it before its
+    run starts, so the warning still comes before the work. A kept warning is read at once, with no thread."""
+    import json
+    import threading
+
+    cached = stability_cache_file(scenario, config)
+    done: dict = {}
+    if cached is not None:
+        try:
+            done["message"] = json.loads(cached.read_text())["warning"]
+        except (OSError, ValueError, KeyError, TypeError):  # absent, or unreadable: computed afresh
+            pass
+
+    def work():
+        try:
+            done["message"] = _computed_message(scenario, config, cached)
+        except BaseException as err:  # handed to wait(), in the caller's thread
+            done["error"] = err
+
+    worker = None
+    if "message" not in done:
+        if thread:
+            worker = threading.Thread(target=work, name="quadswitch-stability-warning")
+            worker.start()
+        else:
+            work()
+
+    def wait() -> str | None:
+        if worker is not None:
+            worker.join()
+        if "error" in done:
+            raise done["error"]
+        message = done["message"]
+        print_warnings([message] if message else [])
+        return message
+
+    return wait
+
+
+def _computed_message(scenario, config, cached) -> str | None:
+    """The stability warning computed, and kept in ``cached`` (a path, or None: not kept)."""
     from quadswitch_jax import outdir
     from quadswitch_jax.analysis import stability_warning
 
-    cached = stability_cache_file(scenario, config)
-    try:
-        message = json.loads(cached.read_text())["warning"] if cached is not None else None
-        found = cached is not None
-    except (OSError, ValueError, KeyError, TypeError):  # absent, or unreadable: computed afresh
-        found = False
-    if not found:
-        message = stability_warning(scenario, config)
-        if cached is not None:
-            try:
-                cached.parent.mkdir(parents=True, exist_ok=True)
-                outdir.write_json(cached, {"warning": message})
-            except OSError:  # a read-only cache: the warning is still printed
-                pass
-    print_warnings([message] if message else [])
+    message = stability_warning(scenario, config)
+    if cached is not None:
+        try:
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            outdir.write_json(cached, {"warning": message})
+        except OSError:  # a read-only cache: the warning is still printed
+            pass
     return message
 
 

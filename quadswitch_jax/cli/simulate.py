@@ -11,7 +11,8 @@ from pathlib import Path
 
 from quadswitch_jax import outdir
 from quadswitch_jax.cli.common import PAPER_ADT_S, per_coordinate
-from quadswitch_jax.cli.inputs import add_input_arguments, load_model, print_warnings, stability_note, start_jax, vacant_out
+from quadswitch_jax.cli.inputs import (add_input_arguments, load_model, print_warnings, stability_note_started, start_jax,
+                                      vacant_out)
 
 SIMULATE_OUTPUTS = ("summary.json", "trajectory.npz", "*.png", ".*.tmp*")
 """What ``simulate`` writes into ``--out`` (what ``--overwrite`` removes first)."""
@@ -49,18 +50,16 @@ def simulate_main(args, argv) -> dict:
         notes.append(f"the transient window ({config.metrics_start:g} s) covers the whole run ({config.t_final:g} s): "
                      "RMS and max errors are empty (null); set config.metrics_start in --scenario to score a short run")
     print_warnings(notes)
-    note = stability_note(scenario, config)
-    if note:
-        notes.append(note)
     from quadswitch_jax.core.switching import check_adt
 
     adt = check_adt(scenario.gains, scenario.plant_schedule, config.t_final, chatter)
+    stability = stability_note_started(scenario, config)  # while the rollout compiles; printed before it runs
 
     with outdir.claim(out, SIMULATE_OUTPUTS, overwrite=args.overwrite, resumable=False):  # after every check: refused inputs write nothing
-        return _simulate_into(out, args, argv, scenario, config, notes, adt)
+        return _simulate_into(out, args, argv, scenario, config, notes, adt, stability)
 
 
-def _simulate_into(out: Path, args, argv, scenario, config, notes, adt) -> dict:
+def _simulate_into(out: Path, args, argv, scenario, config, notes, adt, stability) -> dict:
     import jax
     import numpy as np
 
@@ -76,8 +75,11 @@ def _simulate_into(out: Path, args, argv, scenario, config, notes, adt) -> dict:
     t0 = time.perf_counter()
     compiled = qs.rollout_jit.lower(scenario, config=config).compile()
     compile_s = time.perf_counter() - t0
+    note = stability()  # the stability warning, computed meanwhile: printed before the run
+    if note:
+        notes.append(note)
     t0 = time.perf_counter()
-    result = jax.block_until_ready(compiled(scenario))
+    result = _run(compiled, scenario)
     wall_s = time.perf_counter() - t0
 
     m = result.metrics
@@ -128,3 +130,10 @@ def _simulate_into(out: Path, args, argv, scenario, config, notes, adt) -> dict:
     print(f"compile {compile_s:.2f} s, run {wall_s:.3f} s; wrote {out}/summary.json, trajectory.npz"
           + ("" if args.no_plots else ", figures"))
     return summary
+
+
+def _run(compiled, scenario):
+    """The compiled rollout run on ``scenario``, to completion (the command's work, after the stability warning)."""
+    import jax
+
+    return jax.block_until_ready(compiled(scenario))
