@@ -60,7 +60,6 @@ def simulate_main(args, argv) -> dict:
 
 
 def _simulate_into(out: Path, args, argv, scenario, config, notes, adt, stability) -> dict:
-    import jax
     import numpy as np
 
     import quadswitch_jax as qs
