@@ -13,6 +13,20 @@ _CACHE = Path(__file__).resolve().parent.parent / ".jax_cache"
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_CACHE))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
 
+LEVEL_ENV = "QUADSWITCH_TEST_XLA_LEVEL"
+"""XLA CPU's backend optimisation level the suite compiles at: ``0`` by default, ``default`` for XLA's own (3).
+Most of the suite's time is XLA compiling programs that run briefly; level 0 skips LLVM's optimisation passes
+(the HLO passes, fusion and the operations' order are the same), so the suite compiles faster and its numbers
+differ from level 3's by rounding at most (contracted multiply-adds), within every tolerance here; a program
+whose level is its point (the stability warning's, against level 3) names it in ``compiler_options``, which
+override this. Set through ``XLA_FLAGS`` before JAX starts, so the CLI, notebook and benchmark subprocesses
+inherit it (docs/testing.md)."""
+_level = os.environ.get(LEVEL_ENV, "0")
+if _level not in ("0", "1", "2", "3", "default"):
+    raise ValueError(f"{LEVEL_ENV} must be one of 0, 1, 2, 3 or default; got {_level!r}")
+if _level != "default" and "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level={_level}".strip()
+
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
