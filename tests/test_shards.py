@@ -362,3 +362,48 @@ def test_distributed_options_are_checked_before_connecting(tmp_path, capsys, ext
     err = capsys.readouterr().err
     assert message in err, err
     assert not (tmp_path / "x").exists()
+
+
+# The suite compiles at XLA CPU's backend level 0 (tests/conftest.py); the rows' independence of lane, block-mates,
+# chunk and width is a claim about the programs users run, at XLA's own level and in float32: checked here in a
+# fresh interpreter without the suite's level flag.
+_LEVEL3_SCRIPT = """
+import os
+assert "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", "")
+import jax, numpy as np
+import quadswitch_jax as qs
+from quadswitch_jax import sweep as sw
+from quadswitch_jax.sweep import blocks, runner
+assert not jax.config.jax_enable_x64
+n, seed, width = 1100, 4, sw.BLOCK_WIDTH["cpu"]
+spec, config = sw.spec_from_dict(sw.DEFAULT_SPEC), qs.paper_config(t_final=0.5, metrics_start=0.1)
+whole = sw.run_sweep(spec, n, seed, config, progress=False)
+want = {**whole.columns, **whole.arrays}
+assert whole.summary["block_width"] == width and want["rms_e_z_m"].dtype == np.float32
+def same(got, index):
+    assert sorted(got) == sorted(want)
+    for k in want:
+        np.testing.assert_array_equal(got[k], want[k][index], err_msg=k)
+for shard, chunk, w in ((0, 1, None), (1, 640, 128)):
+    res = sw.run_sweep(spec, n, seed, config, progress=False, shard=(shard, 2), chunk_size=chunk, block_width=w)
+    lo, hi = sw.shard_range(n, shard, 2)
+    same({**res.columns, **res.arrays}, slice(lo, hi))
+base = qs.paper_scenario()
+exe = blocks.executable(sw.resolve_spec(spec, base), runner.sweep_config(config), base, width, jax.local_devices())
+index = np.random.default_rng(0).permutation(n)[:width].astype(np.int32)
+rows = jax.tree.map(np.asarray, exe(base, jax.random.key(seed), index))
+same({**rows["columns"], **rows["arrays"]}, index)
+print("rows equal", len(want["rms_e_z_m"]))
+"""
+
+
+def test_rows_do_not_depend_on_lane_chunk_or_width_at_xlas_own_level_in_float32():
+    """Two shards (chunks of 1 and 640 rounded up, the second in blocks of 128) and a block of 512 variants in
+    random order, float32, compiled at XLA's default backend level: every row bit-identical to the whole sweep's."""
+    env = _env()
+    env["XLA_FLAGS"] = " ".join(f for f in env.get("XLA_FLAGS", "").split()
+                                if not f.startswith("--xla_backend_optimization_level"))
+    done = subprocess.run([sys.executable, "-c", _LEVEL3_SCRIPT], env=env, cwd=ROOT, capture_output=True, text=True,
+                          timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "rows equal 1100" in done.stdout
