@@ -19,7 +19,8 @@ Most of the suite's time is XLA compiling programs that run briefly; level 0 ski
 (the HLO passes, fusion and the operations' order are the same), so the suite compiles faster and its numbers
 differ from level 3's by rounding at most (contracted multiply-adds), within every tolerance here; a program
 whose level is its point (the stability warning's, against level 3) names it in ``compiler_options``, which
-override this. Set through ``XLA_FLAGS`` before JAX starts, so the CLI, notebook and benchmark subprocesses
+override this, and the rows' bit-identity at XLA's own level runs in a fresh interpreter without the flag
+(``tests/test_shards.py``). Set through ``XLA_FLAGS`` before JAX starts, so the CLI, notebook and benchmark subprocesses
 inherit it (docs/testing.md)."""
 _level = os.environ.get(LEVEL_ENV, "0")
 if _level not in ("0", "1", "2", "3", "default"):
