@@ -271,7 +271,6 @@ def test_the_clis_stability_warning_is_kept_beside_the_compiled_programs(paper, 
         jax.config.update("jax_enable_compilation_cache", before)
 
 
-
 def test_the_stability_warning_computed_in_a_thread_is_the_one_in_line(paper, gains_beyond_the_edge, monkeypatch,
                                                                        capsys):
     """``simulate``'s warning, begun in a thread while its rollout compiles, is the in-line one (the same text,
@@ -298,6 +297,7 @@ def test_the_stability_warning_computed_in_a_thread_is_the_one_in_line(paper, ga
     wait = inputs.stability_note_started(beyond, config)
     with pytest.raises(RuntimeError, match="the analysis failed"):
         wait()
+
 
 def test_report_and_command(paper, tmp_path):
     report = an.design_report(paper, qs.paper_config(), sigmas=[0])
