@@ -603,6 +603,31 @@ def _quantiles(columns: dict, name: str) -> dict:
     return {q: (float(np.quantile(x, p)) if x.size else None) for q, p in (("q50", 0.5), ("q99", 0.99))}
 
 
+# Next to the CLI tune fixture's first test: queued in the same pytest-xdist worker, its two tunes reuse the
+# fixture's compiled programs (cold, level 0: 27.6 s after the fixture in one process against 82.5 s alone).
+def test_pareto_front_points_are_loadable_and_non_dominated(mission_file, tmp_path, capsys):
+    assert tune.thrust_weights(3) == pytest.approx((0.0, 0.01, 1.0))
+    pts = [{"rms_e_z_m_q50": 1.0, "max_thrust_N_q50": 5.0}, {"rms_e_z_m_q50": 2.0, "max_thrust_N_q50": 1.0},
+           {"rms_e_z_m_q50": 2.0, "max_thrust_N_q50": 6.0}]
+    assert tune.non_dominated(pts) == [0, 1]  # the third is beaten on both by the first
+    out = tmp_path / "front"
+    args = ["tune", "--scenario", str(mission_file)] + TUNE_ARGS + ["--steps", "2", "--no-plots", "--pareto", "2",
+                                                                   "--no-step-check", "--out", str(out)]
+    assert cli_main(args) == 0
+    rows = json.loads((out / "pareto.json").read_text())
+    assert [r["thrust_weight"] for r in rows] == [0.0, 0.01] and any(r["on_front"] for r in rows)
+    for r in rows:  # each point: a gains file simulate can load, judged by its own held-out sweep
+        scn, _ = scenario_files.load_scenario(None, r["gains_file"])
+        assert np.all(np.asarray(scn.gains.k1) > 0)
+        ev = json.loads((Path(r["gains_file"]).parent / "evaluation.json").read_text())
+        assert ev["n_variants"] == 8
+        real = {m["metric"]: m for m in ev["realistic"]["metrics"]}  # the point on a vehicle, from its own verdict
+        assert r["realistic_saturation_fraction_q50"] == real["saturation_fraction"]["tuned_q50"]
+        assert r["realistic_rms_e_z_m_q50"] == real["rms_e_z_m"]["tuned_q50"]
+    assert cli_main(["tune", "--pareto", "1", "--out", str(tmp_path / "x")]) == 2
+    assert "--pareto needs at least 2 points" in capsys.readouterr().err and not (tmp_path / "x").exists()
+
+
 def test_tuned_gains_file_reproduces_the_verdict(tuned, mission_file):
     """``evaluation.json`` against an independent re-sweep: the tuned gains reloaded from ``tuned_gains.json``
     through ``scenario_files.load_scenario(scenario, gains)`` (the path of ``quadswitch simulate/sweep --gains``) and the
@@ -867,29 +892,6 @@ def test_variant_blocks_fall_back_to_one_block_when_the_devices_do_not_divide_th
     out = split(None, {"x": np.zeros(2)}, {"x": np.ones((3, 2))}, np.ones((3, 2)))
     np.testing.assert_array_equal(out, np.full((3, 2), 3.0))
     assert calls == [1]
-
-
-def test_pareto_front_points_are_loadable_and_non_dominated(mission_file, tmp_path, capsys):
-    assert tune.thrust_weights(3) == pytest.approx((0.0, 0.01, 1.0))
-    pts = [{"rms_e_z_m_q50": 1.0, "max_thrust_N_q50": 5.0}, {"rms_e_z_m_q50": 2.0, "max_thrust_N_q50": 1.0},
-           {"rms_e_z_m_q50": 2.0, "max_thrust_N_q50": 6.0}]
-    assert tune.non_dominated(pts) == [0, 1]  # the third is beaten on both by the first
-    out = tmp_path / "front"
-    args = ["tune", "--scenario", str(mission_file)] + TUNE_ARGS + ["--steps", "2", "--no-plots", "--pareto", "2",
-                                                                   "--no-step-check", "--out", str(out)]
-    assert cli_main(args) == 0
-    rows = json.loads((out / "pareto.json").read_text())
-    assert [r["thrust_weight"] for r in rows] == [0.0, 0.01] and any(r["on_front"] for r in rows)
-    for r in rows:  # each point: a gains file simulate can load, judged by its own held-out sweep
-        scn, _ = scenario_files.load_scenario(None, r["gains_file"])
-        assert np.all(np.asarray(scn.gains.k1) > 0)
-        ev = json.loads((Path(r["gains_file"]).parent / "evaluation.json").read_text())
-        assert ev["n_variants"] == 8
-        real = {m["metric"]: m for m in ev["realistic"]["metrics"]}  # the point on a vehicle, from its own verdict
-        assert r["realistic_saturation_fraction_q50"] == real["saturation_fraction"]["tuned_q50"]
-        assert r["realistic_rms_e_z_m_q50"] == real["rms_e_z_m"]["tuned_q50"]
-    assert cli_main(["tune", "--pareto", "1", "--out", str(tmp_path / "x")]) == 2
-    assert "--pareto needs at least 2 points" in capsys.readouterr().err and not (tmp_path / "x").exists()
 
 
 def test_validation_guards_are_the_verdicts_rule():
