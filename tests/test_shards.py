@@ -366,7 +366,8 @@ def test_distributed_options_are_checked_before_connecting(tmp_path, capsys, ext
 
 # The suite compiles at XLA CPU's backend level 0 (tests/conftest.py); the rows' independence of lane, block-mates,
 # chunk and width is a claim about the programs users run, at XLA's own level and in float32: checked here in a
-# fresh interpreter without the suite's level flag.
+# fresh interpreter without the suite's level flag. The script restates this module's spec, config and row comparison:
+# importing the test modules there would import tests/conftest.py (float64, level 0), which is what it must not have.
 _LEVEL3_SCRIPT = """
 import os
 assert "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", "")
