@@ -60,6 +60,7 @@ def simulate_main(args, argv) -> dict:
 
 
 def _simulate_into(out: Path, args, argv, scenario, config, notes, adt, stability) -> dict:
+    import jax
     import numpy as np
 
     import quadswitch_jax as qs
@@ -80,8 +81,10 @@ def _simulate_into(out: Path, args, argv, scenario, config, notes, adt, stabilit
     t0 = time.perf_counter()
     result = _run(compiled, scenario)
     wall_s = time.perf_counter() - t0
+    result = jax.device_get(result)  # NumPy from here: the summary's indexing and RMS compile no small programs
 
     m = result.metrics
+    scored = int(m.n_samples) > 0  # any sample after the transient window
     final = result.final.adaptive
     summary = {
         "adt_threshold_s": adt.threshold,
@@ -94,8 +97,8 @@ def _simulate_into(out: Path, args, argv, scenario, config, notes, adt, stabilit
         "dt_s": config.dt,
         "steps": config.n_steps,
         "transient_window_s": [0.0, config.metrics_start],
-        "rms_error": per_coordinate(qs.rms_error(m), int(m.n_samples) > 0),
-        "max_abs_error": per_coordinate(m.max_abs_error, int(m.n_samples) > 0),
+        "rms_error": per_coordinate(qs.rms_error(m, np) if scored else np.full(4, np.nan), scored),
+        "max_abs_error": per_coordinate(m.max_abs_error, scored),
         "diverged": bool(m.diverged),
         "controller": config.controller,
         "lateral_loop": config.lateral,

@@ -8,6 +8,9 @@ form. For one coordinate, a = k1_i, b = k2_i, Q block diag(q_i, q_{4+i}):
 
 P is then block-diagonal after the permutation (e_1, e'_1, ..., e_4, e'_4), its eigenvalues are
 those of the four 2x2 blocks, and everything here is smooth in (K1, K2, Q) for jax.grad.
+
+The solve and its bounds take ``xp``, the array namespace (``jax.numpy`` by default; ``numpy`` for concrete
+checks outside a trace: the same formulas with no program to compile).
 """
 
 from __future__ import annotations
@@ -42,9 +45,9 @@ class LyapunovBounds(NamedTuple):
     varrho_sigma: jax.Array
 
 
-def lyapunov_blocks(k1, k2, q) -> LyapunovBlocks:
+def lyapunov_blocks(k1, k2, q, xp=jnp) -> LyapunovBlocks:
     """Solve A^T P + P A = -Q for diagonal K1, K2 (``(..., 4)``) and Q (``(..., 8)``) in closed form."""
-    k1, k2, q = jnp.asarray(k1), jnp.asarray(k2), jnp.asarray(q)
+    k1, k2, q = xp.asarray(k1), xp.asarray(k2), xp.asarray(q)
     q_pos, q_vel = q[..., :4], q[..., 4:]
     p12 = q_pos / (2.0 * k1)
     p22 = (q_vel + 2.0 * p12) / (2.0 * k2)
@@ -64,23 +67,23 @@ def _diag(v):
     return v[..., :, None] * jnp.eye(v.shape[-1], dtype=v.dtype)
 
 
-def _block_eigs(b: LyapunovBlocks):
+def _block_eigs(b: LyapunovBlocks, xp=jnp):
     mean = 0.5 * (b.p11 + b.p22)
-    radius = jnp.sqrt((0.5 * (b.p11 - b.p22)) ** 2 + b.p12**2)
+    radius = xp.sqrt((0.5 * (b.p11 - b.p22)) ** 2 + b.p12**2)
     return mean - radius, mean + radius
 
 
-def lyapunov_bounds(k1, k2, q) -> LyapunovBounds:
+def lyapunov_bounds(k1, k2, q, xp=jnp) -> LyapunovBounds:
     """Eigen-bounds of P_sigma and Q_sigma for every subsystem (leading axes are kept)."""
-    return bounds_from_blocks(lyapunov_blocks(k1, k2, q), q)
+    return bounds_from_blocks(lyapunov_blocks(k1, k2, q, xp), q, xp)
 
 
-def bounds_from_blocks(blocks: LyapunovBlocks, q) -> LyapunovBounds:
+def bounds_from_blocks(blocks: LyapunovBlocks, q, xp=jnp) -> LyapunovBounds:
     """:func:`lyapunov_bounds` from already solved blocks of P (and the diagonal of Q)."""
-    lo, hi = _block_eigs(blocks)
-    lam_min_p = jnp.min(lo, axis=-1)
-    lam_max_p = jnp.max(hi, axis=-1)
-    lam_min_q = jnp.min(jnp.asarray(q), axis=-1)
+    lo, hi = _block_eigs(blocks, xp)
+    lam_min_p = xp.min(lo, axis=-1)
+    lam_max_p = xp.max(hi, axis=-1)
+    lam_min_q = xp.min(xp.asarray(q), axis=-1)
     return LyapunovBounds(lam_min_p, lam_max_p, lam_min_q, lam_min_q / lam_max_p)
 
 

@@ -117,7 +117,8 @@ STANDARD = Observer(init_metrics, update_metrics)
 """The default observer: :class:`Metrics`."""
 
 
-def rms_error(m: Metrics) -> jax.Array:
+def rms_error(m: Metrics, xp=jnp) -> jax.Array:
     """RMS of each error coordinate after the transient (NaN when no sample fell in the window);
-    ``(..., 4)`` for metrics with leading batch axes."""
-    return jnp.sqrt(m.sum_sq_error / jnp.asarray(m.n_samples)[..., None])
+    ``(..., 4)`` for metrics with leading batch axes. ``xp``: the array namespace (``numpy`` for metrics
+    already on the host: nothing to compile)."""
+    return xp.sqrt(m.sum_sq_error / xp.asarray(m.n_samples)[..., None])

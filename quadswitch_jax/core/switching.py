@@ -109,22 +109,25 @@ class AdtThreshold(NamedTuple):
     kappa: jax.Array
 
 
-def adt_threshold(gains) -> AdtThreshold:
+def adt_threshold(gains, xp=jnp) -> AdtThreshold:
     """vartheta* of (10) from the gains, as printed: mu = max_sigma lambda_max(P_sigma) /
     min_sigma lambda_min(P_sigma), varrho = min_sigma lambda_min(Q_sigma)/lambda_max(P_sigma),
-    kappa = kappa_fraction * varrho. Differentiable in K1, K2, Q.
+    kappa = kappa_fraction * varrho. Differentiable in K1, K2, Q. ``xp``: the array namespace
+    (``numpy`` for concrete gains: :func:`adt_threshold_numpy`).
 
     For the paper's gains this gives 6.7597 s; the paper prints 6.57 s (docs/model.md).
     """
-    b = lyapunov_bounds(gains.k1, gains.k2, gains.q)
-    mu = jnp.max(b.lam_max_p, axis=-1) / jnp.min(b.lam_min_p, axis=-1)
-    varrho = jnp.min(b.varrho_sigma, axis=-1)
-    kappa = gains.kappa_fraction * varrho
-    return AdtThreshold(jnp.log(mu) / kappa, mu, varrho, kappa)
+    b = lyapunov_bounds(gains.k1, gains.k2, gains.q, xp)
+    mu = xp.max(b.lam_max_p, axis=-1) / xp.min(b.lam_min_p, axis=-1)
+    varrho = xp.min(b.varrho_sigma, axis=-1)
+    kappa = xp.asarray(gains.kappa_fraction) * varrho
+    return AdtThreshold(xp.log(mu) / kappa, mu, varrho, kappa)
 
 
-adt_threshold_jit = jax.jit(adt_threshold)
-"""``adt_threshold`` as one program, for concrete gains (eagerly: ~12 small programs, ~0.9 s with a cold cache)."""
+def adt_threshold_numpy(gains) -> AdtThreshold:
+    """:func:`adt_threshold` of concrete gains in NumPy, in their own dtype (no program to compile: jitted it
+    compiled one, ~0.15 s with a cold cache, before every command's work)."""
+    return adt_threshold(jax.tree.map(np.asarray, jax.device_get(gains)), np)
 
 
 def finite_switch_times(schedule: Schedule, t_final: float | None = None) -> np.ndarray:
@@ -198,7 +201,7 @@ class AdtCheck(NamedTuple):
 def check_adt(gains, schedule: Schedule, t_final: float, chatter_bound: float = DEFAULT_CHATTER_BOUND) -> AdtCheck:
     """(10) for one unbatched scenario: vartheta* of ``gains`` against the ADT of ``schedule``'s switches before
     ``t_final`` with chatter bound N0 (NumPy, outside any trace)."""
-    th = adt_threshold_jit(gains)
+    th = adt_threshold_numpy(gains)
     adt = schedule_average_dwell_time(finite_switch_times(schedule, t_final), chatter_bound)
     return AdtCheck(float(th.threshold), float(th.mu), float(th.varrho), float(th.kappa), chatter_bound, adt,
                     bool(dwell_time_suffices(adt, float(th.threshold))))

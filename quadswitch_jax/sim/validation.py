@@ -76,8 +76,6 @@ OPTION_GROUPS = (("sensor", "sensors", "ideal"), ("actuator", "actuation", "idea
 """(Scenario group, the SimConfig option that reads it, the option's value that leaves it unread)."""
 
 
-_lyapunov_bounds = jax.jit(lyapunov_bounds)  # one compile per batch shape, not one per eager operation
-
 MAX_STEPS = 2 ** 31 - 1
 """The most steps a run may have (step counters are 32-bit)."""
 CONFIG_TYPES = {f.name: type(f.default) for f in dataclasses.fields(SimConfig)}
@@ -333,7 +331,7 @@ def validate_scenario(scenario: Scenario, *, batched: bool = False) -> None:
     kf = check_shape("gains.kappa_fraction", g.kappa_fraction, ())
     require((kf > 0) & (kf < 1), lambda: f"gains.kappa_fraction (kappa / varrho in (10)) must lie in (0, 1); got {kf}")
 
-    bounds = jax.tree.map(np.asarray, _lyapunov_bounds(np.asarray(k1), np.asarray(k2), np.asarray(qq)))
+    bounds = lyapunov_bounds(np.asarray(k1), np.asarray(k2), np.asarray(qq), np)  # NumPy: nothing to compile
     varrho_sigma = bounds.varrho_sigma  # (..., N)
     need = varrho_sigma[..., None] / 2.0
 

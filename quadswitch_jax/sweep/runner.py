@@ -37,7 +37,7 @@ from quadswitch_jax import outdir
 from quadswitch_jax.core.checks import SEED_LIMIT
 from quadswitch_jax.sim.params import Scenario, SimConfig
 from quadswitch_jax.sim.provenance import provenance, versions
-from quadswitch_jax.core.switching import adt_threshold_jit
+from quadswitch_jax.core.switching import adt_threshold_numpy
 from quadswitch_jax.progress import Progress
 from quadswitch_jax.sweep.chunks import FORMAT_VERSION, chunk_identity, check_resume, read_chunk, write_chunk
 from quadswitch_jax.sweep.blocks import BLOCK_LAYOUTS, default_layout, device_tuple, executable
@@ -411,7 +411,7 @@ def sweep_description(spec: SweepSpec, config: SimConfig, base: Scenario, block_
         "transient_window_s": [0.0, config.metrics_start], "divergence_bound_xi": config.divergence_bound,
         "settle_band": {"z_m": spec.settle_band[0], "phi_rad": spec.settle_band[1], "theta_rad": spec.settle_band[2],
                         "psi_rad": spec.settle_band[3], "reference": "e* = (e_z*, 0, 0, 0), e_z* the controller's static height error (sweep.settle_reference)"},
-        "adt_threshold_base_s": float(adt_threshold_jit(base.gains).threshold),
+        "adt_threshold_base_s": float(adt_threshold_numpy(base.gains).threshold),
     }
 
 

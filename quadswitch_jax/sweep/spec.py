@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from quadswitch_jax.core.switching import DEFAULT_CHATTER_BOUND, adt_threshold_jit
+from quadswitch_jax.core.switching import DEFAULT_CHATTER_BOUND, adt_threshold_numpy
 from quadswitch_jax.sim.params import PARAMETER_GROUPS, Scenario
 
 DEFAULT_SETTLE_BAND = (0.005, math.radians(0.5), math.radians(0.5), math.radians(0.5))
@@ -136,7 +136,7 @@ def resolve_spec(spec: SweepSpec, base: Scenario) -> SweepSpec:
     """Fill the values that depend on the base scenario (the dwell time from ``dwell_factor``)."""
     s = spec.schedule
     if s is not None and s.dwell_time is None and s.dwell_factor is not None:
-        thr = float(adt_threshold_jit(base.gains).threshold)
+        thr = float(adt_threshold_numpy(base.gains).threshold)
         spec = dataclasses.replace(spec, schedule=dataclasses.replace(s, dwell_time=s.dwell_factor * thr))
     return spec
 

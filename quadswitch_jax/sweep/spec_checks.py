@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from quadswitch_jax.core.checks import InvalidValues
-from quadswitch_jax.core.switching import adt_threshold_jit, dwell_time_suffices
+from quadswitch_jax.core.switching import adt_threshold_numpy, dwell_time_suffices
 from quadswitch_jax.sim.params import Scenario, SimConfig, custom_groups, parameter_group
 from quadswitch_jax.sim.validation import NONNEGATIVE_LEAVES, POSITIVE_LEAVES, invalid_variants, validate, validate_config
 from quadswitch_jax.sweep.distributions import check_dist
@@ -130,7 +130,7 @@ def validate_spec(spec: SweepSpec, base: Scenario, config: SimConfig, *, probe: 
             raise ValueError("schedule: random schedules need at least 2 subsystems")
         if s.controller_delay is not None:
             check_dist(s.controller_delay, "schedule.controller_delay (s)", (), nonnegative=True)
-        thr = float(adt_threshold_jit(base.gains).threshold)
+        thr = float(adt_threshold_numpy(base.gains).threshold)
         if s.require_adt and not dwell_time_suffices(s.dwell_time, thr):
             raise ValueError(
                 f"schedule.dwell_time = {s.dwell_time:.6g} s does not exceed the ADT threshold vartheta* = {thr:.4f} s "
