@@ -457,3 +457,43 @@ def test_batch_last_blocks_agree_with_vmapped_blocks_and_the_layout_is_part_of_t
         sw.run_sweep(spec, 8, 5, config, base, out=tmp_path / "bl", resume=True, progress=False, layout="vmap")
     with pytest.raises(ValueError, match="layout must be one of"):
         sw.run_sweep(spec, 8, 5, config, base, progress=False, layout="soa")
+
+
+def test_the_replay_compiled_ahead_is_the_program_the_replay_runs(paper, caplog):
+    """`sweep` compiles its worst cases' replay before it knows them (sweep.files.replay_compile_started): the
+    shapes it compiles for (sampling.variant_avals, nothing drawn) are those of the variants the replay draws, for
+    a spec whose random schedule has its own length, and the replay then compiles nothing."""
+    from quadswitch_jax.sweep import files
+    from quadswitch_jax.sweep.sampling import sample_variants, variant_avals
+
+    spec = sw.resolve_spec(sw.spec_from_dict({
+        "params": {"vehicle.mass": {"dist": "uniform", "low": 0.9, "high": 1.1, "relative": True}},
+        "schedule": {"dwell_factor": 1.1, "require_adt": True}}), paper)
+    drawn = jax.device_get(sample_variants(spec, paper, jax.random.key(3), jnp.arange(2)))
+    assert (jax.tree.map(lambda x: (x.shape[1:], x.dtype), drawn)
+            == jax.tree.map(lambda s: (s.shape, s.dtype), variant_avals(spec, paper)))
+    assert np.shape(drawn.plant_schedule.switch_times)[1] != np.shape(paper.plant_schedule.switch_times)[0]
+    config = files.replay_config(qs.paper_config(t_final=2.0, metrics_start=1.0))
+    files.replay_compile_started(spec, paper, config)()
+    with jax.log_compiles(), caplog.at_level("WARNING"):
+        _, runs = files.dispatch_many(spec, 3, [0, 1], config, paper, observer=qs.core.metrics.STANDARD)
+        jax.block_until_ready(runs)
+    assert not [r for r in caplog.records if "Compiling jit(rollout)" in r.getMessage()], caplog.text
+    caplog.clear()
+    with jax.log_compiles(), caplog.at_level("WARNING"):  # the check can fail: a program not compiled ahead is logged
+        # ("Compiling" is logged for a program loaded from the persistent cache too)
+        jax.block_until_ready(qs.rollout_jit(paper, dataclasses.replace(config, save_every=7), qs.core.metrics.STANDARD))
+    assert [r for r in caplog.records if "Compiling jit(rollout)" in r.getMessage()]
+
+
+def test_the_replay_compiles_error_is_raised_by_its_wait(paper, monkeypatch):
+    from quadswitch_jax.sweep import files
+
+    class Broken:
+        def lower(self, *args):
+            raise RuntimeError("the replay's compile failed")
+
+    monkeypatch.setattr("quadswitch_jax.sim.rollout.rollout_jit", Broken())
+    wait = files.replay_compile_started(sw.resolve_spec(sw.spec_from_dict(sw.DEFAULT_SPEC), paper), paper, qs.paper_config())
+    with pytest.raises(RuntimeError, match="the replay's compile failed"):
+        wait()
