@@ -51,6 +51,7 @@ def test_jacobian_matches_central_differences(paper, options):
     scale = np.abs(full).max()
     np.testing.assert_allclose(full, fd, rtol=1e-6, atol=1e-8 * scale)
     np.testing.assert_array_equal(lin.jacobian, full[np.ix_(lin.layout.kept, lin.layout.kept)])
+    np.testing.assert_array_equal(jac.host_flat_state(lin.trim.state), np.asarray(jac.flat_state(lin.trim.state)))
     # the kept state: no x, y (no outer loop), the moving adaptive gains of subsystem 2 only
     assert "x" not in lin.labels and "y_dot" not in lin.labels
     assert {"theta_hat0[2]", "theta_hat3[2]", "zeta[2]", "gamma[1]", "gamma[3]"} <= set(lin.labels)
@@ -60,10 +61,9 @@ def test_jacobian_matches_central_differences(paper, options):
 
 
 def test_the_warnings_quick_jacobian_is_the_analysis_one_in_float64(paper):
-    """The stability warning's Jacobian program (central differences of a vmapped step, XLA level 0, float64)
-    against forward mode at level 3 (XLA's default) with rotors and a controller delay, at dt across the phase-1
-    edge (6.5-6.8 ms); and the warning computes in float64 from a float32 scenario (its edge that of the float64
-    analysis, which uses forward mode)."""
+    """The stability warning's Jacobian program (XLA level 0, float64) against level 3's (XLA's default) with
+    rotors and a controller delay, at dt across the phase-1 edge (6.5-6.8 ms); and the warning computes in
+    float64 from a float32 scenario (its edge that of the float64 analysis)."""
     config = qs.paper_config(actuation="rotors", accel_delay=1)
     lin = an.linearize(paper, config, 0)
     # level 3 named here: the suite compiles at level 0 (conftest.LEVEL_ENV), which would make the reference the same program
@@ -72,10 +72,9 @@ def test_the_warnings_quick_jacobian_is_the_analysis_one_in_float64(paper):
     for dt in (1e-3, 6.5e-3, 6.8e-3, 2e-2):
         quick = jac.full_jacobian(lin.trim, config, dt, program=jac.jacobian_quick)
         full = jac.full_jacobian(lin.trim, config, dt, program=level3)
-        np.testing.assert_allclose(quick, full, rtol=1e-6, atol=1e-8 * np.abs(full).max())
+        np.testing.assert_allclose(quick, full, rtol=1e-12, atol=1e-12 * np.abs(full).max())
         assert (jac.radius_function(lin.trim, config, lin.layout, program=jac.jacobian_quick)(dt)
-                == pytest.approx(jac.radius_function(lin.trim, config, lin.layout, program=level3)(dt), rel=1e-8))
-        # measured across phases, options and dt: entries within 1.8e-9 of the largest, radii within 6.4e-10
+                == pytest.approx(jac.radius_function(lin.trim, config, lin.layout, program=level3)(dt), rel=1e-12))
     edge = an.stability_edge(paper, config, 0, rtol=1e-3)  # float64, the analysis' own program, the warning's tolerance
     dt = 0.8 * edge.dt_edge * 1.01  # within 20 % of the edge
     near = qs.paper_config(dt=dt, t_final=1000 * dt, actuation="rotors", accel_delay=1)

@@ -30,8 +30,7 @@ frozen ones (block-triangular structure).
 **Non-smooth points.** The robust term (5b) is rho r / max(||r||, varpi); inside the boundary layer
 (||r|| < varpi, the regime at a hover trim) it is rho r / varpi, linear in r. rho of (8) contains
 theta_hat_3 ||q''|| and the measured q'' is 0 at the trim: ||.|| has a kink there, and the Jacobian
-takes its derivative as 0 (``safe_norm``; the central difference of |x| at 0 is 0 too, so the stability
-warning's central differences, :func:`central_difference_jacobian`, agree). The linearisation
+takes its derivative as 0 (``safe_norm``; the central difference of |x| at 0 is 0 too). The linearisation
 therefore treats rho as the constant rho(x*) in the q'' direction.
 
 **Spectral radius.** ``numpy.linalg.eigvals`` of the Jacobian for reports and the edge search; for
@@ -120,37 +119,12 @@ jacobian_traced = jax.jit(jax.jacfwd(flat_step), static_argnames=("config",))
 _step_traced = jax.jit(flat_step, static_argnames=("config",))
 
 QUICK_COMPILE_OPTIONS = {"xla_backend_optimization_level": 0}
-"""XLA CPU's backend optimisation level 0 for :data:`jacobian_quick`: a shorter compile, a slower call
-(milliseconds). In float64 it agrees with level 3 to rounding (tested); in float32 the spectral radius of the
-forward-mode Jacobian at level 0 departed from level 3's by up to 0.5 % at some dt (docs/benchmarks.md), so it is
-meant for float64 only (as the stability warning runs it)."""
-
-FD_RELATIVE_STEP = 1e-6
-"""h_i = FD_RELATIVE_STEP x max(|x_i|, 1) of :func:`central_difference_jacobian` (float64: truncation ~h^2, rounding
-~1e-16 / h, both far below the 1e-3 to which the warning brackets its edge)."""
-
-
-def central_difference_jacobian(v, dt, scenario: Scenario, state: ClosedLoopState, config: SimConfig) -> jax.Array:
-    """dF/dx on the full flat state at ``v`` by central differences, (F(v + h_i e_i) - F(v - h_i e_i)) / (x_i^+ - x_i^-)
-    for every coordinate i at once: one vmapped step over 2n points (arguments as :func:`flat_step`).
-
-    Why the stability warning uses it: its program is the step alone, where ``jax.jacfwd`` adds a tangent to
-    every operation; compiled at level 0 in float64 it takes ~0.8-0.9 s against ~1.2-1.5 s (docs/benchmarks.md),
-    and it agrees with ``jax.jacfwd`` to ~1e-8 of the largest entry (tested). At the non-smooth points of the module
-    docstring it gives what forward mode gives: the central difference of ||q''|| at q'' = 0 is 0, and a trim lies
-    inside the boundary layer and the rotors' range, which a perturbation of 1e-6 does not leave."""
-    n = v.shape[0]
-    h = FD_RELATIVE_STEP * jnp.maximum(jnp.abs(v), 1.0)
-    up, down = v[None, :] + jnp.diag(h), v[None, :] - jnp.diag(h)
-    width = jnp.diagonal(up) - jnp.diagonal(down)  # the represented 2 h_i
-    f = jax.vmap(lambda x: flat_step(x, dt, scenario, state, config))(jnp.concatenate([up, down]))
-    return ((f[:n] - f[n:]) / width[:, None]).T
-
-
-jacobian_quick = jax.jit(central_difference_jacobian, static_argnames=("config",), compiler_options=QUICK_COMPILE_OPTIONS)
-"""The stability warning's Jacobian program: :func:`central_difference_jacobian` compiled at
-:data:`QUICK_COMPILE_OPTIONS` (float64 only). The design report and the analysis use :data:`jacobian_traced`
-(forward mode, exact)."""
+"""XLA CPU's backend optimisation level 0 for :data:`jacobian_quick`: half the compile (~1.0 against ~1.9 s), a
+few times slower per call (milliseconds). In float64 it gives level 3's Jacobian to rounding (tested); in
+float32 the spectral radius it gives departed from level 3's by up to 0.5 % at some dt (docs/benchmarks.md), so
+it is meant for float64 only (as the stability warning runs it)."""
+jacobian_quick = jax.jit(jax.jacfwd(flat_step), static_argnames=("config",), compiler_options=QUICK_COMPILE_OPTIONS)
+""":data:`jacobian_traced` compiled at :data:`QUICK_COMPILE_OPTIONS` (the stability warning's, in float64)."""
 
 
 def full_jacobian(trim: Trim, config: SimConfig, dt: float, *, program=jacobian_traced) -> np.ndarray:

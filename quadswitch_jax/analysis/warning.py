@@ -57,7 +57,7 @@ def stability_warning(scenario: Scenario, config: SimConfig, *, margin: float = 
     initial values (9f) (no run needed) and the disturbance off: linearised about the hover trim. Computed in
     float64 whatever the run's width (the scenario cast in the trims' program, ``jax.enable_x64`` around it: the
     model's edge, not float32's rounding of it), with :data:`~quadswitch_jax.analysis.jacobian.jacobian_quick`
-    (central differences of one vmapped step, compiled at XLA's level 0: ~0.8 s) and ~50 Jacobians per phase. Validates the scenario and config first
+    (compiled at XLA's level 0: ~1 s) and ~50 Jacobians per phase. Validates the scenario and config first
     (``ValueError``); one unbatched scenario (pass a sweep's base scenario).
     """
     check_concrete(scenario, config)
@@ -83,7 +83,7 @@ def stability_warning(scenario: Scenario, config: SimConfig, *, margin: float = 
 def _phase_edge(trim, config: SimConfig, sigma: int, dt: float, bounds):
     """The edge of one phase from its trim, with the quick Jacobian (float64 only: under ``jax.enable_x64``)."""
     dtype = trim.state.plant.position.dtype
-    if dtype != jnp.float64:  # central differences and level 0 need float64 (jacobian_quick)
+    if dtype != jnp.float64:  # level 0 is exact only in float64 (QUICK_COMPILE_OPTIONS)
         raise RuntimeError(f"the stability warning's trim must be float64 (jax.enable_x64 around it); got {dtype}")
     layout, _ = checked_layout(trim, config, sigma, include_adaptive=False, dt=dt, program=jacobian_quick)
     return search_edge(radius_function(trim, config, layout, program=jacobian_quick), bounds, rtol=1e-3)
