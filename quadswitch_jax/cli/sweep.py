@@ -13,6 +13,7 @@ cooperating processes: each its shard under ``--out/shards/``, process 0 merging
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import warnings
 from pathlib import Path
@@ -199,9 +200,7 @@ def _compare(args, argv, names, prepared, out) -> dict:
     return {"comparison": rows, "summaries": summaries}
 
 
-def _prepare(args, controller, out=None, replay: bool = False):
-    """Every check of one controller's sweep, and its stability warning: ``(base, config, spec, replay_ready)``;
-    ``replay``: start compiling the worst cases' replay meanwhile (``replay_ready`` waits for it; None: not started)."""
+def _prepare(args, controller, out=None):
     import quadswitch_jax as qs
     from quadswitch_jax import sweep
 
@@ -218,17 +217,12 @@ def _prepare(args, controller, out=None, replay: bool = False):
     if args.resume and out is not None:  # the recorded sweep's identity first: nothing compiled yet
         sweep.check_resumable(out, spec, args.n, args.seed, config, base, shard=args.shard, invalid=args.invalid,
                               layout=args.block_layout)
-    replay_ready = None
-    if replay and not args.no_plots and args.worst:  # its compile on the second core while the checks below run
-        from quadswitch_jax.sweep.files import replay_compile_started, replay_config
-
-        replay_ready = replay_compile_started(spec, base, replay_config(config))
     sweep.check_variants(spec, base, config, hi, args.seed, invalid=args.invalid, start=lo)  # every variant, before any work
     columns = sweep.column_names(spec, base, config)
     if args.worst_metric not in columns:
         raise ValueError(f"--worst-metric {args.worst_metric!r} is not a column of this sweep; columns: {', '.join(columns)}")
     stability_note(base, config)  # the base scenario's phases
-    return base, config, spec, replay_ready
+    return base, config, spec
 
 
 def _distributed_sweep(args, argv, controller, out) -> dict:
@@ -253,7 +247,7 @@ def _distributed_sweep(args, argv, controller, out) -> dict:
     def run_shard(own, shard):
         args.shard = shard
         with _claim(args, own):
-            _sweep_into(args, argv, own, *prepared[:3], plots=False)
+            _sweep_into(args, argv, own, *prepared, plots=False)
         print(f"[process {me}/{count}] shard {me}/{count} done; waiting for the others", file=sys.stderr)
 
     def merge(dirs):
@@ -298,10 +292,9 @@ def merge_into(args, argv, held: bool = False) -> dict:
     return summary
 
 
-def _write_results(args, result, out, spec, seed, config, base, plots: bool = True, replay_ready=None) -> None:
+def _write_results(args, result, out, spec, seed, config, base, plots: bool = True) -> None:
     """metrics.npz/.csv, the figures (unless ``--no-plots``) and summary.json of a sweep's result; with
-    ``plots=False`` (a distributed sweep's shard, merged afterwards) summary.json only. ``replay_ready``: waits
-    for the worst cases' replay program compiled in advance (:func:`_prepare`)."""
+    ``plots=False`` (a distributed sweep's shard, merged afterwards) summary.json only."""
     import time
 
     from quadswitch_jax import outdir, sweep
@@ -315,19 +308,16 @@ def _write_results(args, result, out, spec, seed, config, base, plots: bool = Tr
         from concurrent.futures import ThreadPoolExecutor
 
         from quadswitch_jax.sweep import plots as sweep_plots
-        from quadswitch_jax.sweep.files import replay_config
 
         first = sweep.first_variant(summary)  # rows of a shard keep the sweep's variant indices
         worst = sweep.worst_variants(result.columns, args.worst_metric, args.worst)
-        cfg = replay_config(config)
+        cfg = dataclasses.replace(config, save_every=max(1, config.n_steps // 2000))
         # one thread draws (Python, Matplotlib used by it alone): the sweep's figures while the worst cases' replay
         # compiles and is dispatched here (XLA, mostly without the GIL), then each worst case as soon as its own
         # run is done, while the next ones run
         with ThreadPoolExecutor(1) as pool:
             jobs = [pool.submit(sweep_plots.save_sweep_figures, result.columns, out)]
             try:
-                if replay_ready is not None:
-                    replay_ready()  # compiled meanwhile: the replay's calls find it
                 trajectories = sweep_plots.replay_worst_cases(spec, seed, worst, cfg, base, first)
             finally:
                 jobs[0].exception()  # the sweep's figures finished (their error, if any, raised below) before leaving
@@ -342,12 +332,12 @@ def _write_results(args, result, out, spec, seed, config, base, plots: bool = Tr
 
 
 def _one_sweep(args, argv, controller, out, prepared=None) -> dict:
-    base, config, spec, replay_ready = prepared if prepared is not None else _prepare(args, controller, out, replay=True)
+    base, config, spec = prepared if prepared is not None else _prepare(args, controller, out)
     with _claim(args, out):  # after every check: refused inputs write nothing
-        return _sweep_into(args, argv, out, base, config, spec, replay_ready=replay_ready)
+        return _sweep_into(args, argv, out, base, config, spec)
 
 
-def _sweep_into(args, argv, out, base, config, spec, plots: bool = True, replay_ready=None) -> dict:
+def _sweep_into(args, argv, out, base, config, spec, plots: bool = True) -> dict:
     import jax
 
     from quadswitch_jax import sweep
@@ -372,7 +362,7 @@ def _sweep_into(args, argv, out, base, config, spec, plots: bool = True, replay_
     summary["provenance"]["command"] = command_line(argv)
     summary["warnings"] = sorted({str(w.message) for w in caught if issubclass(w.category, qs.PhysicalPlausibilityWarning)})
     print_warnings(summary["warnings"])
-    _write_results(args, result, out, spec, args.seed, config, base, plots=plots, replay_ready=replay_ready)
+    _write_results(args, result, out, spec, args.seed, config, base, plots=plots)
     lo, hi = summary["failure_rate_ci95"]
     asked = summary["chunk_size_requested"]
     rounded = (f" (--chunk-size {asked} rounded up to a multiple of block width {summary['block_width']} x "

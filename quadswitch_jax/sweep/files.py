@@ -5,7 +5,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -15,7 +14,7 @@ import numpy as np
 
 from quadswitch_jax.sim.params import Scenario, SimConfig
 from quadswitch_jax.sweep.metrics import make_observer
-from quadswitch_jax.sweep.sampling import sample_variants, variant_avals
+from quadswitch_jax.sweep.sampling import sample_variants
 from quadswitch_jax.sweep.spec import SweepSpec, resolve_spec
 
 if TYPE_CHECKING:
@@ -122,41 +121,6 @@ def dispatch_many(spec: SweepSpec, seed: int, indices, config: SimConfig, base: 
     observer = observer or make_observer(spec.settle_band)
     host = jax.device_get(batch)
     return batch, [rollout_jit(_row(host, i), config, observer) for i in range(indices.size)]
-
-
-def replay_config(config):
-    """The config of the worst cases' replay: the sweep's, saving ~2000 samples of the trajectory for the figures."""
-    return dataclasses.replace(config, save_every=max(1, config.n_steps // 2000))
-
-
-def replay_compile_started(spec, base, config):
-    """Compile the program :func:`~quadswitch_jax.sweep.plots.replay_worst_cases` runs (``rollout_jit`` of one variant of ``spec`` at ``config``,
-    the replay's config, with the standard observer) in a thread, before the sweep has chosen its worst variants: it
-    depends on the variants' shapes only (:func:`~quadswitch_jax.sweep.sampling.variant_avals`), and XLA compiles
-    mostly without the GIL, so on a second core it overlaps the sweep's checks and stability warning. Returns
-    ``wait()``, which joins the thread and raises its error; the replay's calls then find the program compiled."""
-    import threading
-
-    from quadswitch_jax.core.metrics import STANDARD
-    from quadswitch_jax.sim.rollout import rollout_jit
-
-    failed = []
-
-    def work():
-        try:  # positional arguments, as dispatch_many calls it: the same cache entry
-            rollout_jit.lower(variant_avals(resolve_spec(spec, base), base), config, STANDARD).compile()
-        except BaseException as err:  # noqa: BLE001 -- raised by wait() in the command's thread
-            failed.append(err)
-
-    thread = threading.Thread(target=work, name="quadswitch-replay-compile", daemon=True)  # an error exits at once
-    thread.start()
-
-    def wait() -> None:
-        thread.join()
-        if failed:
-            raise failed[0]
-
-    return wait
 
 
 def worst_variants(columns: dict, metric: str = "max_e_z_m", k: int = 3, include_diverged: bool = True) -> list[int]:

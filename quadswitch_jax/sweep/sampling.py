@@ -186,20 +186,6 @@ def drawn_avals(skeleton: SweepSpec, numbers, base: Scenario) -> tuple[tuple[tup
     return _leaf_flags(skeleton, *_signature(base, numbers))[2]
 
 
-def variant_avals(spec: SweepSpec, base: Scenario) -> Scenario:
-    """One variant of :func:`sample_variants` (``spec`` resolved) as a Scenario of ``jax.ShapeDtypeStruct`` leaves,
-    nothing drawn: what a program over single variants is compiled for before any variant is known (the sweep's
-    worst-case replay, :func:`quadswitch_jax.sweep.plots.replay_compile_started`)."""
-    skeleton, numbers = split_spec(spec)
-    flags = drawn_leaves(skeleton, numbers, base)
-    drawn = iter(drawn_avals(skeleton, numbers, base))
-    leaves = []
-    for leaf, f in zip(jax.tree.leaves(base), flags):
-        shape, dtype = next(drawn) if f else (np.shape(leaf), jnp.asarray(leaf).dtype)
-        leaves.append(jax.ShapeDtypeStruct(shape, dtype))
-    return jax.tree.unflatten(jax.tree.structure(base), leaves)
-
-
 def _signature(base, numbers):
     avals = tuple((np.shape(x), str(jnp.asarray(x).dtype)) for x in jax.tree.leaves(base))
     return jax.tree.structure(base), avals, tuple(np.shape(x) for x in numbers)
