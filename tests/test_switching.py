@@ -1,3 +1,4 @@
+import dataclasses
 import itertools
 
 import jax
@@ -7,7 +8,7 @@ import pytest
 
 import quadswitch_jax as qs
 from quadswitch_jax import sweep as sw
-from quadswitch_jax.core.switching import validate_schedule
+from quadswitch_jax.core.switching import adt_threshold_numpy, validate_schedule
 from tests.reference_model import lyapunov_P
 
 
@@ -23,6 +24,26 @@ def test_adt_threshold_matches_numpy_eigenvalues():
     np.testing.assert_allclose(adt.mu, 298.0, rtol=1e-3)  # docs/model.md: mu = 298.0, varrho = 0.93645
     np.testing.assert_allclose(adt.varrho, 0.93645, rtol=1e-4)
     np.testing.assert_allclose(adt.threshold, 6.7597, rtol=1e-4)  # the formula as printed; the paper says 6.57
+    np.testing.assert_allclose(adt_threshold_numpy(g).threshold, expected, rtol=1e-10)  # the checks' NumPy form
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_the_checks_numpy_bounds_are_the_traced_ones(dtype):
+    """validate's (9e) and the ADT check's (10) run the Lyapunov bounds in NumPy (xp=np), the rollout and the tuner
+    in JAX: on random positive gains with leading batch axes both give the same numbers in the gains' own dtype."""
+    rng = np.random.default_rng(0)
+    k1, k2 = (rng.uniform(0.5, 50.0, (5, 3, 4)).astype(dtype) for _ in range(2))
+    q = rng.uniform(0.5, 20.0, (5, 3, 8)).astype(dtype)
+    with jax.enable_x64(dtype == np.float64):
+        traced = jax.jit(qs.lyapunov_bounds)(k1, k2, q)
+        host = qs.lyapunov_bounds(k1, k2, q, np)
+        for a, b in zip(host, traced):
+            assert isinstance(a, np.ndarray) and a.dtype == b.dtype == dtype  # NumPy's own: no program compiled
+            np.testing.assert_allclose(a, np.asarray(b), rtol=4 * np.finfo(dtype).eps)
+        g = dataclasses.replace(qs.as_dtype(qs.paper_scenario(), dtype).gains, k1=k1[0], k2=k2[0], q=q[0])
+        for a, b in zip(adt_threshold_numpy(g), jax.jit(qs.adt_threshold)(g)):
+            assert isinstance(a, (np.ndarray, np.generic)) and a.dtype == dtype
+            np.testing.assert_allclose(a, np.asarray(b), rtol=8 * np.finfo(dtype).eps)
 
 
 def _brute_force_adt_ok(times, adt, n0, t_end):
