@@ -120,7 +120,7 @@ def adt_threshold(gains, xp=jnp) -> AdtThreshold:
     b = lyapunov_bounds(gains.k1, gains.k2, gains.q, xp)
     mu = xp.max(b.lam_max_p, axis=-1) / xp.min(b.lam_min_p, axis=-1)
     varrho = xp.min(b.varrho_sigma, axis=-1)
-    kappa = xp.asarray(gains.kappa_fraction) * varrho
+    kappa = gains.kappa_fraction * varrho
     return AdtThreshold(xp.log(mu) / kappa, mu, varrho, kappa)
 
 
