@@ -850,9 +850,19 @@ ref, _ = tune.variant_metrics(variants, base, config, devices=devices)
 (loss, aux), grad = tune.mission_value_and_grad_jit(params, variants, jnp.asarray(ref), base, config, spec, devices=devices)
 tuned, _ = tune.with_tuned(params, variants, base, "gains")  # the early check's trees: the tuned leaves shared
 metrics, _ = tune.variant_metrics(tuned, base, config, devices=devices)
+# a short tune on both devices: each step's gradient and each validation reuse the first call's program (an
+# update that came back placed on the devices' mesh would change the arguments' type and compile them again)
+import dataclasses
+from tests.test_tune import MISSION_CONFIG
+sizes = lambda: [tune.mission_value_and_grad_jit._cache_size(), tune.mission_loss_jit._cache_size()]
+before = sizes()
+settings = tune.TuneSettings(n_train=4, n_val=4, n_test=0, batch_size=4, steps=4, eval_every=2, n_early=0, margin=0)
+tuned = tune.tune(base, dataclasses.replace(MISSION_CONFIG, t_final=1.0), settings, devices=devices, progress=False,
+                  step_check=False)
 print(json.dumps({"ref": ref.tolist(), "loss": float(loss), "costs": np.asarray(aux.costs).tolist(),
                   "metrics": metrics.tolist(), "grad": {k: np.asarray(v).tolist() for k, v in grad.items()},
-                  "split": [len(x.sharding.device_set) for x in (aux.costs, aux.metrics)]}))
+                  "split": [len(x.sharding.device_set) for x in (aux.costs, aux.metrics)],
+                  "compiles": [a - b for a, b in zip(sizes(), before)], "steps": tuned.steps_done}))
 """
 
 
@@ -871,6 +881,7 @@ def test_variant_blocks_over_two_devices_give_the_one_device_loss_and_gradient()
     assert proc.returncode == 0, err[-3000:]
     r = json.loads(out.strip().splitlines()[-1])
     assert r["split"] == [2, 2]  # computed on both devices
+    assert r["steps"] == 4 and r["compiles"] == [1, 1]  # four gradient steps, three validations: one program each
     np.testing.assert_allclose(r["ref"], ref, rtol=1e-12)
     np.testing.assert_allclose(r["loss"], float(loss), rtol=1e-12)
     np.testing.assert_allclose(r["costs"], np.asarray(aux.costs), rtol=1e-12)

@@ -360,8 +360,12 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
         return int(diverged.sum()) <= early_base_diverged
 
     optimizer = make_optimizer(s)
-    params = to_unconstrained(base_group, leaves)
-    opt_state = optimizer.init(params)
+    # The parameters and the optimiser's state live on the host (NumPy) between steps: an update computed from a
+    # gradient split over devices comes back placed on their mesh, which is part of an argument's type, so the
+    # second step would trace and compile the gradient again (and each validation, early check and margin after it):
+    # ~20 s of a default tune on two host devices (docs/benchmarks.md).
+    params = jax.device_get(to_unconstrained(base_group, leaves))
+    opt_state = jax.device_get(optimizer.init(params))
 
     def evaluate(p):
         loss, aux = mission_loss_jit(p, val, ref_val_j, base, train_cfg, loss_spec, devices=split)
@@ -370,7 +374,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
         return float(loss), float(aux.adt_threshold), failed, metrics
 
     val_before, adt_before, _, _ = evaluate(params)
-    best = {"params": params, "val": val_before, "step": 0}
+    best = {"params": params, "val": val_before, "step": 0, "adt": adt_before}  # "adt": its ADT threshold, if known
     history: list = [{"step": 0, "validation_loss": val_before, "adt_threshold_s": adt_before, "guards_failed": []}]
     start, bad_evals, stopped = 0, 0, False
     identity = json.loads(json.dumps({  # JSON-canonical: what a checkpoint records reads back equal
@@ -413,7 +417,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
         finite = math.isfinite(float(loss)) and math.isfinite(gnorm)
         if finite:  # never let a non-finite gradient into Adam's moments
             updates, opt_state = optimizer.update(grad, opt_state, params)
-            params = optax.apply_updates(params, updates)
+            params, opt_state = jax.device_get((optax.apply_updates(params, updates), opt_state))
         rec = {"step": k + 1, "train_loss": float(loss), "grad_norm": gnorm,
                "n_diverged_train": int(np.sum(np.asarray(aux.diverged))), "adt_threshold_s": float(aux.adt_threshold),
                "skipped_nonfinite": not finite}
@@ -426,7 +430,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
                 failed = [*failed, "early_divergence"]
             rec.update(validation_loss=val_loss, adt_threshold_s=adt_now, guards_failed=failed)
             if not failed and val_loss < best["val"]:
-                best, bad_evals = {"params": params, "val": val_loss, "step": k + 1}, 0
+                best, bad_evals = {"params": params, "val": val_loss, "step": k + 1, "adt": adt_now}, 0
             else:
                 bad_evals += 1
             stopped = s.patience > 0 and bad_evals >= s.patience
@@ -444,7 +448,10 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     finished = stopped or steps_done >= s.steps
 
     gains = to_gains(best["params"], base_group)
-    val_after, adt_after, _, _ = evaluate(best["params"])
+    if "adt" in best:  # evaluated when it became the best (the same program and inputs: the same numbers)
+        val_after, adt_after = best["val"], best["adt"]
+    else:  # resumed: the checkpoint keeps the best's loss, not its ADT threshold
+        val_after, adt_after, _, _ = evaluate(best["params"])
     adt_ok = bool(dwell_time_suffices(schedule_adt, adt_after)) if switched else True
     check = None
     if step_check and finished:
