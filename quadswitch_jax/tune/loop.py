@@ -362,8 +362,8 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     optimizer = make_optimizer(s)
     # The parameters and the optimiser's state live on the host (NumPy) between steps: an update computed from a
     # gradient split over devices comes back placed on their mesh, which is part of an argument's type, so the
-    # second step would trace and compile the gradient again (and each validation, early check and margin after it):
-    # ~20 s of a default tune on two host devices (docs/benchmarks.md).
+    # second step would trace and compile the gradient again (and the first validation after it the validation
+    # loss, the margin one of its Jacobians): ~20 s of a default tune on two host devices (docs/benchmarks.md).
     params = jax.device_get(to_unconstrained(base_group, leaves))
     opt_state = jax.device_get(optimizer.init(params))
 
