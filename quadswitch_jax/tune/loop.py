@@ -374,7 +374,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
         return float(loss), float(aux.adt_threshold), failed, metrics
 
     val_before, adt_before, _, _ = evaluate(params)
-    best = {"params": params, "val": val_before, "step": 0, "adt": adt_before}  # "adt": its ADT threshold, if known
+    best = {"params": params, "val": val_before, "step": 0}
     history: list = [{"step": 0, "validation_loss": val_before, "adt_threshold_s": adt_before, "guards_failed": []}]
     start, bad_evals, stopped = 0, 0, False
     identity = json.loads(json.dumps({  # JSON-canonical: what a checkpoint records reads back equal
@@ -430,7 +430,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
                 failed = [*failed, "early_divergence"]
             rec.update(validation_loss=val_loss, adt_threshold_s=adt_now, guards_failed=failed)
             if not failed and val_loss < best["val"]:
-                best, bad_evals = {"params": params, "val": val_loss, "step": k + 1, "adt": adt_now}, 0
+                best, bad_evals = {"params": params, "val": val_loss, "step": k + 1}, 0
             else:
                 bad_evals += 1
             stopped = s.patience > 0 and bad_evals >= s.patience
@@ -448,10 +448,9 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     finished = stopped or steps_done >= s.steps
 
     gains = to_gains(best["params"], base_group)
-    if "adt" in best:  # evaluated when it became the best (the same program and inputs: the same numbers)
-        val_after, adt_after = best["val"], best["adt"]
-    else:  # resumed: the checkpoint keeps the best's loss, not its ADT threshold
-        val_after, adt_after, _, _ = evaluate(best["params"])
+    # the best's validation loss and ADT threshold as its evaluation recorded them (also in a resumed history)
+    chosen = next(r for r in history if r["step"] == best["step"] and "validation_loss" in r)
+    val_after, adt_after = best["val"], chosen["adt_threshold_s"]
     adt_ok = bool(dwell_time_suffices(schedule_adt, adt_after)) if switched else True
     check = None
     if step_check and finished:
