@@ -397,7 +397,11 @@ mission_loss_jit = jax.jit(mission_loss, static_argnames=("config", "spec", "dev
 
 mission_value_and_grad_jit = jax.jit(jax.value_and_grad(mission_loss, has_aux=True),
                                      static_argnames=("config", "spec", "devices"))
-"""``(loss, aux), grad`` of :func:`mission_loss` with respect to the free parameters."""
+"""``(loss, aux), grad`` of :func:`mission_loss` with respect to the free parameters. With ``devices`` its outputs
+come back placed on the devices' mesh, and JAX counts an argument's placement in its type: an optimiser loop that
+feeds updated parameters back should keep them on the host from the first call on (``params =
+jax.device_get(params)`` before it and after each update, as :func:`~quadswitch_jax.tune.tune` does), else the
+second call traces and compiles the gradient again (measured: two compiles in three steps, one with the host copies)."""
 
 
 def variant_metrics(variants, base, config, growth_threshold: float = 5.0, devices=None):
