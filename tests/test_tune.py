@@ -892,6 +892,28 @@ def test_variant_blocks_over_two_devices_give_the_one_device_loss_and_gradient()
         np.testing.assert_allclose(r["grad"][k], g, rtol=1e-10, atol=1e-12 * np.abs(g).max())
 
 
+def test_a_program_compiled_ahead_in_a_thread_is_the_one_the_call_runs():
+    """tune.loop.compile_ahead: the later call compiles nothing more (XLA's compile events counted), the thread traces
+    at the caller's float width (per thread in JAX), and an error in the thread is raised by result()."""
+    from quadswitch_jax.tune.loop import compile_ahead
+
+    fn = jax.jit(lambda x, n: jnp.cumsum(x * n) ** 2, static_argnames="n")
+    compiles = []
+    listener = lambda name, secs, **kw: compiles.append(name) if name.endswith("backend_compile_duration") else None  # noqa: E731
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        x = np.linspace(0.0, 1.0, 7)
+        with jax.enable_x64(False):  # the suite runs with float64 on: the thread must follow this block's width
+            compiled = compile_ahead(fn, x, n=3).result()
+            y = fn(x, n=3)
+        assert len(compiles) == 1 and compiled.out_info.dtype == y.dtype == jnp.float32
+        np.testing.assert_allclose(np.asarray(y), np.cumsum(x * 3) ** 2, rtol=1e-6)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    with pytest.raises(TypeError):
+        compile_ahead(fn, x).result()  # n missing: raised in the caller's thread
+
+
 def test_variant_blocks_fall_back_to_one_block_when_the_devices_do_not_divide_the_batch():
     from quadswitch_jax.tune.mission import over_devices
 

@@ -4,6 +4,7 @@ verdict (see :mod:`quadswitch_jax.tune`)."""
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import json
 import math
@@ -179,6 +180,24 @@ def make_optimizer(settings: TuneSettings) -> optax.GradientTransformation:
     return optax.chain(optax.clip_by_global_norm(settings.clip_norm), optax.adam(schedule))
 
 
+def compile_ahead(jitted, *args, **kwargs) -> concurrent.futures.Future:
+    """``jitted.lower(*args, **kwargs).compile()`` in a thread, under the caller's float width (``jax_enable_x64``
+    is per thread). A later call of ``jitted`` on arguments of the same types finds the program in JAX's caches;
+    XLA compiles without the GIL, so on several cores the compile overlaps the caller's work (the tuner's gradient
+    beside its pools' reference metrics and first validation: docs/benchmarks.md). The future's ``result()``
+    waits for it and raises its error. The thread is not a daemon: an interrupt meanwhile exits once it ends."""
+    x64 = bool(jax.config.jax_enable_x64)
+
+    def work():
+        with jax.enable_x64(x64):
+            return jitted.lower(*args, **kwargs).compile()
+
+    pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="quadswitch-compile")
+    future = pool.submit(work)
+    pool.shutdown(wait=False)
+    return future
+
+
 def _take(tree, idx):
     """Rows ``idx`` of every leaf, taken on the host: indexing JAX arrays would compile a gather per leaf shape
     (about 2 s of every tuning run)."""
@@ -334,16 +353,27 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     val = sample_pool(spec, base, s.seed + SEED_OFFSETS["validation"], s.n_val)
     early_cfg = early_config(train_cfg)
     early = sample_pool(spec, base, s.seed + SEED_OFFSETS["early"], s.n_early) if s.n_early and early_cfg else None
+    base_group = parameter_group(base, group)
+    # The parameters and the optimiser's state live on the host (NumPy) between steps: an update computed from a
+    # gradient split over devices comes back placed on their mesh, which is part of an argument's type, so the
+    # second step would trace and compile the gradient again (and the first validation after it the validation
+    # loss, the margin one of its Jacobians): ~20 s of a default tune on two host devices (docs/benchmarks.md).
+    params = jax.device_get(to_unconstrained(base_group, leaves))
+    dtype = jnp.asarray(base.vehicle.mass).dtype
+    # the gradient compiles in a thread while the reference metrics and the first validation run (not for a resumed
+    # run, which may have no step left); the loop waits for it before its first step
+    gradient_compiled = (compile_ahead(mission_value_and_grad_jit, params, _take(train, np.arange(s.batch_size)),
+                                       np.zeros((s.batch_size, len(OBJECTIVE_METRICS)), dtype),
+                                       base, train_cfg, loss_spec, devices=split)
+                         if not resume and s.steps > 0 and stop_after != 0 else None)
     early_base_diverged = None if early is None else int(variant_metrics(early, base, early_cfg, devices=split)[1].sum())
     ref_train, ref_train_div = variant_metrics(train, base, train_cfg, s.weights.growth_threshold, split)
     ref_val, ref_val_div = variant_metrics(val, base, train_cfg, s.weights.growth_threshold, split)
     for ref, div in ((ref_train, ref_train_div), (ref_val, ref_val_div)):  # a base variant that diverged has no reference
         if div.any():
             ref[div] = np.median(ref[~div], axis=0) if (~div).any() else 1.0
-    ref_train_j = jnp.asarray(ref_train, jnp.asarray(base.vehicle.mass).dtype)
+    ref_train_j = jnp.asarray(ref_train, dtype)
     ref_val_j = jnp.asarray(ref_val, ref_train_j.dtype)
-
-    base_group = parameter_group(base, group)
 
     def with_gains(p) -> Scenario:
         return with_parameter_group(base, group, to_gains(p, base_group))
@@ -360,11 +390,6 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
         return int(diverged.sum()) <= early_base_diverged
 
     optimizer = make_optimizer(s)
-    # The parameters and the optimiser's state live on the host (NumPy) between steps: an update computed from a
-    # gradient split over devices comes back placed on their mesh, which is part of an argument's type, so the
-    # second step would trace and compile the gradient again (and the first validation after it the validation
-    # loss, the margin one of its Jacobians): ~20 s of a default tune on two host devices (docs/benchmarks.md).
-    params = jax.device_get(to_unconstrained(base_group, leaves))
     opt_state = jax.device_get(optimizer.init(params))
 
     def evaluate(p):
@@ -404,6 +429,8 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
                    {"step": step, "history": history, "best_val": best["val"], "best_step": best["step"],
                     "bad_evals": bad_evals, "stopped": stopped, "identity": identity})
 
+    if gradient_compiled is not None:
+        gradient_compiled.result()  # compiled (or its error raised here); the loop's calls find it in JAX's caches
     key = jax.random.key(s.seed)
     bar = Progress(s.steps, "steps", done=start, enabled=progress)
     end = s.steps if stop_after is None else min(s.steps, start + stop_after)
