@@ -905,8 +905,9 @@ def test_a_program_compiled_ahead_in_a_thread_is_the_one_the_call_runs():
         x = np.linspace(0.0, 1.0, 7)
         with jax.enable_x64(False):  # the suite runs with float64 on: the thread must follow this block's width
             compiled = compile_ahead(fn, x, n=3).result()
+            ahead = len(compiles)  # 1 (or 0 where a persistent cache held the program)
             y = fn(x, n=3)
-        assert len(compiles) == 1 and compiled.out_info.dtype == y.dtype == jnp.float32
+        assert len(compiles) == ahead and compiled.out_info.dtype == y.dtype == jnp.float32
         np.testing.assert_allclose(np.asarray(y), np.cumsum(x * 3) ** 2, rtol=1e-6)
     finally:
         jax.monitoring.unregister_event_duration_listener(listener)
