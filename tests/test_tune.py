@@ -893,9 +893,10 @@ def test_variant_blocks_over_two_devices_give_the_one_device_loss_and_gradient()
 
 
 def test_a_program_compiled_ahead_in_a_thread_is_the_one_the_call_runs():
-    """tune.loop.compile_ahead: the later call compiles nothing more (XLA's compile events counted), the thread traces
-    at the caller's float width (per thread in JAX), and an error in the thread is raised by result()."""
-    from quadswitch_jax.tune.loop import compile_ahead
+    """sim.compile_options.compile_ahead (the tuner's gradient): the later call compiles nothing more (XLA's compile
+    events counted), the thread traces at the caller's float width (per thread in JAX), and an error in the thread is
+    raised by result()."""
+    from quadswitch_jax.sim.compile_options import compile_ahead
 
     fn = jax.jit(lambda x, n: jnp.cumsum(x * n) ** 2, static_argnames="n")
     compiles = []

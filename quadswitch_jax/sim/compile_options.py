@@ -9,9 +9,13 @@ emitters, whose vector code is worth its compile there. JAX takes compile option
 ``jit`` with options nested in another is refused), so the programs that carry them are entry points called on
 concrete values (:data:`~quadswitch_jax.sim.rollout.rollout_one`); :data:`~quadswitch_jax.sim.rollout.rollout_jit`
 keeps XLA's defaults and nests. Later XLA releases remove the option (an unknown option is an error), so it is set
-only for the jax versions it was measured on (:data:`MEASURED_ON`)."""
+only for the jax versions it was measured on (:data:`MEASURED_ON`).
+
+Also :func:`compile_ahead`: a program compiled in a thread while the caller works (the tuner's gradient)."""
 
 from __future__ import annotations
+
+import concurrent.futures
 
 import jax
 
@@ -34,3 +38,21 @@ def one_variant_options(version=None) -> dict:
 ONE_VARIANT_OPTIONS = one_variant_options()
 """The compile options of the project's one-variant programs under the installed jax (``rollout_one``, the
 stability warning's trims and Jacobian)."""
+
+
+def compile_ahead(jitted, *args, **kwargs) -> concurrent.futures.Future:
+    """``jitted.lower(*args, **kwargs).compile()`` in a thread, under the caller's float width (``jax_enable_x64``
+    is per thread). A later call of ``jitted`` on arguments of the same types finds the program in JAX's caches;
+    XLA compiles without the GIL, so on several cores the compile overlaps the caller's work (the tuner's gradient
+    beside its pools' reference metrics and first validation: docs/benchmarks.md). The future's ``result()``
+    waits for it and raises its error. The thread is not a daemon: an interrupt meanwhile exits once it ends."""
+    x64 = bool(jax.config.jax_enable_x64)
+
+    def work():
+        with jax.enable_x64(x64):
+            return jitted.lower(*args, **kwargs).compile()
+
+    pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="quadswitch-compile")
+    future = pool.submit(work)
+    pool.shutdown(wait=False)
+    return future

@@ -4,7 +4,6 @@ verdict (see :mod:`quadswitch_jax.tune`)."""
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import json
 import math
@@ -29,6 +28,7 @@ from quadswitch_jax.core.switching import (
 )
 from quadswitch_jax.sim.validation import validate
 from quadswitch_jax.progress import Progress
+from quadswitch_jax.sim.compile_options import compile_ahead
 from quadswitch_jax.tune.pools import SEED_OFFSETS, check_pools, early_config, mission_config, sample_pool
 from quadswitch_jax.tune.checkpoint import (
     CHECKPOINT_NAME,
@@ -178,24 +178,6 @@ def make_optimizer(settings: TuneSettings) -> optax.GradientTransformation:
         peak_value=settings.learning_rate, warmup_steps=settings.warmup_steps, decay_steps=decay,
         end_value=settings.learning_rate * settings.final_lr_fraction)
     return optax.chain(optax.clip_by_global_norm(settings.clip_norm), optax.adam(schedule))
-
-
-def compile_ahead(jitted, *args, **kwargs) -> concurrent.futures.Future:
-    """``jitted.lower(*args, **kwargs).compile()`` in a thread, under the caller's float width (``jax_enable_x64``
-    is per thread). A later call of ``jitted`` on arguments of the same types finds the program in JAX's caches;
-    XLA compiles without the GIL, so on several cores the compile overlaps the caller's work (the tuner's gradient
-    beside its pools' reference metrics and first validation: docs/benchmarks.md). The future's ``result()``
-    waits for it and raises its error. The thread is not a daemon: an interrupt meanwhile exits once it ends."""
-    x64 = bool(jax.config.jax_enable_x64)
-
-    def work():
-        with jax.enable_x64(x64):
-            return jitted.lower(*args, **kwargs).compile()
-
-    pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="quadswitch-compile")
-    future = pool.submit(work)
-    pool.shutdown(wait=False)
-    return future
 
 
 def _take(tree, idx):
@@ -354,14 +336,12 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     early_cfg = early_config(train_cfg)
     early = sample_pool(spec, base, s.seed + SEED_OFFSETS["early"], s.n_early) if s.n_early and early_cfg else None
     base_group = parameter_group(base, group)
-    # The parameters and the optimiser's state live on the host (NumPy) between steps: an update computed from a
-    # gradient split over devices comes back placed on their mesh, which is part of an argument's type, so the
-    # second step would trace and compile the gradient again (and the first validation after it the validation
-    # loss, the margin one of its Jacobians): ~20 s of a default tune on two host devices (docs/benchmarks.md).
+    # The parameters and the optimiser's state live on the host (NumPy) between steps: an update from a gradient split
+    # over devices comes back placed on their mesh, part of an argument's type, so the second step would compile the
+    # gradient again (the first validation after it the validation loss): ~20 s on two host devices (docs/benchmarks.md).
     params = jax.device_get(to_unconstrained(base_group, leaves))
     dtype = jnp.asarray(base.vehicle.mass).dtype
-    # the gradient compiles in a thread while the reference metrics and the first validation run (not for a resumed
-    # run, which may have no step left); the loop waits for it before its first step
+    # the gradient compiles in a thread beside the reference metrics and the first validation (in line on resume)
     gradient_compiled = (compile_ahead(mission_value_and_grad_jit, params, _take(train, np.arange(s.batch_size)),
                                        np.zeros((s.batch_size, len(OBJECTIVE_METRICS)), dtype),
                                        base, train_cfg, loss_spec, devices=split)
