@@ -353,7 +353,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
         if div.any():
             ref[div] = np.median(ref[~div], axis=0) if (~div).any() else 1.0
     ref_train_j = jnp.asarray(ref_train, dtype)
-    ref_val_j = jnp.asarray(ref_val, ref_train_j.dtype)
+    ref_val_j = jnp.asarray(ref_val, dtype)
 
     def with_gains(p) -> Scenario:
         return with_parameter_group(base, group, to_gains(p, base_group))
