@@ -1,3 +1,3 @@
-from quadswitch_jax.cli import main
+from quadswitch_jax.cli import entry
 
-raise SystemExit(main())
+entry()

@@ -118,3 +118,21 @@ def test_a_warm_compile_cache_gives_the_fresh_compiles_run_bit_for_bit(tmp_path)
     assert first.keys() == second.keys()
     for key in first:
         np.testing.assert_array_equal(first[key], second[key], err_msg=key)
+
+
+def test_an_interrupted_command_ends_its_process_without_waiting_for_helper_threads():
+    """``cli.entry`` (the console script and ``python -m quadswitch_jax``): after Ctrl-C (status 130) the process
+    ends at once, although a non-daemon helper thread is still busy (the tuner's gradient compiling in one: 19 s
+    from Ctrl-C to exit before); other statuses leave as ``sys.exit`` does, after the threads. The thread here
+    sleeps 600 s, so a process that waited for it would meet the 60 s timeout (a hang detector, not a timing)."""
+    probe = ("import threading, time, sys\nfrom quadswitch_jax import cli\n"
+             "threading.Thread(target=time.sleep, args=(600,)).start()\n"
+             "def main():\n    print('interrupted', file=sys.stderr)\n    return 130\n"
+             "cli.main = main\ncli.entry()\n")
+    proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 130 and proc.stderr.strip() == "interrupted"  # the message flushed before the exit
+    waits = ("import threading, time, sys\nfrom quadswitch_jax import cli\n"
+             "threading.Thread(target=lambda: (time.sleep(0.5), print('thread done'))).start()\n"
+             "cli.main = lambda: 2\ncli.entry()\n")
+    proc = subprocess.run([sys.executable, "-c", waits], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and proc.stdout.strip() == "thread done"

@@ -2,7 +2,8 @@
 
 Each sub-command module has ``HELP`` (its line in ``quadswitch --help``), ``add_parser(subparsers)`` and
 ``<name>_main(args, argv) -> dict``; :data:`COMMANDS` lists them, :func:`main` parses and runs one through
-:func:`~quadswitch_jax.cli.common.run_command` (a ``ValueError`` becomes exit status 2 and one line).
+:func:`~quadswitch_jax.cli.common.run_command` (a ``ValueError`` becomes exit status 2 and one line); :func:`entry`
+is the process's entry point (the console script, ``python -m quadswitch_jax``).
 
 Only the named sub-command's options are built (the others are listed by their ``HELP``), and the modules
 import JAX only when a command runs: ``quadswitch --help`` and the ``simulate``, ``sweep`` and ``merge``
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from quadswitch_jax.cli.common import add_cache_argument, configure_compile_cache, run_command
@@ -46,3 +48,17 @@ def main(argv=None) -> int:
     module = importlib.import_module(COMMANDS[args.command])
     configure_compile_cache(args.compile_cache)
     return run_command(getattr(module, f"{args.command}_main"), args, argv, f"quadswitch {args.command}")
+
+
+def entry() -> None:
+    """The process's entry (the ``quadswitch`` console script, ``python -m quadswitch_jax``): :func:`main`, then exit
+    with its status. After Ctrl-C (status 130: its message printed, what was kept already on disk) the process ends at
+    once (``os._exit``) rather than waiting at interpreter exit for a helper thread's compile (the tuner compiles its
+    gradient in one during its set-up: 19 s measured between Ctrl-C and exit). Library and test callers use :func:`main`,
+    which returns."""
+    status = main()
+    if status == 130:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    sys.exit(status)

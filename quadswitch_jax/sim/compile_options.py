@@ -45,7 +45,8 @@ def compile_ahead(jitted, *args, **kwargs) -> concurrent.futures.Future:
     is per thread). A later call of ``jitted`` on arguments of the same types finds the program in JAX's caches;
     XLA compiles without the GIL, so on several cores the compile overlaps the caller's work (the tuner's gradient
     beside its pools' reference metrics and first validation: docs/benchmarks.md). The future's ``result()``
-    waits for it and raises its error. The thread is not a daemon: an interrupt meanwhile exits once it ends."""
+    waits for it and raises its error. The thread is not a daemon (XLA is left to finish): an interpreter interrupted
+    meanwhile exits once it ends; the CLI's process does not wait (``cli.entry``)."""
     x64 = bool(jax.config.jax_enable_x64)
 
     def work():
