@@ -385,7 +385,7 @@ def tune(base: Scenario, config: SimConfig, settings: TuneSettings = TuneSetting
     identity = json.loads(json.dumps({  # JSON-canonical: what a checkpoint records reads back equal
         "settings": settings_to_dict(s), "spec": spec_to_dict(spec), "controller": controller.name, "leaves": list(leaves),
         "config": dataclasses.asdict(config), "base_scenario": scenario_files.scenario_to_dict(base),
-        "dtype": str(jnp.asarray(base.vehicle.mass).dtype), "devices": len(split)}))
+        "dtype": str(dtype), "devices": len(split)}))
 
     ckpt = None if out_dir is None else Path(out_dir) / CHECKPOINT_NAME
     if resume and (ckpt is None or not ckpt.exists()):
